@@ -1,0 +1,1 @@
+"""motionsplice client SDK."""

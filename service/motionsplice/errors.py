@@ -1,0 +1,53 @@
+"""One exception family for the whole library; the service maps each to an HTTP/websocket code."""
+
+from __future__ import annotations
+
+
+class MotionspliceError(Exception):
+    """Base of every error the library raises on purpose."""
+
+    code = "motionsplice_error"
+
+
+class BVHError(MotionspliceError):
+    """A BVH file that cannot be read. The message names the line and what was expected."""
+
+    code = "bvh_invalid"
+
+    def __init__(self, message: str, line: int | None = None, path: str | None = None):
+        where = []
+        if path:
+            where.append(str(path))
+        if line is not None:
+            where.append(f"line {line}")
+        super().__init__(f"{': '.join(where)}: {message}" if where else message)
+        self.line = line
+        self.path = path
+
+
+class ManifestError(MotionspliceError):
+    """A database manifest that is malformed or points at missing/invalid clips."""
+
+    code = "manifest_invalid"
+
+
+class RequestError(MotionspliceError):
+    """A splice request the library cannot honour (unknown clip, bad hand, bad duration...)."""
+
+    code = "invalid_request"
+
+
+class UnreachableTargetError(RequestError):
+    """A target outside the hand's action space while the request asked for an error."""
+
+    code = "target_unreachable"
+
+    def __init__(self, hand: str, target, nearest, distance_m: float):
+        super().__init__(
+            f"{hand} target {list(map(float, target))} is outside the {hand} hand's action space; "
+            f"nearest reachable point {list(map(float, nearest))} is {distance_m:.3f} m away"
+        )
+        self.hand = hand
+        self.target = target
+        self.nearest = nearest
+        self.distance_m = distance_m

@@ -1,0 +1,147 @@
+"""Vectorised unit-quaternion maths, scalar-last (x, y, z, w) like scipy and glTF.
+
+Every function broadcasts over leading axes, so a whole clip `(F, J, 4)` is one call.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def normalize(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b (apply b first, then a)."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def conj(q: np.ndarray) -> np.ndarray:
+    """Inverse of a unit quaternion."""
+    q = np.asarray(q, dtype=float)
+    return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
+
+
+inv = conj
+
+
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(v, dtype=float)
+    u = q[..., :3]
+    w = q[..., 3:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def canonical(q: np.ndarray) -> np.ndarray:
+    """Same rotation with w >= 0 (q and -q are one rotation)."""
+    q = np.asarray(q, dtype=float)
+    return np.where(q[..., 3:] < 0, -q, q)
+
+
+def align_hemisphere(q: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Flip q where it lies in the other hemisphere from reference, for blending."""
+    q = np.asarray(q, dtype=float)
+    dot = np.sum(q * reference, axis=-1, keepdims=True)
+    return np.where(dot < 0, -q, q)
+
+
+def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Remove sign flips along a time axis so consecutive quaternions are in one hemisphere."""
+    q = np.moveaxis(np.array(q, dtype=float), axis, 0)
+    dots = np.sum(q[1:] * q[:-1], axis=-1)
+    flips = np.cumsum(dots < 0, axis=0) % 2
+    q[1:] = np.where(flips[..., None] == 1, -q[1:], q[1:])
+    return np.moveaxis(q, 0, axis)
+
+
+def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
+    """Spherical interpolation, shortest path; t broadcasts against the leading axes."""
+    a = np.asarray(a, dtype=float)
+    b = align_hemisphere(b, a)
+    t = np.asarray(t, dtype=float)
+    if t.ndim < a.ndim:
+        t = t.reshape(t.shape + (1,) * (a.ndim - t.ndim))
+    dot = np.clip(np.sum(a * b, axis=-1, keepdims=True), -1.0, 1.0)
+    theta = np.arccos(dot)
+    sin_theta = np.sin(theta)
+    small = sin_theta < 1e-8
+    safe = np.where(small, 1.0, sin_theta)
+    wa = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    wb = np.where(small, t, np.sin(t * theta) / safe)
+    return normalize(wa * a + wb * b)
+
+
+def weighted_average(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted mean of quaternions along axis 0 (Markley's eigenvector method).
+
+    q: (K, ..., 4), weights: (K,). Exact for any spread, unlike a normalised linear sum.
+    """
+    q = np.asarray(q, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    m = np.einsum("k,k...i,k...j->...ij", w, q, q)
+    _, vecs = np.linalg.eigh(m)
+    mean = vecs[..., :, -1]
+    return canonical(align_hemisphere(mean, np.sum(w.reshape((-1,) + (1,) * (q.ndim - 1)) * q, axis=0)))
+
+
+def from_euler(order: str, angles_deg: np.ndarray) -> np.ndarray:
+    """Intrinsic Euler angles in degrees, axes in the given order (BVH convention), -> quats."""
+    angles = np.asarray(angles_deg, dtype=float)
+    flat = angles.reshape(-1, 3)
+    q = Rotation.from_euler(order.upper(), flat, degrees=True).as_quat()
+    return q.reshape(angles.shape[:-1] + (4,))
+
+
+def to_euler(order: str, q: np.ndarray) -> np.ndarray:
+    """Quaternions -> intrinsic Euler angles (degrees) in the given axis order."""
+    q = np.asarray(q, dtype=float)
+    flat = q.reshape(-1, 4)
+    e = Rotation.from_quat(flat).as_euler(order.upper(), degrees=True)
+    return e.reshape(q.shape[:-1] + (3,))
+
+
+def to_rotvec(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    return Rotation.from_quat(q.reshape(-1, 4)).as_rotvec().reshape(q.shape[:-1] + (3,))
+
+
+def from_rotvec(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return Rotation.from_rotvec(v.reshape(-1, 3)).as_quat().reshape(v.shape[:-1] + (4,))
+
+
+def yaw(q: np.ndarray) -> np.ndarray:
+    """Heading quaternion about +Y that best matches q's rotation of +Z (twist about Y)."""
+    fwd = rotate(q, np.array([0.0, 0.0, 1.0]))
+    return from_yaw(np.arctan2(fwd[..., 0], fwd[..., 2]))
+
+
+def from_yaw(angle_rad: np.ndarray | float) -> np.ndarray:
+    """Rotation about +Y by angle (radians); 0 faces +Z, +pi/2 faces +X."""
+    a = np.asarray(angle_rad, dtype=float) * 0.5
+    z = np.zeros_like(a)
+    return np.stack([z, np.sin(a), z, np.cos(a)], axis=-1)
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation angle (radians) between unit quaternions."""
+    dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
