@@ -70,7 +70,7 @@ class Clip:
     # -- forward kinematics: a loop over joints, vectorised over frames --------------------
     def _offsets(self) -> np.ndarray:
         if self.local_translation is None:
-            return np.broadcast_to(self.skeleton.offsets, (self.num_frames,) + self.skeleton.offsets.shape)
+            return np.broadcast_to(self.skeleton.offsets, (self.num_frames, *self.skeleton.offsets.shape))
         return self.local_translation
 
     def global_transforms(self) -> tuple[np.ndarray, np.ndarray]:

@@ -107,7 +107,7 @@ def from_euler(order: str, angles_deg: np.ndarray) -> np.ndarray:
     angles = np.asarray(angles_deg, dtype=float)
     flat = angles.reshape(-1, 3)
     q = Rotation.from_euler(order.upper(), flat, degrees=True).as_quat()
-    return q.reshape(angles.shape[:-1] + (4,))
+    return q.reshape((*angles.shape[:-1], 4))
 
 
 def to_euler(order: str, q: np.ndarray) -> np.ndarray:
@@ -115,17 +115,17 @@ def to_euler(order: str, q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     flat = q.reshape(-1, 4)
     e = Rotation.from_quat(flat).as_euler(order.upper(), degrees=True)
-    return e.reshape(q.shape[:-1] + (3,))
+    return e.reshape((*q.shape[:-1], 3))
 
 
 def to_rotvec(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
-    return Rotation.from_quat(q.reshape(-1, 4)).as_rotvec().reshape(q.shape[:-1] + (3,))
+    return Rotation.from_quat(q.reshape(-1, 4)).as_rotvec().reshape((*q.shape[:-1], 3))
 
 
 def from_rotvec(v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=float)
-    return Rotation.from_rotvec(v.reshape(-1, 3)).as_quat().reshape(v.shape[:-1] + (4,))
+    return Rotation.from_rotvec(v.reshape(-1, 3)).as_quat().reshape((*v.shape[:-1], 4))
 
 
 def yaw(q: np.ndarray) -> np.ndarray:
