@@ -1,0 +1,38 @@
+"""Shared fixtures: the real CMU clips beside the checkout (shared/mocap/cmu)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from motionsplice.bvh import CMU_UNIT_M, load_bvh
+from motionsplice.clip import Clip
+
+CMU_CLIP_NAMES = ("16_21", "16_11", "16_35", "131_01", "143_23", "79_38")
+
+
+def _cmu_dir() -> Path:
+    override = os.environ.get("MOTIONSPLICE_CMU_DIR")
+    if override:
+        return Path(override)
+    return Path(__file__).resolve().parents[1].parent / "shared" / "mocap" / "cmu"
+
+
+@pytest.fixture(scope="session")
+def cmu_dir() -> Path:
+    """Folder of the CMU BVH clips (env MOTIONSPLICE_CMU_DIR overrides); skips if absent."""
+    folder = _cmu_dir()
+    if not all((folder / f"{name}.bvh").is_file() for name in CMU_CLIP_NAMES):
+        pytest.skip(f"CMU clips not found in {folder} (set MOTIONSPLICE_CMU_DIR)")
+    return folder
+
+
+@pytest.fixture(scope="session")
+def cmu_clips(cmu_dir: Path) -> dict[str, Clip]:
+    """All six CMU clips in metres, keyed by file stem ("16_21", ...), loaded once per session.
+
+    Frames are as in the files (frame 0 of 16_21/16_35/79_38/143_23 is a T-pose reference).
+    Clips are immutable dataclasses; do not modify their arrays in place.
+    """
+    return {name: load_bvh(cmu_dir / f"{name}.bvh", scale=CMU_UNIT_M) for name in CMU_CLIP_NAMES}
