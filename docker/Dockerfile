@@ -1,0 +1,26 @@
+# motionsplice service image: slim Python, non-root, built-in database baked at build time.
+# Build from the repository root:  docker build -f docker/Dockerfile -t motionsplice .
+FROM python:3.11-slim AS build
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY service ./service
+COPY client ./client
+RUN pip install --no-cache-dir --prefix=/install .
+
+FROM python:3.11-slim
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    MOTIONSPLICE_DATA=/opt/motionsplice/builtin.npz \
+    PROMETHEUS_MULTIPROC_DIR=/tmp/motionsplice-metrics
+COPY --from=build /install /usr/local
+RUN useradd --system --uid 10001 --home-dir /nonexistent --shell /usr/sbin/nologin motionsplice \
+    && mkdir -p /opt/motionsplice \
+    # Bake the deterministic built-in database once, so replicas start without generating it.
+    && motionsplice bake /opt/motionsplice/builtin.npz \
+    && chown -R root:root /opt/motionsplice && chmod -R a+rX /opt/motionsplice
+USER motionsplice
+EXPOSE 8000
+HEALTHCHECK --interval=10s --timeout=3s --start-period=20s --retries=3 \
+    CMD python -c "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=2).status == 200 else 1)"
+ENTRYPOINT ["motionsplice", "serve", "--host", "0.0.0.0", "--port", "8000"]
+CMD ["--workers", "2"]
