@@ -1,0 +1,291 @@
+"""Spatial alignment of an action's upper body to the locomotion's (paper Sec. 3.2; DESIGN.md Sec. 4).
+
+After Heck et al. and Horn: the reference motion is the locomotion's upper body, the
+integrated motion an action's upper body. Both become point clouds of upper-body joint
+positions in their own pelvis frame (translated to the pelvis, pelvis rotation removed),
+paired frame by frame after normalising time (both clips sampled at the same K normalised
+times). Horn's closed form gives the rotation qr that best maps the integrated cloud onto
+the reference cloud; it is computed once per (locomotion, hand, action) at database load.
+
+API (stable; the splicer composes it):
+
+- ``horn_rotation(reference_points, moving_points, weights=None) -> (..., 4)``
+  Rotation q with ``quat.rotate(q, moving) ~= reference`` in least squares, about the
+  origin (no centroid removal: the clouds are already anchored at the pivot). Vectorised:
+  ``(N, 3) -> (4,)``, ``(F, N, 3) -> (F, 4)``.
+- ``upper_body_point_cloud(clip, partition, cloud="torso") -> (F, N, 3)``: upper-body joint
+  positions in the pelvis frame, metres; joint order ``upper_body_joints(partition, cloud)``.
+  ``cloud="torso"`` (default): trunk joints + each arm's clavicle and shoulder joint.
+  ``cloud="upper_body"``: trunk + both whole arms. The torso is the default because the
+  acting arm of an action has no counterpart in the locomotion's swinging arm: with whole
+  arms in the cloud, the fitted qr on 79_38 drink vs 16_21 walk *raised* the trunk residual
+  (5.9 -> 9.8 cm) while the torso cloud lowers it (6.6 -> 5.8 cm); trunk joints alone lie on
+  a line and leave the twist about the spine undetermined (qr angles up to 176 deg).
+- ``align_upper_body(reference, integrated, partition, mode="pair") -> UpperBodyAlignment``.
+  ``integrated`` may be one clip or several (an action's examples: one qr over all of them).
+  ``mode="pair"`` (default): ONE rotation for the whole pair, over all time-normalised frame
+  pairs. ``mode="per_frame"``: one rotation per normalised frame (kept in ``per_frame_qr``;
+  ``qr`` is then their mean). The default is "pair": per-frame rotations pair frames only by
+  normalised time, which has no meaning once the action is time-aligned and scheduled at an
+  arbitrary phase of the gait; they also rotate away the action's own torso motion (about
+  30% of the drink's, 79_38 vs 16_21) and change at a median ~40-60 deg/s, i.e. jitter
+  injected into the trunk. Measured in tests/test_spatial_alignment.py and bench/layered.py.
+- ``aligned_base_orientation(qp, qr) = qp * qr`` (the paper's formula): the world orientation
+  of the upper body's base frame when the action is spliced on a locomotion whose pelvis has
+  world orientation qp.
+
+How the splicer applies it: the upper-body base joint is ``partition.trunk[0]`` (``LowerBack``,
+child of the pelvis). Clouds are measured about that joint (pelvis-frame origin moved to the
+base joint), so rotating the integrated cloud by qr equals left-multiplying the action's
+base-joint local rotation by qr. Under the locomotion's pelvis (world rotation qp) the action's
+upper body therefore gets::
+
+    spliced.local_rot[:, base] = quat.mul(qr, action.local_rot[:, base])      # apply_alignment
+    # world: qp * qr * action_base_local == aligned_base_orientation(qp, qr) * action_base_local
+
+Everything below the base joint keeps the action's local rotations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import quat
+from .body_partition import BodyPartition
+from .clip import Clip
+from .errors import RequestError
+
+ALIGNMENT_MODES = ("pair", "per_frame")
+
+
+@dataclass(frozen=True, eq=False)
+class UpperBodyAlignment:
+    """Result of aligning an integrated (action) upper body to a reference (locomotion) one.
+
+    qr:                (4,) rotation, pelvis frame, mapping the action's cloud onto the reference's
+    mode:              "pair" (one rotation) or "per_frame"
+    cloud:             which joints formed the clouds ("torso" or "upper_body")
+    frame_pairs:       number of time-normalised frame pairs used
+    rms_before_m:      RMS point distance between the paired clouds before alignment
+    rms_after_m:       the same after applying qr (per-frame rotations when mode="per_frame")
+    angle_deg:         rotation angle of qr
+    per_frame_qr:      (K, 4) per-pair rotations when mode="per_frame", else None
+    """
+
+    qr: np.ndarray
+    mode: str
+    cloud: str
+    frame_pairs: int
+    rms_before_m: float
+    rms_after_m: float
+    angle_deg: float
+    per_frame_qr: np.ndarray | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "qr": [float(v) for v in self.qr],
+            "mode": self.mode,
+            "cloud": self.cloud,
+            "frame_pairs": int(self.frame_pairs),
+            "rms_before_m": float(self.rms_before_m),
+            "rms_after_m": float(self.rms_after_m),
+            "angle_deg": float(self.angle_deg),
+        }
+
+
+def horn_rotation(
+    reference_points: np.ndarray, moving_points: np.ndarray, weights: np.ndarray | None = None
+) -> np.ndarray:
+    """Horn's (1987) closed-form absolute orientation, quaternion method.
+
+    Finds the unit quaternion q minimising sum_i w_i |reference_i - rotate(q, moving_i)|^2
+    about the origin. reference_points, moving_points: (..., N, 3); weights: (N,) or (..., N).
+    Returns (..., 4) quaternions (x, y, z, w) with w >= 0. Degenerate clouds (all points on
+    one line through the origin) have no unique answer; one minimiser is returned.
+    """
+    ref = np.asarray(reference_points, dtype=float)
+    mov = np.asarray(moving_points, dtype=float)
+    if ref.shape != mov.shape or ref.ndim < 2 or ref.shape[-1] != 3:
+        raise RequestError(
+            f"horn_rotation needs two (..., N, 3) point arrays of one shape, got {ref.shape} and {mov.shape}"
+        )
+    if weights is None:
+        w = np.ones(ref.shape[:-1])
+    else:
+        w = np.broadcast_to(np.asarray(weights, dtype=float), ref.shape[:-1])
+        if np.any(w < 0):
+            raise RequestError("horn_rotation weights must be non-negative")
+    # S[a, b] = sum_i w_i moving_i[a] reference_i[b]
+    s = np.einsum("...n,...na,...nb->...ab", w, mov, ref)
+    sxx, sxy, sxz = s[..., 0, 0], s[..., 0, 1], s[..., 0, 2]
+    syx, syy, syz = s[..., 1, 0], s[..., 1, 1], s[..., 1, 2]
+    szx, szy, szz = s[..., 2, 0], s[..., 2, 1], s[..., 2, 2]
+    # Horn's symmetric 4x4 matrix in (w, x, y, z) order; its top eigenvector is the rotation.
+    n = np.stack(
+        [
+            np.stack([sxx + syy + szz, syz - szy, szx - sxz, sxy - syx], axis=-1),
+            np.stack([syz - szy, sxx - syy - szz, sxy + syx, szx + sxz], axis=-1),
+            np.stack([szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy], axis=-1),
+            np.stack([sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz], axis=-1),
+        ],
+        axis=-2,
+    )
+    _, vecs = np.linalg.eigh(n)
+    top = vecs[..., :, -1]  # (w, x, y, z)
+    q = np.concatenate([top[..., 1:], top[..., :1]], axis=-1)
+    return quat.canonical(quat.normalize(q))
+
+
+CLOUDS = ("torso", "upper_body")
+
+
+def upper_body_joints(partition: BodyPartition, cloud: str = "torso") -> np.ndarray:
+    """Joint indices of the point cloud: trunk, then left arm, then right arm joints.
+
+    "torso": each arm contributes its two joints nearest the trunk (clavicle, shoulder);
+    "upper_body": whole arms.
+    """
+    if cloud not in CLOUDS:
+        raise RequestError(f"unknown point cloud {cloud!r}; expected one of {CLOUDS}")
+    arms = [np.sort(partition.left_arm), np.sort(partition.right_arm)]
+    if cloud == "torso":
+        arms = [arm[:2] for arm in arms]
+    return np.concatenate([np.asarray(partition.trunk), *arms]).astype(np.int64)
+
+
+def base_joint(partition: BodyPartition) -> int:
+    """The upper body's base joint (LowerBack for CMU): the first trunk joint, child of the pelvis."""
+    if len(partition.trunk) == 0:
+        raise RequestError("body partition has no trunk joints; cannot align the upper body")
+    return int(np.min(partition.trunk))
+
+
+def upper_body_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "torso") -> np.ndarray:
+    """(F, N, 3) upper-body joint positions in the pelvis frame (translate to it, undo its rotation).
+
+    Joints in `upper_body_joints(partition, cloud)` order, metres.
+    """
+    joints = upper_body_joints(partition, cloud)
+    pos, rot = clip.global_transforms()
+    pelvis = partition.pelvis
+    rel = pos[:, joints] - pos[:, pelvis, None]
+    return quat.rotate(quat.conj(rot[:, pelvis, None]), rel)
+
+
+def _normalised_pairs(reference: Clip, integrated: Clip, frame_pairs: int) -> tuple[Clip, Clip]:
+    """Both clips sampled at the same K normalised times 0..1 (time normalisation of the pair)."""
+    u = np.linspace(0.0, 1.0, frame_pairs)
+    return reference.sample(u * reference.duration_s), integrated.sample(u * integrated.duration_s)
+
+
+def pivot_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "torso") -> np.ndarray:
+    """Pelvis-frame cloud about the base joint, so qr is a pure left factor of its local rotation."""
+    points = upper_body_point_cloud(clip, partition, cloud)
+    joints = upper_body_joints(partition, cloud)
+    pivot = int(np.nonzero(joints == base_joint(partition))[0][0])
+    return points - points[:, pivot : pivot + 1]
+
+
+def _rms(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1))))
+
+
+def align_upper_body(
+    reference: Clip,
+    integrated: Clip | Sequence[Clip],
+    partition: BodyPartition,
+    mode: str = "pair",
+    frame_pairs: int | None = None,
+    cloud: str = "torso",
+) -> UpperBodyAlignment:
+    """Rotation qr aligning the integrated motion's upper body to the reference's (Horn).
+
+    reference:   the locomotion clip (its upper body is the reference)
+    integrated:  an action clip, or several (one qr fitted over all of their frame pairs)
+    mode:        "pair" (default, one rotation) or "per_frame" (see module docstring)
+    frame_pairs: K normalised frames per integrated clip; default max(reference, integrated frames)
+    cloud:       "torso" (default) or "upper_body", see `upper_body_joints`
+    """
+    if mode not in ALIGNMENT_MODES:
+        raise RequestError(f"unknown alignment mode {mode!r}; expected one of {ALIGNMENT_MODES}")
+    clips = [integrated] if isinstance(integrated, Clip) else list(integrated)
+    if not clips:
+        raise RequestError("align_upper_body needs at least one integrated clip")
+    ref_clouds, mov_clouds = [], []
+    for clip in clips:
+        if clip.skeleton.num_joints != reference.skeleton.num_joints:
+            raise RequestError(
+                f"integrated clip has {clip.skeleton.num_joints} joints, "
+                f"reference has {reference.skeleton.num_joints}"
+            )
+        k = frame_pairs or max(reference.num_frames, clip.num_frames)
+        if k < 1:
+            raise RequestError("frame_pairs must be at least 1")
+        ref_k, mov_k = _normalised_pairs(reference, clip, k)
+        ref_clouds.append(pivot_point_cloud(ref_k, partition, cloud))
+        mov_clouds.append(pivot_point_cloud(mov_k, partition, cloud))
+    ref = np.concatenate(ref_clouds)
+    mov = np.concatenate(mov_clouds)
+    before = _rms(ref, mov)
+    if mode == "pair":
+        # all frame pairs form one cloud: one rotation for the whole pair
+        qr = horn_rotation(ref.reshape(-1, 3), mov.reshape(-1, 3))
+        after = _rms(ref, quat.rotate(qr, mov))
+        per_frame = None
+    else:
+        per_frame = horn_rotation(ref, mov)
+        after = _rms(ref, quat.rotate(per_frame[:, None], mov))
+        qr = quat.weighted_average(per_frame, np.ones(len(per_frame)))
+    angle = float(np.degrees(quat.angle_between(qr, quat.IDENTITY)))
+    return UpperBodyAlignment(
+        qr=qr,
+        mode=mode,
+        cloud=cloud,
+        frame_pairs=int(ref.shape[0]),
+        rms_before_m=before,
+        rms_after_m=after,
+        angle_deg=angle,
+        per_frame_qr=per_frame,
+    )
+
+
+def aligned_base_orientation(qp: np.ndarray, qr: np.ndarray) -> np.ndarray:
+    """The paper's qp * qr: world orientation of the aligned upper-body base frame (broadcasts)."""
+    return quat.mul(qp, qr)
+
+
+def apply_alignment(
+    local_rot: np.ndarray, alignment: UpperBodyAlignment | np.ndarray, base: int
+) -> np.ndarray:
+    """Action local rotations (F, J, 4) with the base joint's rotation left-multiplied by qr.
+
+    Only the base joint (``base_joint(partition)``) changes; returns a new array.
+    """
+    qr = alignment.qr if isinstance(alignment, UpperBodyAlignment) else np.asarray(alignment, dtype=float)
+    out = np.array(local_rot, dtype=float, copy=True)
+    out[:, base] = quat.mul(qr, out[:, base])
+    return out
+
+
+def precompute_alignments(
+    db, mode: str = "pair", cloud: str = "torso"
+) -> dict[tuple[str, str, str], UpperBodyAlignment]:
+    """Alignment of every action to every locomotion, keyed (locomotion_id, hand, action_id).
+
+    For database load time. Each action's examples are aligned together (one qr per key).
+    `db` is a `database.MotionDatabase`.
+    """
+    out: dict[tuple[str, str, str], UpperBodyAlignment] = {}
+    for loco_id, loco in db.locomotion.items():
+        for hand, actions in db.actions.items():
+            for action_id, action in actions.items():
+                clips = [ex.clip for ex in action.examples]
+                if not clips:
+                    continue
+                out[(loco_id, hand, action_id)] = align_upper_body(
+                    loco.clip, clips, db.partition, mode=mode, cloud=cloud
+                )
+    return out
