@@ -1,10 +1,11 @@
-# Every target creates .venv as needed, so a fresh checkout needs only `make run` or `make test`.
+# Every target sets up what it needs, so a fresh checkout needs only `make run` or `make test`.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+VIEWER_STAMP := viewer/node_modules/.installed
 
-.PHONY: setup run test lint bench soak clean
+.PHONY: setup browser run test lint bench soak openapi clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -12,12 +13,23 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-setup: $(STAMP)
+# three.js for the viewer page, pinned by viewer/package-lock.json.
+$(VIEWER_STAMP): viewer/package-lock.json
+	cd viewer && npm ci --no-audit --no-fund --loglevel=error
+	touch $(VIEWER_STAMP)
+
+setup: $(STAMP) $(VIEWER_STAMP)
+
+# Debian's Chromium for the viewer's browser tests (Playwright drives it; no browser download).
+browser:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  echo "installing Debian chromium for the browser tests"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
 run: setup
 	$(BIN)/motionsplice serve --host 127.0.0.1 --port 8000
 
-test: setup
+test: setup browser
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
@@ -25,8 +37,18 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+openapi: setup
+	$(BIN)/python -m motionsplice.server.export_openapi openapi/openapi.json
+
 bench: setup
 	$(BIN)/python bench/bvh_fk.py
+	$(BIN)/python bench/ipb.py
+	$(BIN)/python bench/layered.py
+	$(BIN)/python bench/service.py
+	$(BIN)/python bench/load.py
+
+soak: setup
+	$(BIN)/python bench/soak.py
 
 clean:
-	rm -rf $(VENV) bench/out/*.json
+	rm -rf $(VENV) viewer/node_modules
