@@ -1,0 +1,346 @@
+"""Load benchmark: N concurrent realtime 60 fps websocket streams, and REST splice throughput.
+
+The server runs in its own process (`motionsplice serve`), the clients in separate
+processes. For each N: frames delivered per second, frame lateness against each frame's
+schedule (p50/p99, relative to the stream's own first frame), dropped/missing frames, server
+CPU and RSS. Reports the largest N with p99 lateness under one frame interval (16.7 ms) and
+no drops. Then REST `POST /v1/splices` throughput with 1 and 2 workers.
+
+    .venv/bin/python bench/load.py                 # N = 50, 100, 200, 400 (stops past failure)
+    .venv/bin/python bench/load.py --n 25 50 --stream-s 8 --quick
+Writes bench/out/load.json and bench/out/load.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import multiprocessing as mp
+import os
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import websockets
+
+OUT = Path(__file__).resolve().parent / "out"
+FRAME_INTERVAL_MS = 1000.0 / 60.0
+STREAM_REQUEST = {
+    "locomotion": "walk",
+    "duration_s": 12.0,
+    "left": {"action": "reach", "target": [0.5, 1.25, 6.0]},
+    "right": {"action": "drink"},
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """`motionsplice serve` in a subprocess, with process-tree CPU and RSS readings."""
+
+    def __init__(self, workers: int = 1, max_streams: int = 2000):
+        self.port = free_port()
+        env = dict(
+            os.environ,
+            MOTIONSPLICE_MAX_STREAMS=str(max_streams),
+            MOTIONSPLICE_RATE_LIMIT_PER_S="0",
+            MOTIONSPLICE_LOG_LEVEL="warning",
+        )
+        exe = Path(sys.executable).with_name("motionsplice")
+        self.proc = subprocess.Popen(
+            [str(exe), "serve", "--host", "127.0.0.1", "--port", str(self.port), "--workers", str(workers)],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        self.url = f"http://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(self.url + "/readyz", timeout=1).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        self.stop()
+        raise RuntimeError("server did not become ready")
+
+    def _tree(self) -> list[int]:
+        pids, frontier = [self.proc.pid], [self.proc.pid]
+        while frontier:
+            pid = frontier.pop()
+            try:
+                children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+            except OSError:
+                continue
+            pids += [int(c) for c in children]
+            frontier += [int(c) for c in children]
+        return pids
+
+    def cpu_seconds(self) -> float:
+        total = 0.0
+        for pid in self._tree():
+            try:
+                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+            except OSError:
+                pass
+        return total
+
+    def rss_mb(self) -> float:
+        total = 0
+        for pid in self._tree():
+            try:
+                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                    if line.startswith("VmRSS:"):
+                        total += int(line.split()[1])
+            except OSError:
+                pass
+        return total / 1024.0
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+async def _one_stream(ws_url: str, start_delay_s: float, results: list) -> None:
+    await asyncio.sleep(start_delay_s)
+    arrivals, seqs, times = [], [], []
+    dropped = None
+    try:
+        async with websockets.connect(ws_url, max_size=None, open_timeout=30) as ws:
+            await ws.send(
+                json.dumps(
+                    {"type": "start", "request": STREAM_REQUEST, "encoding": "binary", "pace": "realtime"}
+                )
+            )
+            async for msg in ws:
+                now = time.monotonic()
+                if isinstance(msg, bytes):
+                    seq, t = struct.unpack_from("<If", msg, 0)
+                    arrivals.append(now)
+                    seqs.append(seq)
+                    times.append(t)
+                else:
+                    data = json.loads(msg)
+                    if data.get("type") == "end":
+                        dropped = data.get("frames_dropped", 0)
+                        break
+                    if data.get("type") == "error":
+                        break
+    except (OSError, websockets.WebSocketException):
+        pass
+    results.append({"arrivals": arrivals, "seqs": seqs, "times": times, "dropped": dropped})
+
+
+def _client_process(ws_url: str, count: int, ramp_s: float, seed: int, queue: mp.Queue) -> None:
+    rng = np.random.default_rng(seed)
+
+    async def main() -> list:
+        results: list = []
+        await asyncio.gather(
+            *(_one_stream(ws_url, float(rng.uniform(0, ramp_s)), results) for _ in range(count))
+        )
+        return results
+
+    queue.put(asyncio.run(main()))
+
+
+def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
+    ws_url = server.url.replace("http", "ws") + "/v1/stream"
+    queue: mp.Queue = mp.Queue()
+    per = [n // processes + (1 if i < n % processes else 0) for i in range(processes)]
+    cpu0, wall0 = server.cpu_seconds(), time.monotonic()
+    procs = [
+        mp.Process(target=_client_process, args=(ws_url, c, ramp_s, i, queue)) for i, c in enumerate(per) if c
+    ]
+    for p in procs:
+        p.start()
+    rss_samples = []
+    results: list = []
+    while len(results) < len(procs):
+        try:
+            results.append(queue.get(timeout=0.5))
+        except Exception:
+            rss_samples.append(server.rss_mb())
+    for p in procs:
+        p.join()
+    wall = time.monotonic() - wall0
+    cpu = server.cpu_seconds() - cpu0
+    streams = [s for chunk in results for s in chunk]
+    expected = int(round(STREAM_REQUEST["duration_s"] * 60)) + 1
+    lateness, frames, missing, dropped, failed = [], 0, 0, 0, 0
+    first, last = [], []
+    for s in streams:
+        if not s["arrivals"] or s["dropped"] is None:
+            failed += 1
+            continue
+        arr = np.asarray(s["arrivals"])
+        t = np.asarray(s["times"])
+        lateness.append(((arr - arr[0]) - (t - t[0])) * 1000.0)
+        frames += len(arr)
+        missing += expected - len(set(s["seqs"]))
+        dropped += s["dropped"]
+        first.append(arr[0])
+        last.append(arr[-1])
+    late = np.concatenate(lateness) if lateness else np.array([np.nan])
+    span = (max(last) - min(first)) if first else float("nan")
+    return {
+        "n": n,
+        "streams_ok": len(streams) - failed,
+        "streams_failed": failed,
+        "frames": frames,
+        "frames_per_s": frames / span if span else 0.0,
+        "lateness_ms_p50": float(np.percentile(late, 50)),
+        "lateness_ms_p99": float(np.percentile(late, 99)),
+        "lateness_ms_max": float(np.max(late)),
+        "frames_dropped": int(dropped),
+        "frames_missing": int(missing),
+        "server_cpu_percent": 100.0 * cpu / wall,
+        "server_rss_mb_max": max(rss_samples) if rss_samples else server.rss_mb(),
+        "wall_s": wall,
+    }
+
+
+def rest_throughput(workers: int, seconds: float, concurrency: int) -> dict:
+    server = Server(workers=workers)
+    try:
+        latencies: list[float] = []
+        errors = 0
+
+        async def worker(k: int) -> None:
+            nonlocal errors
+            rng = np.random.default_rng(k)
+            async with httpx.AsyncClient(base_url=server.url, timeout=30) as client:
+                end = time.monotonic() + seconds
+                while time.monotonic() < end:
+                    # Distinct targets, so every request is a real splice (no cache hit).
+                    body = {
+                        "locomotion": "walk",
+                        "duration_s": 4.0,
+                        "left": {"action": "reach", "target": [0.45, float(rng.uniform(1.0, 1.4)), 2.0]},
+                    }
+                    t0 = time.perf_counter()
+                    r = await client.post("/v1/splices", json=body)
+                    latencies.append(time.perf_counter() - t0)
+                    errors += r.status_code != 200
+
+        t0 = time.monotonic()
+
+        async def main() -> None:
+            await asyncio.gather(*(worker(k) for k in range(concurrency)))
+
+        asyncio.run(main())
+        wall = time.monotonic() - t0
+        lat = np.asarray(latencies) * 1000
+        return {
+            "workers": workers,
+            "concurrency": concurrency,
+            "requests": len(latencies),
+            "errors": errors,
+            "requests_per_s": len(latencies) / wall,
+            "latency_ms_p50": float(np.percentile(lat, 50)),
+            "latency_ms_p99": float(np.percentile(lat, 99)),
+        }
+    finally:
+        server.stop()
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ns = [r["n"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(ns, [r["lateness_ms_p50"] for r in rows], "o-", label="p50")
+    ax.plot(ns, [r["lateness_ms_p99"] for r in rows], "s-", label="p99")
+    ax.axhline(FRAME_INTERVAL_MS, color="r", ls="--", label="one frame (16.7 ms)")
+    ax.set_xlabel("concurrent realtime streams (N)")
+    ax.set_ylabel("frame lateness vs schedule (ms)")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("symlog", linthresh=1)
+    ax.legend()
+    ax.set_title("motionsplice websocket load (loopback, 2 cores)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, nargs="+", default=[50, 100, 200, 400, 800])
+    ap.add_argument("--stream-s", type=float, default=12.0)
+    ap.add_argument("--ramp-s", type=float, default=3.0)
+    ap.add_argument("--client-processes", type=int, default=2)
+    ap.add_argument("--rest-s", type=float, default=10.0)
+    ap.add_argument("--quick", action="store_true", help="short REST phase")
+    args = ap.parse_args()
+    STREAM_REQUEST["duration_s"] = args.stream_s
+    OUT.mkdir(exist_ok=True)
+
+    rows = []
+    server = Server(workers=1)
+    try:
+        for n in args.n:
+            row = run_streams(server, n, args.client_processes, args.ramp_s)
+            rows.append(row)
+            print(
+                f"N={n:4d}  frames/s={row['frames_per_s']:8.0f}  lateness p50={row['lateness_ms_p50']:7.2f} ms "
+                f"p99={row['lateness_ms_p99']:8.2f} ms  dropped={row['frames_dropped']} missing={row['frames_missing']} "
+                f"failed={row['streams_failed']}  cpu={row['server_cpu_percent']:5.0f}%  rss={row['server_rss_mb_max']:.0f} MB",
+                flush=True,
+            )
+            if row["lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS or row["streams_failed"] > n // 2:
+                break  # far past saturation; larger N only takes longer
+    finally:
+        server.stop()
+    ok = [
+        r["n"]
+        for r in rows
+        if r["lateness_ms_p99"] < FRAME_INTERVAL_MS
+        and r["frames_dropped"] == 0
+        and r["frames_missing"] == 0
+        and r["streams_failed"] == 0
+    ]
+    best = max(ok) if ok else 0
+    print(f"largest N with p99 lateness < {FRAME_INTERVAL_MS:.1f} ms and no drops: {best}")
+
+    rest = [rest_throughput(w, 3.0 if args.quick else args.rest_s, concurrency=8) for w in (1, 2)]
+    for r in rest:
+        print(
+            f"REST workers={r['workers']}: {r['requests_per_s']:.1f} req/s  p50={r['latency_ms_p50']:.1f} ms  "
+            f"p99={r['latency_ms_p99']:.1f} ms  errors={r['errors']}"
+        )
+    ratio = (
+        rest[1]["requests_per_s"] / rest[0]["requests_per_s"] if rest[0]["requests_per_s"] else float("nan")
+    )
+    print(f"REST throughput ratio 2 workers / 1 worker: {ratio:.2f}")
+    result = {
+        "machine": {"cpus": os.cpu_count()},
+        "stream_request": STREAM_REQUEST,
+        "streams": rows,
+        "largest_n_within_one_frame": best,
+        "rest": rest,
+        "rest_ratio_2w_1w": ratio,
+    }
+    (OUT / "load.json").write_text(json.dumps(result, indent=2))
+    plot(rows, OUT / "load.png")
+    print(f"wrote {OUT / 'load.json'} and {OUT / 'load.png'}")
+
+
+if __name__ == "__main__":
+    main()
