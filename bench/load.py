@@ -181,7 +181,7 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
     wall = time.monotonic() - wall0
     cpu = server.cpu_seconds() - cpu0
     streams = [s for chunk in results for s in chunk]
-    expected = int(round(STREAM_REQUEST["duration_s"] * 60)) + 1
+    expected = round(STREAM_REQUEST["duration_s"] * 60) + 1
     lateness, frames, missing, dropped, failed = [], 0, 0, 0, 0
     first, last = [], []
     for s in streams:

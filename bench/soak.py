@@ -16,11 +16,9 @@ import asyncio
 import json
 import multiprocessing as mp
 import time
-from pathlib import Path
 
 import numpy as np
 import websockets
-
 from load import OUT, STREAM_REQUEST, Server
 
 
