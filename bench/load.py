@@ -300,8 +300,9 @@ def main() -> None:
             rows.append(row)
             print(
                 f"N={n:4d}  frames/s={row['frames_per_s']:8.0f}  lateness p50={row['lateness_ms_p50']:7.2f} ms "
-                f"p99={row['lateness_ms_p99']:8.2f} ms  dropped={row['frames_dropped']} missing={row['frames_missing']} "
-                f"failed={row['streams_failed']}  cpu={row['server_cpu_percent']:5.0f}%  rss={row['server_rss_mb_max']:.0f} MB",
+                f"p99={row['lateness_ms_p99']:8.2f} ms  dropped={row['frames_dropped']} "
+                f"missing={row['frames_missing']} failed={row['streams_failed']}  "
+                f"cpu={row['server_cpu_percent']:5.0f}%  rss={row['server_rss_mb_max']:.0f} MB",
                 flush=True,
             )
             if row["lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS or row["streams_failed"] > n // 2:
