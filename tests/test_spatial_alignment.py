@@ -6,37 +6,12 @@ import numpy as np
 import pytest
 from motionsplice import quat
 from motionsplice import spatial_alignment as sa
-from motionsplice.body_partition import BodyPartition
+from motionsplice.body_partition import BodyPartition, partition_skeleton
 from motionsplice.clip import Clip
 from motionsplice.database import Action, ActionExample, Locomotion, MotionDatabase
 from motionsplice.errors import RequestError
 from motionsplice.footsteps import FootContacts
 from scipy.spatial.transform import Rotation
-
-
-def _partition(skeleton) -> BodyPartition:
-    """The project's partition when it has landed, else the CMU names of DESIGN.md Sec. 3."""
-    from motionsplice import body_partition
-
-    if hasattr(body_partition, "partition_skeleton"):
-        return body_partition.partition_skeleton(skeleton)
-    trunk = skeleton.indices(["LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head"])
-    left = np.array(skeleton.descendants(skeleton.index("LeftShoulder")))
-    right = np.array(skeleton.descendants(skeleton.index("RightShoulder")))
-    lower = np.array(sorted(set(range(skeleton.num_joints)) - {*trunk, *left, *right}))
-    return BodyPartition(
-        lower=lower,
-        trunk=trunk,
-        left_arm=left,
-        right_arm=right,
-        pelvis=0,
-        left_hand=skeleton.index("LeftHand"),
-        right_hand=skeleton.index("RightHand"),
-        left_foot=skeleton.index("LeftFoot"),
-        right_foot=skeleton.index("RightFoot"),
-        left_toe=skeleton.index("LeftToeBase"),
-        right_toe=skeleton.index("RightToeBase"),
-    )
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +22,7 @@ def clips(cmu_clips) -> dict[str, Clip]:
 
 @pytest.fixture(scope="module")
 def partition(clips) -> BodyPartition:
-    return _partition(clips["16_21"].skeleton)
+    return partition_skeleton(clips["16_21"].skeleton)
 
 
 # -- Horn's closed form ----------------------------------------------------------------------
