@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
+import re
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import quat
+from .kinematics import forward_kinematics
 from .skeleton import Skeleton
 
 
@@ -74,19 +77,9 @@ class Clip:
         return self.local_translation
 
     def global_transforms(self) -> tuple[np.ndarray, np.ndarray]:
-        """World (positions (F, J, 3), rotations (F, J, 4)) of every joint."""
-        sk = self.skeleton
-        frames, joints = self.num_frames, sk.num_joints
-        pos = np.empty((frames, joints, 3))
-        rot = np.empty((frames, joints, 4))
-        offsets = self._offsets()
-        rot[:, 0] = self.local_rot[:, 0]
-        pos[:, 0] = self.root_pos
-        for j in range(1, joints):
-            p = sk.parents[j]
-            rot[:, j] = quat.mul(rot[:, p], self.local_rot[:, j])
-            pos[:, j] = pos[:, p] + quat.rotate(rot[:, p], offsets[:, j])
-        return pos, rot
+        """World (positions (F, J, 3), rotations (F, J, 4)) of every joint (fresh arrays)."""
+        offsets = self.skeleton.offsets if self.local_translation is None else self.local_translation
+        return forward_kinematics(self.skeleton.parents, self.root_pos, self.local_rot, offsets)
 
     def global_positions(self) -> np.ndarray:
         """(F, J, 3) world joint positions, joints in skeleton.names order."""
@@ -114,6 +107,9 @@ class Clip:
         The result's fps is kept; callers that resample set it (see `resample`).
         """
         t = np.clip(np.asarray(times_s, dtype=float) * self.fps, 0.0, self.num_frames - 1)
+        # times that are frames up to rounding (k/60 s at 120 fps) take that frame exactly
+        nearest = np.round(t)
+        t = np.where(np.abs(t - nearest) < 1e-9, nearest, t)
         i0 = np.minimum(np.floor(t).astype(np.int64), self.num_frames - 1)
         i1 = np.minimum(i0 + 1, self.num_frames - 1)
         a = (t - i0)[:, None]
@@ -130,3 +126,330 @@ class Clip:
             return self
         count = int(np.floor(self.duration_s * fps + 1e-6)) + 1
         return replace(self.sample(np.arange(count) / fps), fps=float(fps))
+
+    # -- clip operations (loop, mirror, scale, character frame, place) ---------------------
+    # Thin methods over the pure functions at the end of this module; `partition` defaults
+    # to `body_partition.partition_skeleton(self.skeleton)`.
+    def character_frame(self, partition=None) -> tuple[np.ndarray, np.ndarray]:
+        """Per frame: origin (F, 3) on the ground under the root and yaw-only heading (F, 4)."""
+        return character_frame(self, partition)
+
+    def place(self, position, heading_deg: float, partition=None) -> Clip:
+        """Moved/rotated so frame 0's character frame sits at position with heading_deg."""
+        return place(self, position, heading_deg, partition)
+
+    def loop_to(self, duration_s: float, partition=None, blend_frames: int | None = None) -> Clip:
+        """This cycle (last frame = next cycle's first) repeated seamlessly for duration_s."""
+        return loop_to(self, duration_s, partition, blend_frames)
+
+    def mirrored(self, name_map=None) -> Clip:
+        """Left/right mirror image (reflection across the YZ plane, Left/Right joints swapped)."""
+        return mirror(self, name_map)
+
+    def scaled(self, factor: float) -> Clip:
+        """Uniformly scaled motion (offsets and root translation), e.g. another character height."""
+        return scale(self, factor)
+
+
+# == clip operations =========================================================================
+# Pure functions (the Clip methods above delegate here). Conventions: the character frame's
+# origin is the root's ground projection (y = 0), its heading a yaw about +Y, 0 = facing +Z,
+# left = +X. A loopable cycle is closed: its last frame is the same gait phase as its first
+# (it is the next repetition's first frame), so its period is num_frames - 1 frames and its
+# displacement is the character-frame change from the first to the last frame.
+
+
+def _partition_for(clip: Clip, partition):
+    if partition is not None:
+        return partition
+    from .body_partition import partition_skeleton  # lazy: body_partition sits above clip
+
+    return partition_skeleton(clip.skeleton)
+
+
+def heading_angles(clip: Clip, partition=None) -> np.ndarray:
+    """(F,) unwrapped heading yaw (radians, 0 = +Z, +pi/2 = +X) from the hips' left-right axis.
+
+    Forward = (left hip - right hip) x up, on the ground. The hip axis is well defined on any
+    rig (the root's own axes are not: rigs disagree on rest orientation). Frames where the
+    hips are degenerate fall back to the root's yaw.
+    """
+    from .errors import MotionspliceError
+
+    part = _partition_for(clip, partition)
+    if part.left_hip < 0 or part.right_hip < 0:
+        raise MotionspliceError("partition has no hip joints; cannot derive the heading")
+    pos = clip.global_positions()
+    left = pos[:, part.left_hip] - pos[:, part.right_hip]
+    forward = np.cross(left, np.array([0.0, 1.0, 0.0]))
+    ground = np.hypot(forward[:, 0], forward[:, 2])
+    angle = np.arctan2(forward[:, 0], forward[:, 2])
+    degenerate = ground < 1e-6
+    if np.any(degenerate):
+        fwd_root = quat.rotate(clip.local_rot[:, 0], np.array([0.0, 0.0, 1.0]))
+        angle = np.where(degenerate, np.arctan2(fwd_root[:, 0], fwd_root[:, 2]), angle)
+    return np.unwrap(angle)
+
+
+def character_frame(clip: Clip, partition=None) -> tuple[np.ndarray, np.ndarray]:
+    """(origin (F, 3) with y = 0 under the root, heading (F, 4) yaw-only quaternion)."""
+    origin = clip.root_pos.copy()
+    origin[:, 1] = 0.0
+    return origin, quat.from_yaw(heading_angles(clip, partition))
+
+
+def transformed(clip: Clip, yaw_rad: float, pivot, translation) -> Clip:
+    """Rigidly moved: rotated about +Y by yaw_rad around pivot (3,), then translated by translation (3,)."""
+    q = quat.from_yaw(float(yaw_rad))
+    pivot = np.asarray(pivot, dtype=float)
+    root = quat.rotate(q, clip.root_pos - pivot) + pivot + np.asarray(translation, dtype=float)
+    rot = clip.local_rot.copy()
+    rot[:, 0] = quat.mul(q, clip.local_rot[:, 0])
+    return replace(clip, root_pos=root, local_rot=rot)
+
+
+def place(clip: Clip, position, heading_deg: float, partition=None) -> Clip:
+    """The clip moved so its first frame's character frame is at position, facing heading_deg.
+
+    position: (3,) ground point (its y lifts the whole clip, e.g. onto a floor); heading 0 = +Z.
+    """
+    from .errors import RequestError
+
+    target = np.asarray(position, dtype=float).reshape(-1)
+    if target.shape != (3,) or not np.all(np.isfinite(target)):
+        raise RequestError(f"position must be 3 finite numbers, got {position!r}")
+    if not np.isfinite(heading_deg):
+        raise RequestError(f"heading_deg must be finite, got {heading_deg!r}")
+    if clip.num_frames == 0:
+        raise RequestError("cannot place an empty clip")
+    heading0 = heading_angles(clip.slice(0, 1), partition)[0]
+    origin0 = clip.root_pos[0] * np.array([1.0, 0.0, 1.0])
+    return transformed(clip, np.radians(heading_deg) - heading0, origin0, target - origin0)
+
+
+def scale(clip: Clip, factor: float) -> Clip:
+    """Uniform scale of the rig and its translations (rotations are unchanged)."""
+    from .errors import RequestError
+
+    if not (np.isfinite(factor) and factor > 0):
+        raise RequestError(f"scale factor must be positive, got {factor!r}")
+    lt = None if clip.local_translation is None else clip.local_translation * factor
+    return replace(
+        clip, skeleton=clip.skeleton.scaled(factor), root_pos=clip.root_pos * factor, local_translation=lt
+    )
+
+
+def scale_to_height(clip: Clip, height_m: float) -> Clip:
+    """Scaled so the skeleton's rest height (Skeleton.height) becomes height_m."""
+    return scale(clip, height_m / clip.skeleton.height())
+
+
+_SIDE_SWAPS = (
+    (re.compile(r"Left"), "Right"),
+    (re.compile(r"Right"), "Left"),
+    (re.compile(r"left"), "right"),
+    (re.compile(r"right"), "left"),
+    (re.compile(r"^L(?=[A-Z_])"), "R"),  # LHipJoint, LThumb, L_Foot
+    (re.compile(r"^R(?=[A-Z_])"), "L"),
+    (re.compile(r"^l(?=[a-z]+$)"), "r"),  # lhand (3ds Max style CMU)
+    (re.compile(r"^r(?=[a-z]+$)"), "l"),
+    (re.compile(r"_l$"), "_r"),  # upperarm_l (Unreal)
+    (re.compile(r"_r$"), "_l"),
+    (re.compile(r"_L$"), "_R"),
+    (re.compile(r"_R$"), "_L"),
+)
+
+
+def mirror_name_map(skeleton: Skeleton) -> dict[str, str]:
+    """Left <-> right counterpart of every joint that has one in the skeleton (others: itself)."""
+    names = set(skeleton.names)
+    mapping = {}
+    for name in skeleton.names:
+        base = name.rsplit(":", 1)
+        prefix, local = (base[0] + ":", base[1]) if len(base) == 2 else ("", base[0])
+        for pattern, repl in _SIDE_SWAPS:
+            other = prefix + pattern.sub(repl, local, count=1)
+            if other != name and other in names:
+                mapping[name] = other
+                break
+    return mapping
+
+
+_REFLECT_X = np.array([-1.0, 1.0, 1.0])
+
+
+def mirror(clip: Clip, name_map=None) -> Clip:
+    """Mirror image across the YZ plane (x -> -x), Left/Right joints swapped.
+
+    Positions and offsets: x -> -x. Rotations: (x, y, z, w) -> (x, -y, -z, w), the
+    reflection conjugated into a proper rotation. Joint j of the result carries joint
+    name_map[j]'s mirrored motion and offset, so world joint positions are exact mirror
+    images. name_map (name -> counterpart) defaults to `mirror_name_map`; it must be a
+    symmetric pairing.
+    """
+    from .errors import RequestError
+
+    sk = clip.skeleton
+    mapping = mirror_name_map(sk) if name_map is None else dict(name_map)
+    try:
+        src = np.array([sk.index(mapping.get(n, n)) for n in sk.names], dtype=np.int64)
+    except KeyError as err:
+        raise RequestError(f"mirror name map: {err.args[0]}") from None
+    if not np.array_equal(src[src], np.arange(sk.num_joints)):
+        raise RequestError("mirror name map must pair joints symmetrically (a -> b and b -> a)")
+    if not np.array_equal(sk.parents[src], np.where(sk.parents < 0, -1, src[np.maximum(sk.parents, 0)])):
+        raise RequestError("mirror name map must pair joints whose parents are paired too")
+    reflect_q = np.array([1.0, -1.0, -1.0, 1.0])
+    ends = {int(np.nonzero(src == j)[0][0]): off * _REFLECT_X for j, off in sk.end_sites.items()}
+    skeleton = Skeleton(
+        sk.names,
+        sk.parents,
+        sk.offsets[src] * _REFLECT_X,
+        ends,
+        tuple(sk.channels[s] for s in src),
+    )
+    lt = None if clip.local_translation is None else clip.local_translation[:, src] * _REFLECT_X
+    return replace(
+        clip,
+        skeleton=skeleton,
+        root_pos=clip.root_pos * _REFLECT_X,
+        local_rot=clip.local_rot[:, src] * reflect_q,
+        local_translation=lt,
+    )
+
+
+def _pose_features(clip: Clip, partition) -> np.ndarray:
+    """(F, J, 3) joint positions in each frame's character frame (root on the origin, yaw removed)."""
+    pos = clip.global_positions()
+    origin, heading = character_frame(clip, partition)
+    return quat.rotate(quat.conj(heading)[:, None], pos - origin[:, None])
+
+
+def find_cycle(clip: Clip, contacts, partition=None, search_frames: int = 3) -> tuple[int, int]:
+    """(first, last) frames of the most seamless gait cycle: between two same-foot contact starts.
+
+    Candidates are consecutive contact starts of one foot (a stride); each end is refined
+    within +-search_frames to the frame whose pose (joint positions in the character frame)
+    and velocity best match the first frame's. The chosen (first, last) minimise that mismatch.
+    Raises MotionspliceError if no foot has two contacts.
+    """
+    from .errors import MotionspliceError
+
+    part = _partition_for(clip, partition)
+    feats = _pose_features(clip, part)
+    vel = np.gradient(feats, axis=0) * clip.fps
+    best: tuple[float, int, int] | None = None
+    for intervals in (contacts.left, contacts.right):
+        starts = np.asarray(intervals, dtype=np.int64).reshape(-1, 2)[:, 0]
+        for a, b in itertools.pairwise(starts):
+            for end in range(max(b - search_frames, a + 2), min(b + search_frames, clip.num_frames - 1) + 1):
+                # 1 m/s of velocity mismatch costs as much as 0.1 m of pose mismatch
+                cost = float(
+                    np.mean(np.linalg.norm(feats[end] - feats[a], axis=-1))
+                    + 0.1 * np.mean(np.linalg.norm(vel[end] - vel[a], axis=-1))
+                )
+                if best is None or cost < best[0]:
+                    best = (cost, int(a), int(end))
+    if best is None:
+        raise MotionspliceError("no foot has two contacts: cannot find a gait cycle")
+    return best[1], best[2]
+
+
+def trim_cycle(clip: Clip, contacts, partition=None) -> Clip:
+    """The closed gait cycle of `find_cycle` (last frame = the next cycle's first)."""
+    first, last = find_cycle(clip, contacts, partition)
+    return clip.slice(first, last + 1)
+
+
+def _seam_weights(count: int, blend: int) -> np.ndarray:
+    """Smooth ramp 0.5 at the seam (index 0) down to 0 at index blend."""
+    d = np.arange(count) / max(blend, 1)
+    w = np.clip(1.0 - d, 0.0, 1.0)
+    return 0.5 * w * w * (3.0 - 2.0 * w)
+
+
+def close_cycle(clip: Clip, partition=None, blend_frames: int | None = None) -> Clip:
+    """A closed cycle corrected so its last frame exactly equals its first moved by the cycle's step.
+
+    The mismatch at the seam is split in half and ramped out over blend_frames at each end
+    (default 0.1 s), so looping it has neither a pop nor a visible correction.
+    """
+    from .errors import RequestError
+
+    frames = clip.num_frames
+    if frames < 3:
+        raise RequestError(f"a cycle needs at least 3 frames, got {frames}")
+    part = _partition_for(clip, partition)
+    blend = round(0.1 * clip.fps) if blend_frames is None else int(blend_frames)
+    blend = max(1, min(blend, (frames - 1) // 2))
+    step_yaw, pivot, shift = _cycle_step(clip, part)
+    step_q = quat.from_yaw(step_yaw)
+    # Where the first frame lands after one step: the last frame should be exactly this.
+    root_next = quat.rotate(step_q, clip.root_pos[0] - pivot) + pivot + shift
+    rot_next = clip.local_rot[0].copy()
+    rot_next[0] = quat.mul(step_q, rot_next[0])
+    rot_err = quat.mul(clip.local_rot[-1], quat.conj(quat.align_hemisphere(rot_next, clip.local_rot[-1])))
+    err_vec = quat.to_rotvec(quat.canonical(rot_err))  # (J, 3)
+    pos_err = clip.root_pos[-1] - root_next  # world, at the end
+    w = _seam_weights(frames, blend)  # w[d]: weight d frames away from the seam
+    rot = clip.local_rot.copy()
+    root = clip.root_pos.copy()
+    # end side: pull back by w * err; start side: push forward by w * err (brought to the start's frame)
+    w_end = w[::-1][:, None]  # index f -> distance frames-1-f
+    rot = quat.mul(quat.from_rotvec(-w_end[..., None] * err_vec), rot)
+    root = root - w_end * pos_err
+    err_vec_start = err_vec.copy()
+    err_vec_start[0] = quat.rotate(quat.conj(step_q), err_vec[0])  # root's error is in world axes
+    w_start = w[:, None]
+    rot = quat.mul(quat.from_rotvec(w_start[..., None] * err_vec_start), rot)
+    root = root + w_start * quat.rotate(quat.conj(step_q), pos_err)
+    return replace(clip, root_pos=root, local_rot=quat.normalize(rot))
+
+
+def _cycle_step(clip: Clip, partition) -> tuple[float, np.ndarray, np.ndarray]:
+    """(yaw change, pivot, shift) of the rigid ground transform mapping frame 0's character frame
+    onto the last frame's: x -> R(yaw) (x - pivot) + pivot + shift."""
+    angles = heading_angles(clip, partition)
+    yaw = float(angles[-1] - angles[0])
+    pivot = clip.root_pos[0] * np.array([1.0, 0.0, 1.0])
+    shift = (clip.root_pos[-1] - clip.root_pos[0]) * np.array([1.0, 0.0, 1.0])
+    return yaw, pivot, shift
+
+
+def loop_to(clip: Clip, duration_s: float, partition=None, blend_frames: int | None = None) -> Clip:
+    """A closed cycle repeated to cover duration_s, travelling on.
+
+    Each repetition starts where the previous one ended, rotated by the cycle's net yaw
+    change (a veering walk keeps curving) and shifted by its displacement; the seam is
+    blended (`close_cycle`). The result has round(duration_s * fps) + 1 frames.
+    """
+    from .errors import RequestError
+
+    if not (np.isfinite(duration_s) and duration_s >= 0):
+        raise RequestError(f"duration_s must be a non-negative number, got {duration_s!r}")
+    part = _partition_for(clip, partition)
+    cycle = close_cycle(clip, part, blend_frames)
+    period = cycle.num_frames - 1
+    count = round(duration_s * clip.fps) + 1
+    reps = -(-count // period)
+    step_yaw, pivot, shift = _cycle_step(cycle, part)
+    step_q = quat.from_yaw(step_yaw)
+    body = cycle.slice(0, period)
+    roots, rots, lts = [], [], []
+    # Repetition k = T^k(cycle), T(x) = R (x - pivot) + pivot + shift: a loop over repetitions.
+    yaw_k = quat.IDENTITY
+    offset_k = np.zeros(3)  # T^k(x) = R^k x + offset_k
+    for _ in range(reps):
+        roots.append(quat.rotate(yaw_k, body.root_pos) + offset_k)
+        r = body.local_rot.copy()
+        r[:, 0] = quat.mul(yaw_k, r[:, 0])
+        rots.append(r)
+        if body.local_translation is not None:
+            lts.append(body.local_translation)
+        # T^(k+1)(x) = T(T^k(x)) = R (R^k x + offset_k - pivot) + pivot + shift
+        offset_k = quat.rotate(step_q, offset_k - pivot) + pivot + shift
+        yaw_k = quat.mul(step_q, yaw_k)
+    root = np.concatenate(roots)[:count]
+    rot = np.concatenate(rots)[:count]
+    lt = np.concatenate(lts)[:count] if lts else None
+    return replace(clip, root_pos=root, local_rot=rot, local_translation=lt)
