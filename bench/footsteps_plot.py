@@ -16,12 +16,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from motionsplice.body_partition import canonical_joint_names, partition_skeleton  # noqa: E402
-from motionsplice.bvh import CMU_UNIT_M, load_bvh  # noqa: E402
-from motionsplice.footsteps import detect_foot_contacts, foot_signals  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from motionsplice.body_partition import canonical_joint_names, partition_skeleton
+from motionsplice.bvh import CMU_UNIT_M, load_bvh
+from motionsplice.footsteps import detect_foot_contacts, foot_signals
 
 HERE = Path(__file__).resolve().parent
 CMU_DIR = Path(os.environ.get("MOTIONSPLICE_CMU_DIR", HERE.parents[1] / "shared" / "mocap" / "cmu"))

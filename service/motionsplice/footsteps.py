@@ -150,8 +150,8 @@ def detect_foot_contacts(
             raise MotionspliceError(f"partition has no {side} foot/toe joint")
     pos = clip.global_positions()
     result = {}
-    min_len = max(1, int(round(th.min_contact_s * clip.fps)))
-    min_gap = max(1, int(round(th.min_gap_s * clip.fps)))
+    min_len = max(1, round(th.min_contact_s * clip.fps))
+    min_gap = max(1, round(th.min_gap_s * clip.fps))
     for side in SIDES:
         legs = leg_length(clip, partition, side)
         enter = np.zeros(clip.num_frames, dtype=bool)
