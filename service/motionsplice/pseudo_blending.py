@@ -1,0 +1,818 @@
+"""Example blending, pseudo-blending and inverse pseudo-blending (paper Sec. 3.5, eq. 4).
+
+API (stable; the splicer composes these):
+
+1. ``stack = time_normalize(examples, frame_count=None, apex_fraction=None) -> ExampleStack``:
+   every example resampled (piecewise-linear time warp) to ``stack.num_frames`` frames with its
+   apex at ``stack.apex_frame``; arrays ``stack.local_rot (K, F, J, 4)``, ``stack.root_pos (K, F, 3)``.
+   Example k of the stack is example k of the list, which is vertex k of the ``ActionSpace``.
+2. ``evaluator = make_apex_evaluator(stack, partition, hand, context=None)``: a callable
+   ``weights (K,) -> hand position (3,)`` at the apex frame, FK only along the chains it needs.
+   ``context=None`` evaluates the examples' own blended body, in the blended body's character
+   frame (the frame of the ``ActionSpace`` vertices). A ``BlendContext(root_pos, root_rot,
+   trunk_rot)`` instead attaches the blended arm to the pelvis and trunk the hand will really
+   have (e.g. the locomotion's root at contact time and the layered trunk); the result is then
+   in whatever frame root_pos/root_rot are given in (``context_from_clip`` builds one from a clip
+   frame, in that frame's character frame by default). ``evaluator.calls`` counts evaluations.
+3. ``result = solve_blend(space, evaluator, target, method=DEFAULT_METHOD) -> IPBResult``, with
+   methods ``"pseudo"`` (plain pseudo-blending: barycentric weights, no iteration), ``"ipb"``
+   (the paper's eq. 4: move one pseudo-vertex per iteration), ``"shift"`` (query shift),
+   ``"secant"`` (query shift with a Broyden secant update; the default) and ``"inverse"``
+   (inverse blending after Huang & Kallmann: SLSQP on the weights). ``target`` is in the
+   evaluator's frame. ``IPBResult.weights`` is full length K; ``to_dict()`` is JSON-ready.
+4. ``blend_clip(stack, weights) -> ActionExample``: the blended, time-normalised action clip
+   (``.clip``, 60 fps like the stack) and its ``.apex_frame`` (= ``stack.apex_frame``).
+5. ``touch_up_arm(clip, frame, partition, hand, target, ...) -> (Clip, TouchUp)``: a bounded
+   two-bone IK correction of the residual (upper arm and forearm only, at most
+   ``max_angle_deg`` per joint), eased in and out over ``window_frames`` around the frame.
+   The splicer applies it after blending, in world space.
+
+Convergence everywhere: the paper's displacement ratio |P_G - P'_G| / |P_G - P'_G at iteration 0|
+below ``tolerance`` (0.01), or an absolute error below ``min_error_m`` (0.1 mm, so a target
+that plain blending already hits is not iterated on noise).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from . import quat
+from .action_space import ActionSpace, barycentric_weights, character_frame, hip_joints, to_character_frame
+from .body_partition import BodyPartition
+from .clip import Clip
+from .database import ActionExample
+from .errors import MotionspliceError
+from .skeleton import Skeleton
+
+DEFAULT_METHOD = "secant"
+METHODS = ("pseudo", "ipb", "shift", "secant", "inverse")
+DEFAULT_TOLERANCE = 0.01  # the paper's 1% displacement ratio
+DEFAULT_MIN_ERROR_M = 1e-4
+DEFAULT_MAX_ITERATIONS = 30
+
+
+class BlendingError(MotionspliceError):
+    """Examples that cannot be blended together, or weights/targets of the wrong shape."""
+
+    code = "blending_invalid"
+
+
+# -- time normalisation ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ExampleStack:
+    """K examples time-normalised to F common frames with the apex at one common frame."""
+
+    skeleton: Skeleton
+    fps: float
+    local_rot: np.ndarray  # (K, F, J, 4), hemisphere-aligned with example 0 per joint and frame
+    root_pos: np.ndarray  # (K, F, 3)
+    apex_frame: int  # common apex frame index
+    source_apex_frames: np.ndarray  # (K,) apex frame of each example in its own clip
+    source_frame_counts: np.ndarray  # (K,)
+    sources: tuple[str, ...]
+
+    @property
+    def num_examples(self) -> int:
+        return int(self.local_rot.shape[0])
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.local_rot.shape[1])
+
+
+def _sample_frames(clip: Clip, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(root (F, 3), local_rot (F, J, 4)) at fractional frame positions (exact at integers)."""
+    pos = np.clip(positions, 0.0, clip.num_frames - 1)
+    i0 = np.minimum(np.floor(pos).astype(np.int64), clip.num_frames - 1)
+    i1 = np.minimum(i0 + 1, clip.num_frames - 1)
+    alpha = pos - i0
+    root = clip.root_pos[i0] * (1 - alpha[:, None]) + clip.root_pos[i1] * alpha[:, None]
+    rot = quat.slerp(clip.local_rot[i0], clip.local_rot[i1], alpha[:, None])
+    exact = alpha == 0.0  # slerp renormalises; keep integer frames bit-exact
+    rot[exact] = clip.local_rot[i0[exact]]
+    return root, rot
+
+
+def time_warp_positions(frame_count: int, apex_frame: int, source_frames: int, source_apex: int) -> np.ndarray:
+    """Source frame position of each common frame: start->start, apex->apex, end->end, linear between."""
+    f = np.arange(frame_count, dtype=float)
+    before = f * (source_apex / apex_frame) if apex_frame > 0 else np.zeros_like(f)
+    tail_common = frame_count - 1 - apex_frame
+    tail_source = source_frames - 1 - source_apex
+    after = source_apex + (f - apex_frame) * (tail_source / tail_common if tail_common > 0 else 0.0)
+    out = np.where(f <= apex_frame, before, after)
+    out[apex_frame] = source_apex
+    return out
+
+
+def time_normalize(
+    examples: Sequence[ActionExample], frame_count: int | None = None, apex_fraction: float | None = None
+) -> ExampleStack:
+    """Resample examples so start, apex and end align (piecewise-linear time warp).
+
+    frame_count defaults to the median example length, apex_fraction (apex / (frames - 1)) to the
+    median of the examples'. All examples must share the skeleton's topology and frame rate.
+    Per-joint translations (``local_translation``) are not blended: the stack uses rest offsets.
+    """
+    if len(examples) == 0:
+        raise BlendingError("no examples to blend")
+    skeleton = examples[0].clip.skeleton
+    fps = examples[0].clip.fps
+    for e in examples:
+        if not e.clip.skeleton.same_topology(skeleton):
+            raise BlendingError(f"example {e.source!r} has another skeleton than {examples[0].source!r}")
+        if abs(e.clip.fps - fps) > 1e-6:
+            raise BlendingError(f"example {e.source!r} is at {e.clip.fps} fps, not {fps}")
+        if e.clip.num_frames < 2 or not 0 <= e.apex_frame < e.clip.num_frames:
+            raise BlendingError(
+                f"example {e.source!r}: apex frame {e.apex_frame} outside its {e.clip.num_frames} frames"
+            )
+    counts = np.array([e.clip.num_frames for e in examples])
+    apexes = np.array([e.apex_frame for e in examples])
+    if frame_count is None:
+        frame_count = round(float(np.median(counts)))
+    if apex_fraction is None:
+        apex_fraction = float(np.median(apexes / (counts - 1)))
+    if frame_count < 2 or not 0.0 <= apex_fraction <= 1.0:
+        raise BlendingError(f"bad frame_count {frame_count} or apex_fraction {apex_fraction}")
+    apex = round(apex_fraction * (frame_count - 1))
+    roots, rots = [], []
+    for e in examples:
+        where = time_warp_positions(frame_count, apex, e.clip.num_frames, e.apex_frame)
+        root, rot = _sample_frames(e.clip, where)
+        roots.append(root)
+        rots.append(quat.make_continuous(rot, axis=0))
+    local_rot = np.stack(rots)
+    local_rot = quat.align_hemisphere(local_rot, local_rot[:1])
+    return ExampleStack(
+        skeleton=skeleton,
+        fps=float(fps),
+        local_rot=local_rot,
+        root_pos=np.stack(roots),
+        apex_frame=apex,
+        source_apex_frames=apexes,
+        source_frame_counts=counts,
+        sources=tuple(e.source for e in examples),
+    )
+
+
+# -- weighted blending -----------------------------------------------------------------------------
+
+
+def _check_weights(weights: np.ndarray, count: int) -> np.ndarray:
+    w = np.asarray(weights, dtype=float).reshape(-1)
+    if w.shape != (count,):
+        raise BlendingError(f"weights must have one entry per example ({count}), got {w.shape}")
+    if not np.all(np.isfinite(w)) or abs(w.sum()) < 1e-12:
+        raise BlendingError("weights must be finite and not sum to zero")
+    return w / w.sum()
+
+
+def blend_rotations(rotations: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted mean of (K, ..., 4) quaternions along K; only examples with non-zero weight count.
+
+    One example: copied exactly; two: slerp; more: Markley's eigenvector mean (quat.weighted_average).
+    """
+    active = np.nonzero(np.abs(weights) > 1e-12)[0]
+    if len(active) == 1:
+        return rotations[active[0]].copy()
+    q = rotations[active]
+    w = weights[active]
+    if len(active) == 2 and np.all(w >= 0):
+        return quat.slerp(q[0], q[1], w[1] / (w[0] + w[1]))
+    return quat.weighted_average(q, w)
+
+
+def blend_pose(stack: ExampleStack, weights: np.ndarray, frame: int) -> tuple[np.ndarray, np.ndarray]:
+    """(root_pos (3,), local_rot (J, 4)) of the blend at one common frame."""
+    w = _check_weights(weights, stack.num_examples)
+    return w @ stack.root_pos[:, frame], blend_rotations(stack.local_rot[:, frame], w)
+
+
+def blend_clip(stack: ExampleStack, weights: np.ndarray, source: str | None = None) -> ActionExample:
+    """The blended action: a whole-body Clip at the stack's rate and its apex frame index."""
+    w = _check_weights(weights, stack.num_examples)
+    root = np.einsum("k,kfi->fi", w, stack.root_pos)
+    rot = quat.make_continuous(blend_rotations(stack.local_rot, w), axis=0)
+    clip = Clip(stack.skeleton, root, rot, stack.fps)
+    if source is None:
+        active = np.nonzero(np.abs(w) > 1e-12)[0]
+        source = "blend(" + ", ".join(f"{stack.sources[k]}:{w[k]:.3f}" for k in active) + ")"
+    return ActionExample(clip=clip, apex_frame=stack.apex_frame, source=source)
+
+
+# -- the apex evaluator ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class BlendContext:
+    """The body the blended arm is attached to at the apex.
+
+    root_pos (3,), root_rot (4,): the pelvis (root joint) transform, in the frame the target is in.
+    trunk_rot: local rotations (T, 4) of partition.trunk's joints in that order; None keeps the
+        blend's own trunk; a callable maps the blend's trunk rotations (T, 4) to the final ones
+        (e.g. layered interpolation with the other hand's trunk).
+    """
+
+    root_pos: np.ndarray
+    root_rot: np.ndarray
+    trunk_rot: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None
+
+
+def context_from_clip(
+    clip: Clip,
+    frame: int,
+    partition: BodyPartition,
+    use_clip_trunk: bool = False,
+    in_character_frame: bool = True,
+) -> BlendContext:
+    """A context from one frame of a clip (e.g. the locomotion at contact time).
+
+    in_character_frame: express the root in that frame's character frame (targets then too),
+    else in world coordinates. use_clip_trunk: attach the arm to the clip's trunk instead of
+    the blend's.
+    """
+    pos = clip.slice(frame, frame + 1).global_positions()[0]
+    root_pos = clip.root_pos[frame]
+    root_rot = clip.local_rot[frame, 0]
+    if in_character_frame:
+        left, right = hip_joints(partition, clip.skeleton.parents)
+        origin, heading = character_frame(root_pos, pos[left], pos[right])
+        root_pos = to_character_frame(root_pos, origin, heading)
+        root_rot = quat.mul(quat.conj(heading), root_rot)
+    trunk = clip.local_rot[frame, partition.trunk].copy() if use_clip_trunk else None
+    return BlendContext(root_pos=np.array(root_pos), root_rot=np.array(root_rot), trunk_rot=trunk)
+
+
+class ApexEvaluator:
+    """weights (K,) -> hand position (3,) at the apex frame; FK along the needed chains only."""
+
+    def __init__(self, stack: ExampleStack, partition: BodyPartition, hand: str, context: BlendContext | None = None):
+        if hand not in ("left", "right"):
+            raise BlendingError(f"hand must be 'left' or 'right', got {hand!r}")
+        sk = stack.skeleton
+        self.stack = stack
+        self.hand = hand
+        self.context = context
+        self.calls = 0
+        hand_joint = partition.hand(hand)
+        needed = set(sk.chain(hand_joint))
+        self._hips = hip_joints(partition, sk.parents)
+        if context is None:  # the blended body's own character frame needs the hips
+            for j in self._hips:
+                needed |= set(sk.chain(j))
+        self._joints = np.array(sorted(needed), dtype=np.int64)  # topological order
+        where = {int(j): i for i, j in enumerate(self._joints)}
+        self._parent_slot = np.array([where.get(int(sk.parents[j]), -1) for j in self._joints])
+        self._offsets = sk.offsets[self._joints]
+        self._hand_slot = where[hand_joint]
+        self._hip_slots = (where.get(self._hips[0], -1), where.get(self._hips[1], -1))
+        apex = stack.apex_frame
+        self._rot = stack.local_rot[:, apex][:, self._joints]  # (K, n, 4)
+        self._root = stack.root_pos[:, apex]  # (K, 3)
+        trunk = [int(j) for j in partition.trunk]
+        self._trunk_joints = np.array(trunk, dtype=np.int64)
+        self._trunk_slots = np.array([where.get(j, -1) for j in trunk])
+        if context is not None:
+            self._ctx_root_pos = np.asarray(context.root_pos, dtype=float).reshape(3)
+            self._ctx_root_rot = quat.normalize(np.asarray(context.root_rot, dtype=float).reshape(4))
+            tr = context.trunk_rot
+            if tr is not None and not callable(tr):
+                tr = np.asarray(tr, dtype=float)
+                if tr.shape != (len(trunk), 4):
+                    raise BlendingError(f"context trunk_rot must be ({len(trunk)}, 4), got {tr.shape}")
+            self._ctx_trunk = tr
+
+    def local_rotations(self, weights: np.ndarray) -> np.ndarray:
+        """Blended (and context-replaced) local rotations of the evaluated joints, (n, 4)."""
+        w = _check_weights(weights, self.stack.num_examples)
+        rot = blend_rotations(self._rot, w)
+        if self.context is not None and self._ctx_trunk is not None:
+            if callable(self._ctx_trunk):
+                # the callable sees the blend's whole trunk, so blend the joints outside the chain too
+                apex_rot = self.stack.local_rot[:, self.stack.apex_frame]
+                trunk_full = blend_rotations(apex_rot[:, self._trunk_joints], w)
+                new = np.asarray(self._ctx_trunk(trunk_full), dtype=float)
+            else:
+                new = self._ctx_trunk
+            inside = self._trunk_slots >= 0
+            rot[self._trunk_slots[inside]] = new[inside]
+        return rot
+
+    def __call__(self, weights: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        w = _check_weights(weights, self.stack.num_examples)
+        rot = self.local_rotations(w)
+        if self.context is None:
+            root_pos = w @ self._root
+            root_rot = rot[0]
+        else:
+            root_pos = self._ctx_root_pos
+            root_rot = self._ctx_root_rot
+        n = len(self._joints)
+        g_rot = np.empty((n, 4))
+        g_pos = np.empty((n, 3))
+        g_rot[0] = root_rot
+        g_pos[0] = root_pos
+        for s in range(1, n):
+            p = self._parent_slot[s]
+            g_pos[s] = g_pos[p] + quat.rotate(g_rot[p], self._offsets[s])
+            g_rot[s] = quat.mul(g_rot[p], rot[s])
+        hand = g_pos[self._hand_slot]
+        if self.context is not None:
+            return hand
+        origin, heading = character_frame(root_pos, g_pos[self._hip_slots[0]], g_pos[self._hip_slots[1]])
+        return to_character_frame(hand, origin, heading)
+
+
+def make_apex_evaluator(
+    stack: ExampleStack, partition: BodyPartition, hand: str, context: BlendContext | None = None
+) -> ApexEvaluator:
+    """weights -> hand position at the apex (see ApexEvaluator and the module docstring)."""
+    return ApexEvaluator(stack, partition, hand, context)
+
+
+# -- solvers ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class IPBResult:
+    """Outcome of one blending solve. weights index the examples (= the space's vertices)."""
+
+    weights: np.ndarray  # (K,)
+    tetrahedron: np.ndarray  # (4,) example indices of the final tetrahedron (start one for inverse)
+    iterations: int  # updates after the initial (plain pseudo-) blend
+    initial_error_m: float
+    final_error_m: float
+    converged: bool
+    history_m: list[float]  # error per iteration, history_m[0] = initial
+    method: str
+    evaluations: int = 0  # evaluator calls
+    target: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    achieved: np.ndarray = field(default_factory=lambda: np.zeros(3))  # P'_G of the final weights
+    time_ms: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {
+            "method": self.method,
+            "iterations": int(self.iterations),
+            "evaluations": int(self.evaluations),
+            "initial_error_m": float(self.initial_error_m),
+            "final_error_m": float(self.final_error_m),
+            "converged": bool(self.converged),
+            "history_m": [float(h) for h in self.history_m],
+            "weights": [float(w) for w in self.weights],
+            "tetrahedron": [int(t) for t in self.tetrahedron],
+            "target": [float(x) for x in self.target],
+            "achieved": [float(x) for x in self.achieved],
+            "time_ms": float(self.time_ms),
+        }
+
+
+def _full_weights(count: int, vertices: np.ndarray, local: np.ndarray) -> np.ndarray:
+    w = np.zeros(count)
+    np.add.at(w, vertices, local)
+    return w
+
+
+def _clip_weights(w: np.ndarray) -> np.ndarray:
+    w = np.maximum(w, 0.0)
+    return w / w.sum()
+
+
+def _query_weights(space: ActionSpace, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(tetra vertices (4,), local weights (4,), the query actually used) for a query point.
+
+    Outside the hull the query is clamped to its nearest hull point: blends never extrapolate.
+    """
+    tetra = space.find_tetrahedron(q)
+    if tetra < 0:
+        q, _ = space.nearest_reachable(q)
+        tetra = space.nearest_tetrahedron(q)
+    verts = space.tetrahedron_vertices(tetra)
+    local = _clip_weights(barycentric_weights(q, space.vertices[verts]))
+    return verts, local, np.asarray(q, dtype=float)
+
+
+class _Tracker:
+    """Error history and convergence test shared by the solvers."""
+
+    def __init__(self, target: np.ndarray, tolerance: float, min_error_m: float):
+        self.target = target
+        self.tolerance = tolerance
+        self.min_error_m = min_error_m
+        self.history: list[float] = []
+        self.best = (np.inf, None, None, None)  # error, weights, verts, point
+
+    def record(self, point: np.ndarray, weights: np.ndarray, verts: np.ndarray) -> float:
+        err = float(np.linalg.norm(point - self.target))
+        self.history.append(err)
+        if err < self.best[0]:
+            self.best = (err, weights.copy(), np.asarray(verts).copy(), point.copy())
+        return err
+
+    def done(self) -> bool:
+        err = self.history[-1]
+        return err <= self.min_error_m or err <= self.tolerance * self.history[0]
+
+    def result(self, method: str, evaluations: int, started: float, iterations: int | None = None) -> IPBResult:
+        err, w, verts, point = self.best
+        initial = self.history[0]
+        return IPBResult(
+            weights=w,
+            tetrahedron=verts,
+            iterations=len(self.history) - 1 if iterations is None else iterations,
+            initial_error_m=initial,
+            final_error_m=err,
+            converged=bool(err <= self.min_error_m or err <= self.tolerance * initial),
+            history_m=list(self.history),
+            method=method,
+            evaluations=evaluations,
+            target=self.target.copy(),
+            achieved=point,
+            time_ms=(time.perf_counter() - started) * 1e3,
+        )
+
+
+def _prepare(space: ActionSpace, evaluator: Callable, target: np.ndarray) -> tuple[np.ndarray, int]:
+    target = np.asarray(target, dtype=float).reshape(-1)
+    if target.shape != (3,) or not np.all(np.isfinite(target)):
+        raise BlendingError(f"target must be a finite (3,) point, got {target}")
+    count = getattr(getattr(evaluator, "stack", None), "num_examples", space.num_vertices)
+    if count != space.num_vertices:
+        raise BlendingError(f"evaluator blends {count} examples but the space has {space.num_vertices} vertices")
+    return target, count
+
+
+def pseudo_blend(space: ActionSpace, evaluator: Callable, target: np.ndarray, **_: object) -> IPBResult:
+    """Plain pseudo-blending: barycentric weights of the target in its tetrahedron, no iteration."""
+    started = time.perf_counter()
+    target, count = _prepare(space, evaluator, target)
+    track = _Tracker(target, DEFAULT_TOLERANCE, DEFAULT_MIN_ERROR_M)
+    verts, local, _ = _query_weights(space, target)
+    w = _full_weights(count, verts, local)
+    track.record(np.asarray(evaluator(w)), w, verts)
+    return track.result("pseudo", 1, started)
+
+
+def ipb_paper(
+    space: ActionSpace,
+    evaluator: Callable,
+    target: np.ndarray,
+    tolerance: float = DEFAULT_TOLERANCE,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    min_error_m: float = DEFAULT_MIN_ERROR_M,
+    damping: float = 1.0,
+    min_weight: float = 0.05,
+    switch_tetrahedra: bool = True,
+) -> IPBResult:
+    """The paper's IPB (eq. 4 as reconstructed in DESIGN.md Sec. 7).
+
+    Pseudo-vertices start at the real vertices (connectivity fixed). Each iteration: weights =
+    barycentric(P_G; pseudo-tetrahedron); blend; P'_G; the over-expressed vertex
+    i = argmax(barycentric(P'_G) - w) moves by damping (P'_G - P_G) / w_i (w_i floored at
+    min_weight so a nearly unused vertex does not fly off). When P_G leaves the deformed
+    tetrahedron, the one of the pseudo-mesh that now encloses it takes over (switch_tetrahedra).
+    """
+    started = time.perf_counter()
+    target, count = _prepare(space, evaluator, target)
+    track = _Tracker(target, tolerance, min_error_m)
+    pseudo = space.vertices.copy()
+    tetra = space.nearest_tetrahedron(target)
+    calls = 0
+    for it in range(max_iterations + 1):
+        verts = space.tetrahedra[tetra]
+        local = barycentric_weights(target, pseudo[verts])
+        if switch_tetrahedra and local.min() < -1e-9:
+            tetra = _enclosing_pseudo_tetrahedron(space.tetrahedra, pseudo, target, tetra)
+            verts = space.tetrahedra[tetra]
+            local = barycentric_weights(target, pseudo[verts])
+        local = _clip_weights(local)
+        w = _full_weights(count, verts, local)
+        point = np.asarray(evaluator(w))
+        calls += 1
+        track.record(point, w, verts)
+        if track.done() or it == max_iterations:
+            break
+        generated = barycentric_weights(point, pseudo[verts])
+        i = int(np.argmax(generated - local))
+        pseudo[verts[i]] += damping * (point - target) / max(local[i], min_weight)
+    return track.result("ipb", calls, started)
+
+
+def _enclosing_pseudo_tetrahedron(tetrahedra: np.ndarray, pseudo: np.ndarray, p: np.ndarray, current: int) -> int:
+    """The tetrahedron of the (deformed) pseudo-mesh whose barycentric weights of p are most inside."""
+    corners = pseudo[tetrahedra]  # (T, 4, 3)
+    basis = np.transpose(corners[:, 1:] - corners[:, :1], (0, 2, 1))  # (T, 3, 3)
+    det = np.linalg.det(basis)
+    ok = np.abs(det) > 1e-15
+    min_weight = np.full(len(tetrahedra), -np.inf)
+    tail = np.linalg.solve(basis[ok], (p - corners[ok, 0])[..., None])[..., 0]
+    weights = np.concatenate([1.0 - tail.sum(axis=1, keepdims=True), tail], axis=1)
+    min_weight[ok] = weights.min(axis=1)
+    best = int(np.argmax(min_weight))
+    return best if min_weight[best] > -np.inf else current
+
+
+def ipb_query_shift(
+    space: ActionSpace,
+    evaluator: Callable,
+    target: np.ndarray,
+    tolerance: float = DEFAULT_TOLERANCE,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    min_error_m: float = DEFAULT_MIN_ERROR_M,
+    damping: float = 1.0,
+) -> IPBResult:
+    """All four vertices move by the error: query q <- q + damping (P_G - P'_G), re-finding its tetra."""
+    started = time.perf_counter()
+    target, count = _prepare(space, evaluator, target)
+    track = _Tracker(target, tolerance, min_error_m)
+    q = target.copy()
+    calls = 0
+    for it in range(max_iterations + 1):
+        verts, local, q = _query_weights(space, q)
+        w = _full_weights(count, verts, local)
+        point = np.asarray(evaluator(w))
+        calls += 1
+        track.record(point, w, verts)
+        if track.done() or it == max_iterations:
+            break
+        q = q + damping * (target - point)
+    return track.result("shift", calls, started)
+
+
+def ipb_secant(
+    space: ActionSpace,
+    evaluator: Callable,
+    target: np.ndarray,
+    tolerance: float = DEFAULT_TOLERANCE,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    min_error_m: float = DEFAULT_MIN_ERROR_M,
+) -> IPBResult:
+    """Query shift with a Broyden ("good") secant model J of q -> P'_G, starting from J = I.
+
+    Step: q <- q + J^-1 (P_G - P'_G); after each step J += (dP - J dq) dq^T / |dq|^2 with the
+    step actually taken (queries are clamped to the hull).
+    """
+    started = time.perf_counter()
+    target, count = _prepare(space, evaluator, target)
+    track = _Tracker(target, tolerance, min_error_m)
+    jac = np.eye(3)
+    verts, local, q = _query_weights(space, target)
+    w = _full_weights(count, verts, local)
+    point = np.asarray(evaluator(w))
+    calls = 1
+    track.record(point, w, verts)
+    for _ in range(max_iterations):
+        if track.done():
+            break
+        try:
+            step = np.linalg.solve(jac, target - point)
+        except np.linalg.LinAlgError:
+            jac = np.eye(3)
+            step = target - point
+        verts, local, q_new = _query_weights(space, q + step)
+        w = _full_weights(count, verts, local)
+        new_point = np.asarray(evaluator(w))
+        calls += 1
+        track.record(new_point, w, verts)
+        dq = q_new - q
+        dp = new_point - point
+        norm2 = float(dq @ dq)
+        if norm2 > 1e-16:
+            jac = jac + np.outer(dp - jac @ dq, dq) / norm2
+        q, point = q_new, new_point
+    return track.result("secant", calls, started)
+
+
+class _Reached(Exception):
+    pass
+
+
+def inverse_blend(
+    space: ActionSpace,
+    evaluator: Callable,
+    target: np.ndarray,
+    tolerance: float = DEFAULT_TOLERANCE,
+    max_iterations: int = 100,
+    min_error_m: float = DEFAULT_MIN_ERROR_M,
+    neighbours: int = 8,
+) -> IPBResult:
+    """Inverse blending (after Huang & Kallmann): optimise the weights directly.
+
+    Minimises |P'_G(w) - P_G|^2 with SLSQP over the weights of the target's tetrahedron plus its
+    nearest examples (``neighbours`` in all), w >= 0, sum w = 1, from the barycentric start; stops
+    as soon as an evaluation meets the convergence test. ``iterations`` is SLSQP's; every
+    evaluation (finite-difference gradients included) is in ``history_m`` and ``evaluations``.
+    """
+    started = time.perf_counter()
+    target, count = _prepare(space, evaluator, target)
+    track = _Tracker(target, tolerance, min_error_m)
+    verts, local, _ = _query_weights(space, target)
+    near = np.argsort(np.linalg.norm(space.vertices - target, axis=1))
+    chosen = list(verts)
+    for k in near:
+        if len(chosen) >= max(neighbours, 4):
+            break
+        if k not in chosen:
+            chosen.append(int(k))
+    chosen = np.array(chosen)
+    start = np.zeros(len(chosen))
+    start[:4] = local
+    calls = 0
+    scale = 1.0
+
+    def objective(x: np.ndarray) -> float:
+        nonlocal calls, scale
+        x = np.maximum(x, 0.0)
+        w = _full_weights(count, chosen, x / x.sum() if x.sum() > 1e-12 else np.full(len(x), 1 / len(x)))
+        point = np.asarray(evaluator(w))
+        calls += 1
+        err = track.record(point, w, chosen[w[chosen] > 1e-12])
+        if calls == 1:
+            scale = max(err, 1e-6)
+        if track.done():
+            raise _Reached
+        return float((err / scale) ** 2)
+
+    iterations = 0
+
+    def count_iteration(_x: np.ndarray) -> None:
+        nonlocal iterations
+        iterations += 1
+
+    with contextlib.suppress(_Reached):
+        minimize(
+            objective,
+            start,
+            method="SLSQP",
+            bounds=[(0.0, 1.0)] * len(chosen),
+            constraints=[{"type": "eq", "fun": lambda x: np.sum(x) - 1.0}],
+            callback=count_iteration,
+            options={"maxiter": max_iterations, "ftol": (tolerance * 0.5) ** 2},
+        )
+    result = track.result("inverse", calls, started, iterations=iterations)
+    # report the tetrahedron the solve started from, padded weights index the examples
+    result.tetrahedron = np.asarray(verts)
+    return result
+
+
+_SOLVERS: dict[str, Callable[..., IPBResult]] = {
+    "pseudo": pseudo_blend,
+    "ipb": ipb_paper,
+    "shift": ipb_query_shift,
+    "secant": ipb_secant,
+    "inverse": inverse_blend,
+}
+
+
+def solve_blend(
+    space: ActionSpace,
+    evaluator: Callable,
+    target: np.ndarray,
+    method: str = DEFAULT_METHOD,
+    **options: object,
+) -> IPBResult:
+    """Blend weights whose apex hand position reaches target (in the evaluator's frame)."""
+    try:
+        solver = _SOLVERS[method]
+    except KeyError:
+        raise BlendingError(f"unknown blending method {method!r}; choose one of {', '.join(METHODS)}") from None
+    return solver(space, evaluator, target, **options)
+
+
+# -- bounded final correction ----------------------------------------------------------------------
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Shortest-arc quaternion taking direction a to direction b."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis)
+    c = float(np.clip(a @ b, -1.0, 1.0))
+    if s < 1e-12:
+        if c > 0:
+            return quat.IDENTITY.copy()
+        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return quat.from_rotvec(np.pi * perp / np.linalg.norm(perp))
+    return quat.from_rotvec(axis / s * np.arctan2(s, c))
+
+
+def _limit_angle(q: np.ndarray, max_angle_rad: float) -> tuple[np.ndarray, bool]:
+    rv = quat.to_rotvec(q)
+    angle = float(np.linalg.norm(rv))
+    if angle <= max_angle_rad:
+        return q, False
+    return quat.from_rotvec(rv * (max_angle_rad / angle)), True
+
+
+def two_bone_ik(
+    shoulder: np.ndarray,
+    elbow: np.ndarray,
+    hand: np.ndarray,
+    target: np.ndarray,
+    bend_axis_hint: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """World delta rotations (shoulder_delta, elbow_delta) that bring hand onto target.
+
+    Apply elbow_delta about the elbow to the forearm, then shoulder_delta about the shoulder to
+    the whole arm. The elbow bends in its current plane (bend_axis_hint when the arm is straight);
+    targets out of reach are approached as far as the bone lengths allow.
+    """
+    upper = float(np.linalg.norm(elbow - shoulder))
+    lower = float(np.linalg.norm(hand - elbow))
+    reach = float(np.clip(np.linalg.norm(target - shoulder), abs(upper - lower) + 1e-6, upper + lower - 1e-6))
+    to_shoulder, to_hand = shoulder - elbow, hand - elbow
+    axis = np.cross(to_shoulder, to_hand)
+    if np.linalg.norm(axis) < 1e-9 * upper * lower:
+        hint = np.array([1.0, 0.0, 0.0]) if bend_axis_hint is None else np.asarray(bend_axis_hint, float)
+        u = to_shoulder / upper
+        axis = hint - (hint @ u) * u  # the hint's part perpendicular to the upper arm
+        if np.linalg.norm(axis) < 1e-9:
+            axis = np.cross(u, [0.0, 0.0, 1.0] if abs(u[2]) < 0.9 else [1.0, 0.0, 0.0])
+    axis = axis / np.linalg.norm(axis)
+    current = float(np.arccos(np.clip(to_shoulder @ to_hand / (upper * lower), -1.0, 1.0)))
+    wanted = float(np.arccos(np.clip((upper**2 + lower**2 - reach**2) / (2 * upper * lower), -1.0, 1.0)))
+    # rotating to_hand about (to_shoulder x to_hand) opens the elbow angle
+    elbow_delta = quat.from_rotvec(axis * (wanted - current))
+    new_hand = elbow + quat.rotate(elbow_delta, to_hand)
+    shoulder_delta = _rotation_between(new_hand - shoulder, target - shoulder)
+    return shoulder_delta, elbow_delta
+
+
+@dataclass
+class TouchUp:
+    """What touch_up_arm did at its frame."""
+
+    residual_before_m: float
+    residual_after_m: float
+    shoulder_deg: float  # rotation applied to the upper arm at the frame
+    elbow_deg: float  # rotation applied to the forearm at the frame
+    limited: bool  # the angle bound cut the correction short
+
+    def to_dict(self) -> dict:
+        return {k: (bool(v) if isinstance(v, bool) else float(v)) for k, v in self.__dict__.items()}
+
+
+def touch_up_arm(
+    clip: Clip,
+    frame: int,
+    partition: BodyPartition,
+    hand: str,
+    target: np.ndarray,
+    max_angle_deg: float = 10.0,
+    window_frames: int = 12,
+) -> tuple[Clip, TouchUp]:
+    """Bounded two-bone IK of the residual at one frame, eased in and out around it.
+
+    Only the upper arm and forearm of that hand change, each by at most max_angle_deg at the
+    frame (so the pose stays the blend's), fading to zero window_frames away (smoothstep).
+    target is in the clip's (world) frame. Returns the new clip and a TouchUp report.
+    """
+    if hand not in ("left", "right"):
+        raise BlendingError(f"hand must be 'left' or 'right', got {hand!r}")
+    if not 0 <= frame < clip.num_frames:
+        raise BlendingError(f"frame {frame} outside the clip's {clip.num_frames} frames")
+    target = np.asarray(target, dtype=float).reshape(3)
+    sk = clip.skeleton
+    hand_j = partition.hand(hand)
+    fore_j = int(sk.parents[hand_j])
+    upper_j = int(sk.parents[fore_j])
+    parent_j = int(sk.parents[upper_j])
+    pos, rot = clip.slice(frame, frame + 1).global_transforms()
+    pos, rot = pos[0], rot[0]
+    before = float(np.linalg.norm(pos[hand_j] - target))
+    shoulder_delta, elbow_delta = two_bone_ik(pos[upper_j], pos[fore_j], pos[hand_j], target)
+    limit = np.radians(max_angle_deg)
+    shoulder_delta, cut_s = _limit_angle(shoulder_delta, limit)
+    elbow_delta, cut_e = _limit_angle(elbow_delta, limit)
+    # world deltas -> parent-space deltas: local' = inv(G_parent) D G_parent local
+    upper_local = quat.mul(quat.conj(rot[parent_j]), quat.mul(shoulder_delta, rot[parent_j]))
+    fore_local = quat.mul(quat.conj(rot[upper_j]), quat.mul(elbow_delta, rot[upper_j]))
+    frames = np.arange(clip.num_frames)
+    ramp = np.clip(1.0 - np.abs(frames - frame) / max(window_frames, 1), 0.0, 1.0)
+    ease = (ramp * ramp * (3.0 - 2.0 * ramp))[:, None]
+    ident = np.broadcast_to(quat.IDENTITY, (clip.num_frames, 4))
+    local_rot = clip.local_rot.copy()
+    for joint, delta in ((upper_j, upper_local), (fore_j, fore_local)):
+        partial = quat.slerp(ident, np.broadcast_to(delta, (clip.num_frames, 4)), ease)
+        local_rot[:, joint] = quat.mul(partial, local_rot[:, joint])
+    out = clip.with_(local_rot=local_rot)
+    after_pos = out.slice(frame, frame + 1).global_positions()[0, hand_j]
+    report = TouchUp(
+        residual_before_m=before,
+        residual_after_m=float(np.linalg.norm(after_pos - target)),
+        shoulder_deg=float(np.degrees(quat.angle_between(shoulder_delta, quat.IDENTITY))),
+        elbow_deg=float(np.degrees(quat.angle_between(elbow_delta, quat.IDENTITY))),
+        limited=bool(cut_s or cut_e),
+    )
+    return out, report
