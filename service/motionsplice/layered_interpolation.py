@@ -1,0 +1,279 @@
+"""Layered interpolation of the trunk (paper Sec. 3.4, eqs. 1-3; DESIGN.md Sec. 6).
+
+The trunk (LowerBack, Spine, Spine1, Neck, Neck1, Head for CMU) belongs to both upper
+layers: the left layer (left action spliced on the locomotion) and the right layer each
+propose a trunk. Their degrees of freedom are the rotation vectors of each trunk joint's
+local rotation relative to a base pose (3 DOF per joint; deviation d = rotvec(base^-1 * rot),
+so rot = base * exp(d)). Eq. 1 combines the two layers' deviations per DOF::
+
+    d_body(n) = w_left(n) d_left(n) + w_right(n) d_right(n)
+
+With the paper's constraint w_left + w_right = 1 (mode "constrained", the reference) the
+weights solve eq. 2 over all S samples and frames in closed form (eq. 3)::
+
+    w_left(n) = sum (dL - dR)(dB - dR) / sum (dL - dR)^2,  clipped to [0, 1]; 0.5 if the sum vanishes
+
+Other modes (options, measured against the paper's in bench/layered.py):
+
+- "free":      w_left, w_right fitted independently per DOF (2-variable least squares, each
+               clipped to [0, 2]); falls back to the constrained weight where the 2x2 system is
+               singular.
+- "additive":  w_left = w_right = 1 (superpose both layers' deviations; no fit).
+- "influence": the fallback without samples: each layer's influence is its own deviation,
+               w_left = |dL| / (|dL| + |dR|) per DOF and frame (0.5 where both vanish),
+               w_right = 1 - w_left; computed inside `layer_trunk`.
+
+The limb-transplant baseline (Ikemoto & Forsyth; the paper's Fig. 9) pastes both arms on one
+trunk: `transplant_trunk(..., variant)` with variant "left", "right", "base" or "average"
+(the constrained combination with w = 0.5, i.e. a fair plain average).
+
+API (stable; the splicer composes it):
+
+- ``trunk_deviation(rot (..., T, 4), base) -> (..., T, 3)`` and ``from_deviation(base, dev)``.
+- ``sample_trunks(sample, partition, base=None) -> (base, left, right, both)``, each (F, T, 4).
+- ``fit_trunk_weights(samples, partition, base=None, mode="constrained") -> TrunkWeights``
+  (no samples -> the influence fallback).
+- ``layer_trunk(base_rot, left_rot, right_rot, weights) -> (F, T, 4)``: local rotations of the
+  trunk joints ``partition.trunk`` (in that order). base_rot may be (T, 4) or (F, T, 4). In the
+  splicer: base = the locomotion's trunk, left/right = each layer's trunk (the aligned action's
+  trunk rotations where that hand acts, the locomotion's elsewhere).
+- ``transplant_trunk(base_rot, left_rot, right_rot, variant) -> (F, T, 4)``.
+- ``trunk_error_deg(predicted, truth) -> (F, T)``: geodesic angle per frame and joint.
+
+Base pose of a two-handed sample when ``base=None``: the sample's first frame (``sample.left``
+frame 0) held for all frames; the samples start from the neutral pose before either arm acts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import quat
+from .body_partition import BodyPartition
+from .errors import RequestError
+
+WEIGHT_MODES = ("constrained", "free", "additive", "influence")
+TRANSPLANT_VARIANTS = ("left", "right", "base", "average")
+DOF_PER_JOINT = 3
+_EPS = 1e-12  # squared-radian sums below this carry no information about a DOF
+FREE_WEIGHT_RANGE = (0.0, 2.0)
+
+
+@dataclass(frozen=True, eq=False)
+class TrunkWeights:
+    """Per-DOF layer weights for the trunk joints.
+
+    w_left, w_right: (T, 3) weights of the left / right layer's deviation per trunk joint and
+                     rotation-vector component; None for mode "influence" (per frame, computed
+                     from the layers themselves in `layer_trunk`)
+    mode:            one of WEIGHT_MODES
+    sample_count:    two-handed samples used by the fit (0 for "additive"/"influence")
+    frame_count:     frames over all samples used by the fit
+    degenerate_dofs: DOFs whose denominator vanished (weight set to 0.5)
+    """
+
+    w_left: np.ndarray | None
+    w_right: np.ndarray | None
+    mode: str
+    sample_count: int = 0
+    frame_count: int = 0
+    degenerate_dofs: int = 0
+
+    def to_dict(self) -> dict:
+        return {
+            "mode": self.mode,
+            "w_left": None if self.w_left is None else self.w_left.tolist(),
+            "w_right": None if self.w_right is None else self.w_right.tolist(),
+            "sample_count": int(self.sample_count),
+            "frame_count": int(self.frame_count),
+            "degenerate_dofs": int(self.degenerate_dofs),
+        }
+
+
+# -- trunk degrees of freedom -------------------------------------------------------------------
+
+
+def trunk_deviation(rot: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """Rotation vector (radians) of base^-1 * rot, per joint: the DOFs of eq. 1. Broadcasts."""
+    rel = quat.mul(quat.conj(np.asarray(base, dtype=float)), np.asarray(rot, dtype=float))
+    return quat.to_rotvec(quat.canonical(rel))
+
+
+def from_deviation(base: np.ndarray, deviation: np.ndarray) -> np.ndarray:
+    """base * exp(deviation): local rotations from DOFs. Broadcasts."""
+    return quat.mul(np.asarray(base, dtype=float), quat.from_rotvec(deviation))
+
+
+def _trunk(clip_rot: np.ndarray, partition: BodyPartition) -> np.ndarray:
+    return np.asarray(clip_rot)[:, np.asarray(partition.trunk)]
+
+
+def sample_trunks(
+    sample, partition: BodyPartition, base: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(base, left, right, both) trunk local rotations (F, T, 4) of a `database.TwoHandedSample`.
+
+    base: None (the sample's first frame, see module docstring), (T, 4) or (F, T, 4).
+    """
+    left = _trunk(sample.left.local_rot, partition)
+    right = _trunk(sample.right.local_rot, partition)
+    both = _trunk(sample.both.local_rot, partition)
+    if not left.shape == right.shape == both.shape:
+        raise RequestError(f"two-handed sample clips differ in shape: {left.shape}, {right.shape}, {both.shape}")
+    if base is None:
+        base_rot = np.broadcast_to(left[:1], left.shape)
+    else:
+        base_rot = np.broadcast_to(np.asarray(base, dtype=float), left.shape)
+    return base_rot, left, right, both
+
+
+# -- fitting (eqs. 2-3) -----------------------------------------------------------------------------
+
+
+def constrained_weights(d_left: np.ndarray, d_right: np.ndarray, d_body: np.ndarray) -> tuple[np.ndarray, int]:
+    """Eq. 3 per DOF over axis 0 (samples x frames): (w_left (...), degenerate count).
+
+    Clipped to [0, 1] (the constrained minimiser of the convex 1-D quadratic on [0, 1]);
+    0.5 where sum (dL - dR)^2 vanishes (the two layers agree: any weight gives the same pose).
+    """
+    diff = d_left - d_right
+    num = np.sum(diff * (d_body - d_right), axis=0)
+    den = np.sum(diff * diff, axis=0)
+    degenerate = den <= _EPS
+    w = np.where(degenerate, 0.5, num / np.where(degenerate, 1.0, den))
+    return np.clip(w, 0.0, 1.0), int(np.count_nonzero(degenerate))
+
+
+def free_weights(d_left: np.ndarray, d_right: np.ndarray, d_body: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Unconstrained two-weight least squares per DOF: min sum (dB - a dL - b dR)^2.
+
+    Returns (a, b, singular count); singular DOFs take the constrained weights.
+    """
+    sll = np.sum(d_left * d_left, axis=0)
+    srr = np.sum(d_right * d_right, axis=0)
+    slr = np.sum(d_left * d_right, axis=0)
+    sbl = np.sum(d_body * d_left, axis=0)
+    sbr = np.sum(d_body * d_right, axis=0)
+    det = sll * srr - slr * slr
+    singular = det <= 1e-9 * np.maximum(sll * srr, _EPS)
+    safe = np.where(singular, 1.0, det)
+    a = (sbl * srr - sbr * slr) / safe
+    b = (sbr * sll - sbl * slr) / safe
+    w_c, _ = constrained_weights(d_left, d_right, d_body)
+    a = np.where(singular, w_c, a)
+    b = np.where(singular, 1.0 - w_c, b)
+    lo, hi = FREE_WEIGHT_RANGE
+    return np.clip(a, lo, hi), np.clip(b, lo, hi), int(np.count_nonzero(singular))
+
+
+def sample_deviations(
+    samples: Sequence, partition: BodyPartition, base: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(d_left, d_right, d_body), each (sum of frames, T, 3), stacked over all samples."""
+    parts: list[list[np.ndarray]] = [[], [], []]
+    for sample in samples:
+        b, left, right, both = sample_trunks(sample, partition, base)
+        for bucket, rot in zip(parts, (left, right, both), strict=True):
+            bucket.append(trunk_deviation(rot, b))
+    d_left, d_right, d_body = (np.concatenate(p) for p in parts)
+    return d_left, d_right, d_body
+
+
+def influence_weights() -> TrunkWeights:
+    """The fallback without two-handed samples: each layer weighted by its own deviation."""
+    return TrunkWeights(None, None, "influence")
+
+
+def fit_trunk_weights(
+    samples: Sequence,
+    partition: BodyPartition,
+    base: np.ndarray | None = None,
+    mode: str = "constrained",
+) -> TrunkWeights:
+    """Per-DOF trunk weights from two-handed samples (eqs. 2-3 for mode "constrained").
+
+    samples: `database.TwoHandedSample`s; none -> the influence fallback (any mode but
+    "additive", which needs no samples).
+    """
+    if mode not in WEIGHT_MODES:
+        raise RequestError(f"unknown trunk weight mode {mode!r}; expected one of {WEIGHT_MODES}")
+    trunk_joints = len(partition.trunk)
+    if trunk_joints == 0:
+        raise RequestError("body partition has no trunk joints")
+    if mode == "additive":
+        ones = np.ones((trunk_joints, DOF_PER_JOINT))
+        return TrunkWeights(ones, ones.copy(), "additive")
+    if mode == "influence" or len(samples) == 0:
+        return influence_weights()
+    d_left, d_right, d_body = sample_deviations(samples, partition, base)
+    if mode == "constrained":
+        w_left, degenerate = constrained_weights(d_left, d_right, d_body)
+        w_right = 1.0 - w_left
+    else:
+        w_left, w_right, degenerate = free_weights(d_left, d_right, d_body)
+    return TrunkWeights(w_left, w_right, mode, len(samples), int(d_left.shape[0]), degenerate)
+
+
+# -- synthesis (eq. 1) and the baseline -----------------------------------------------------------------
+
+
+def _check_trunks(base_rot, left_rot, right_rot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    left = np.asarray(left_rot, dtype=float)
+    right = np.asarray(right_rot, dtype=float)
+    if left.shape != right.shape or left.ndim != 3 or left.shape[-1] != 4:
+        raise RequestError(f"left and right trunks must both be (F, T, 4), got {left.shape} and {right.shape}")
+    try:
+        base = np.broadcast_to(np.asarray(base_rot, dtype=float), left.shape)
+    except ValueError:
+        raise RequestError(f"base trunk {np.shape(base_rot)} does not broadcast to the layers' {left.shape}") from None
+    return base, left, right
+
+
+def layer_deviations(d_left: np.ndarray, d_right: np.ndarray, weights: TrunkWeights) -> np.ndarray:
+    """Eq. 1 in DOF space: w_left * dL + w_right * dR (influence weights computed per frame)."""
+    if weights.mode == "influence":
+        mag_left, mag_right = np.abs(d_left), np.abs(d_right)
+        total = mag_left + mag_right
+        w_left = np.where(total > 1e-12, mag_left / np.where(total > 1e-12, total, 1.0), 0.5)
+        return w_left * d_left + (1.0 - w_left) * d_right
+    if weights.w_left is None or weights.w_right is None:
+        raise RequestError(f"trunk weights of mode {weights.mode!r} carry no weight arrays")
+    if weights.w_left.shape != d_left.shape[-2:]:
+        raise RequestError(f"trunk weights are {weights.w_left.shape}, the layers' DOFs {d_left.shape[-2:]}")
+    return weights.w_left * d_left + weights.w_right * d_right
+
+
+def layer_trunk(base_rot: np.ndarray, left_rot: np.ndarray, right_rot: np.ndarray, weights: TrunkWeights) -> np.ndarray:
+    """(F, T, 4) trunk local rotations combining both layers by eq. 1 on deviations from base."""
+    base, left, right = _check_trunks(base_rot, left_rot, right_rot)
+    d_body = layer_deviations(trunk_deviation(left, base), trunk_deviation(right, base), weights)
+    return from_deviation(base, d_body)
+
+
+def transplant_trunk(base_rot: np.ndarray, left_rot: np.ndarray, right_rot: np.ndarray, variant: str) -> np.ndarray:
+    """The limb-transplant baseline: both arms on one trunk (left's, right's, base's, or the average)."""
+    if variant not in TRANSPLANT_VARIANTS:
+        raise RequestError(f"unknown transplant variant {variant!r}; expected one of {TRANSPLANT_VARIANTS}")
+    base, left, right = _check_trunks(base_rot, left_rot, right_rot)
+    if variant == "left":
+        return left.copy()
+    if variant == "right":
+        return right.copy()
+    if variant == "base":
+        return base.copy()
+    half = 0.5 * (trunk_deviation(left, base) + trunk_deviation(right, base))
+    return from_deviation(base, half)
+
+
+def trunk_error_deg(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Geodesic angle (degrees) between predicted and true local rotations, per frame and joint."""
+    p = quat.normalize(np.asarray(predicted, dtype=float))
+    t = quat.normalize(np.asarray(truth, dtype=float))
+    if p.shape != t.shape:
+        raise RequestError(f"trunk shapes differ: {p.shape} vs {t.shape}")
+    # via the relative rotation's vector part: accurate for small angles, unlike arccos(dot)
+    rel = quat.mul(quat.conj(t), p)
+    return np.degrees(2.0 * np.arctan2(np.linalg.norm(rel[..., :3], axis=-1), np.abs(rel[..., 3])))
