@@ -1,0 +1,275 @@
+"""Typed request and response models (plain dataclasses: the client stays light).
+
+Responses keep the server's full JSON in ``raw`` so fields added by the server later are
+never lost. Units are the service's: Y up, metres, seconds, quaternions (x, y, z, w).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import InvalidInputError, StreamProtocolError
+
+HANDS = ("left", "right")
+
+
+def _vec3(value: Sequence[float], what: str) -> list[float]:
+    """Validate a 3-vector client-side, so an obvious mistake fails before a round trip."""
+    try:
+        out = [float(v) for v in value]
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{what} must be three numbers, got {value!r}") from None
+    if len(out) != 3 or not all(math.isfinite(v) for v in out):
+        raise InvalidInputError(f"{what} must be three finite numbers, got {value!r}")
+    return out
+
+
+@dataclass
+class HandTask:
+    """What one hand does: an action id and, for targeted actions, a world target (metres)."""
+
+    action: str = "reach"
+    target: Sequence[float] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"action": self.action, "target": None if self.target is None else _vec3(self.target, "target")}
+
+
+@dataclass
+class SpliceRequest:
+    """The body of ``POST /v1/splices`` and of a stream's start message."""
+
+    locomotion: str = "walk"
+    duration_s: float = 4.0
+    start_position: Sequence[float] = (0.0, 0.0, 0.0)
+    start_heading_deg: float = 0.0  # 0 = facing +Z
+    height_m: float = 1.75
+    left: HandTask | None = None
+    right: HandTask | None = None
+    on_unreachable: str = "error"  # "error" | "clamp"
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "locomotion": self.locomotion,
+            "duration_s": float(self.duration_s),
+            "start": {
+                "position": _vec3(self.start_position, "start_position"),
+                "heading_deg": float(self.start_heading_deg),
+            },
+            "character": {"height_m": float(self.height_m)},
+            "left": self.left.to_json() if self.left else None,
+            "right": self.right.to_json() if self.right else None,
+            "on_unreachable": self.on_unreachable,
+        }
+
+
+def request_json(request: SpliceRequest | Mapping[str, Any]) -> dict[str, Any]:
+    """Accept a SpliceRequest or an already-shaped dict (sent as is)."""
+    if isinstance(request, SpliceRequest):
+        return request.to_json()
+    if isinstance(request, Mapping):
+        return dict(request)
+    raise InvalidInputError(f"request must be a SpliceRequest or a dict, got {type(request).__name__}")
+
+
+@dataclass
+class Joint:
+    name: str
+    parent: int  # index into the joint list, -1 for the root
+    offset: tuple[float, float, float]  # metres, in the parent's frame
+    layer: str | None = None  # lower | trunk | left_arm | right_arm
+
+
+@dataclass
+class Skeleton:
+    """The character's hierarchy, as ``GET /v1/skeleton`` and the stream header give it."""
+
+    joints: list[Joint]
+    height_m: float | None = None
+    fps: float | None = None
+    rest_pose: list[list[float]] | None = None  # world joint positions at rest, metres
+    raw: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def names(self) -> list[str]:
+        return [j.name for j in self.joints]
+
+    @property
+    def parents(self) -> list[int]:
+        return [j.parent for j in self.joints]
+
+    def index(self, name: str) -> int:
+        for i, j in enumerate(self.joints):
+            if j.name == name:
+                return i
+        raise KeyError(f"no joint named {name!r}; joints: {', '.join(self.names)}")
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Skeleton:
+        try:
+            rows = data["joints"]
+            names = [str(r["name"]) for r in rows]
+            joints = []
+            for r in rows:
+                parent = r.get("parent", -1)
+                if parent is None:
+                    parent = -1
+                elif isinstance(parent, str):  # tolerate parents given by name
+                    parent = names.index(parent)
+                off = r.get("offset", (0.0, 0.0, 0.0))
+                joints.append(Joint(str(r["name"]), int(parent), tuple(float(v) for v in off), r.get("layer")))
+        except (KeyError, TypeError, ValueError) as e:
+            raise StreamProtocolError(f"malformed skeleton from server: {e!r}", code="protocol") from None
+        return cls(joints, data.get("height_m"), data.get("fps"), data.get("rest_pose"), dict(data))
+
+
+@dataclass
+class LocomotionInfo:
+    id: str
+    duration_s: float | None
+    speed_mps: float | None
+    fps: float | None
+
+
+@dataclass
+class ActionInfo:
+    id: str
+    hand: str
+    kind: str | None
+    example_count: int | None
+
+
+@dataclass
+class ClipCatalog:
+    """``GET /v1/clips``: locomotion clips and per-hand actions."""
+
+    locomotion: list[LocomotionInfo]
+    actions: list[ActionInfo]
+    database: str | None = None
+    raw: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def action_ids(self, hand: str) -> list[str]:
+        return [a.id for a in self.actions if a.hand == hand]
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ClipCatalog:
+        def first(d: Mapping[str, Any], *keys: str) -> Any:
+            for k in keys:
+                if k in d:
+                    return d[k]
+            return None
+
+        loco = [
+            LocomotionInfo(
+                id=str(r["id"]),
+                duration_s=first(r, "duration_s", "duration"),
+                speed_mps=first(r, "speed_mps", "speed"),
+                fps=first(r, "fps"),
+            )
+            for r in data.get("locomotion", [])
+        ]
+        raw_actions = data.get("actions", [])
+        if isinstance(raw_actions, Mapping):  # {"left": [...], "right": [...]} or {hand: {id: {...}}}
+            flat = []
+            for hand, items in raw_actions.items():
+                rows = items.values() if isinstance(items, Mapping) else items
+                for r in rows:
+                    flat.append({"hand": hand, **r})
+            raw_actions = flat
+        actions = [
+            ActionInfo(
+                id=str(r["id"]),
+                hand=str(r.get("hand")),
+                kind=r.get("kind"),
+                example_count=first(r, "example_count", "examples", "n_examples"),
+            )
+            for r in raw_actions
+        ]
+        return cls(loco, actions, data.get("database"), dict(data))
+
+
+@dataclass
+class ActionSpace:
+    """``GET /v1/action-spaces/{hand}``: the reachable hull in the character frame."""
+
+    hand: str
+    action: str | None
+    height_m: float | None
+    vertices: list[list[float]]
+    tetrahedra: list[list[int]]
+    bounds: Any
+    raw: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ActionSpace:
+        return cls(
+            hand=str(data.get("hand")),
+            action=data.get("action"),
+            height_m=data.get("height_m"),
+            vertices=list(data.get("vertices", [])),
+            tetrahedra=list(data.get("tetrahedra", [])),
+            bounds=data.get("bounds"),
+            raw=dict(data),
+        )
+
+
+@dataclass
+class HandReport:
+    action: str | None
+    target: list[float] | None
+    reachable: bool | None
+    contact_time_s: float | None
+    start_time_s: float | None
+    time_scale: float | None
+    ipb: dict[str, Any]
+    contact_error_m: float | None
+    raw: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> HandReport:
+        return cls(
+            action=d.get("action"),
+            target=d.get("target"),
+            reachable=d.get("reachable"),
+            contact_time_s=d.get("contact_time_s"),
+            start_time_s=d.get("start_time_s"),
+            time_scale=d.get("time_scale"),
+            ipb=dict(d.get("ipb") or {}),
+            contact_error_m=d.get("contact_error_m"),
+            raw=dict(d),
+        )
+
+
+@dataclass
+class SpliceReport:
+    """A splice's report (``POST /v1/splices``, ``GET /v1/splices/{id}``, a stream's end)."""
+
+    id: str | None
+    fps: float | None
+    frame_count: int | None
+    hands: dict[str, HandReport]
+    timing_ms: dict[str, float]
+    frames: list[Any] | None = None  # list[Frame] when requested with include_frames=True
+    raw: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> SpliceReport:
+        """Accept ``{"id", "report": {...}, "frames"?}`` (REST) or a bare report (stream end)."""
+        from .frames import frame_from_json  # local import: frames imports models' errors only
+
+        if isinstance(data.get("report"), Mapping):
+            data = {**data["report"], **{k: v for k, v in data.items() if k != "report"}}
+        hands = {h: HandReport.from_json(v) for h, v in (data.get("hands") or {}).items() if v is not None}
+        frames = data.get("frames")
+        return cls(
+            id=data.get("id"),
+            fps=data.get("fps"),
+            frame_count=data.get("frame_count"),
+            hands=hands,
+            timing_ms=dict(data.get("timing_ms") or {}),
+            frames=[frame_from_json(f) for f in frames] if frames is not None else None,
+            raw={k: v for k, v in data.items() if k != "frames"},
+        )
