@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .body_partition import BodyPartition
-from .clip import Clip, heading_angles
+from .clip import Clip, heading_angles, loop_to
 from .errors import MotionspliceError
 
 SIDES = ("left", "right")
@@ -23,11 +23,19 @@ SIDES = ("left", "right")
 
 @dataclass(frozen=True, eq=False)
 class FootContacts:
-    """Contact intervals per foot as (N, 2) arrays of [first_frame, last_frame] (inclusive)."""
+    """Contact intervals per foot as (N, 2) arrays of [first_frame, last_frame] (inclusive).
+
+    Footstrikes (`starts`) are the first frames of contacts that begin inside the clip: a
+    contact already under way at frame 0 is not a footstrike. For a closed cycle
+    (`detect_cycle_contacts`) the strikes are given explicitly (left_strikes, right_strikes),
+    since a contact at frame 0 may be a strike or the tail of one across the seam.
+    """
 
     left: np.ndarray
     right: np.ndarray
     fps: float
+    left_strikes: np.ndarray | None = None  # explicit footstrike frames (closed cycles)
+    right_strikes: np.ndarray | None = None
 
     def side(self, side: str) -> np.ndarray:
         return self.left if side == "left" else self.right
@@ -37,10 +45,19 @@ class FootContacts:
             return len(self.left) + len(self.right)
         return len(self.side(side))
 
+    def strikes(self, side: str) -> np.ndarray:
+        """Footstrike frames of one foot (see the class docstring)."""
+        explicit = self.left_strikes if side == "left" else self.right_strikes
+        if explicit is not None:
+            return np.asarray(explicit, dtype=np.int64)
+        first = self.side(side)[:, 0].astype(np.int64)
+        return first[first > 0]
+
     def starts(self) -> tuple[np.ndarray, np.ndarray]:
-        """(frames, sides) of every contact start (footstrike), in time order; sides 0=left 1=right."""
-        frames = np.concatenate([self.left[:, 0], self.right[:, 0]]).astype(np.int64)
-        sides = np.concatenate([np.zeros(len(self.left), int), np.ones(len(self.right), int)])
+        """(frames, sides) of every footstrike, in time order; sides 0 = left, 1 = right."""
+        left, right = self.strikes("left"), self.strikes("right")
+        frames = np.concatenate([left, right])
+        sides = np.concatenate([np.zeros(len(left), int), np.ones(len(right), int)])
         order = np.argsort(frames, kind="stable")
         return frames[order], sides[order]
 
@@ -52,7 +69,13 @@ class FootContacts:
         return out
 
     def to_dict(self) -> dict:
-        return {"fps": self.fps, "left": self.left.tolist(), "right": self.right.tolist()}
+        return {
+            "fps": self.fps,
+            "left": self.left.tolist(),
+            "right": self.right.tolist(),
+            "left_strikes": self.strikes("left").tolist(),
+            "right_strikes": self.strikes("right").tolist(),
+        }
 
 
 @dataclass(frozen=True)
@@ -61,7 +84,7 @@ class ContactThresholds:
 
     height_on / height_off: above the joint's floor level, to enter / to stay in contact
     speed_on / speed_off:   leg lengths per second, to enter / to stay in contact
-    floor_percentile:       the joint's floor level is this percentile of its height
+    floor_percentile:       the joint's floor level is this percentile of its height while slow
     min_contact_s / min_gap_s: shorter contacts are dropped, shorter gaps closed
     """
 
@@ -69,7 +92,7 @@ class ContactThresholds:
     height_off: float = 0.10
     speed_on: float = 0.7
     speed_off: float = 1.2
-    floor_percentile: float = 2.0
+    floor_percentile: float = 20.0
     min_contact_s: float = 0.06
     min_gap_s: float = 0.10  # a foot in the air for less than this is a shuffle, not a step
 
@@ -122,6 +145,17 @@ def _clean(intervals: np.ndarray, min_len: int, min_gap: int) -> np.ndarray:
     return out[(out[:, 1] - out[:, 0] + 1) >= min_len]
 
 
+def floor_height(height: np.ndarray, slow: np.ndarray, percentile: float) -> float:
+    """A joint's floor level: a low percentile of its height while it is slow.
+
+    Slow frames are (mostly) stance, so a brief deep pose (a lunge flexing the ankle low)
+    does not pull the floor under the joint's ordinary standing height; with too few slow
+    frames, all frames count.
+    """
+    sample = height[slow] if np.count_nonzero(slow) >= max(3, 0.1 * len(height)) else height
+    return float(np.percentile(sample, percentile))
+
+
 def foot_signals(clip: Clip, partition: BodyPartition, side: str) -> dict[str, np.ndarray]:
     """The detector's inputs for one foot: heights (m) and speeds (m/s) of its ankle and toe."""
     pos = clip.global_positions()
@@ -158,13 +192,40 @@ def detect_foot_contacts(
         stay = np.zeros(clip.num_frames, dtype=bool)
         for joint in (partition.foot(side), partition.toe(side)):
             height = pos[:, joint, 1]
-            floor = np.percentile(height, th.floor_percentile)
-            rise = height - floor
             speed = joint_speeds(pos[:, joint], clip.fps)
+            rise = height - floor_height(height, speed < th.speed_on * legs, th.floor_percentile)
             enter |= (rise < th.height_on * legs) & (speed < th.speed_on * legs)
             stay |= (rise < th.height_off * legs) & (speed < th.speed_off * legs)
         result[side] = _clean(_intervals(_hysteresis(enter, stay)), min_len, min_gap)
     return FootContacts(result["left"], result["right"], clip.fps)
+
+
+def detect_cycle_contacts(
+    cycle: Clip,
+    partition: BodyPartition,
+    thresholds: ContactThresholds | None = None,
+) -> FootContacts:
+    """Contacts of a closed, loopable cycle, seen as the loop it is.
+
+    Detecting on the cycle alone would cut (or lose) the contacts that span its seam, and the
+    hysteresis would start blind; instead detect on three repetitions and keep the middle one.
+    A contact over the seam shows as [a, last] and [0, b]; the last frame is the next
+    repetition's first, so a strike there is also listed (strikes run over [0, last]).
+    """
+    period = cycle.num_frames - 1
+    looped = loop_to(cycle, 3 * period / cycle.fps, partition)
+    found = detect_foot_contacts(looped, partition, thresholds)
+    lo, hi = period, 2 * period
+    out, strikes = {}, {}
+    for side in SIDES:
+        iv = found.side(side)
+        iv = iv[(iv[:, 1] >= lo) & (iv[:, 0] <= hi)]
+        strikes[side] = (iv[(iv[:, 0] >= lo) & (iv[:, 0] <= hi), 0] - lo).astype(np.int64)
+        iv = np.clip(iv, lo, hi) - lo
+        # a one-frame stub at either end is the neighbouring repetition's contact touching the seam
+        stub = (iv[:, 0] == iv[:, 1]) & ((iv[:, 0] == 0) | (iv[:, 0] == period))
+        out[side] = iv[~stub].astype(np.int64).reshape(-1, 2)
+    return FootContacts(out["left"], out["right"], cycle.fps, strikes["left"], strikes["right"])
 
 
 # -- hand swing between footsteps (inputs of the time alignment, Sec. 3.3) ---------------------
