@@ -9,6 +9,8 @@ import pytest
 from motionsplice.bvh import CMU_UNIT_M, load_bvh
 from motionsplice.clip import Clip
 
+pytest_plugins = ["conftest_server"]  # live uvicorn server fixtures (tests/conftest_server.py)
+
 CMU_CLIP_NAMES = ("16_21", "16_11", "16_35", "131_01", "143_23", "79_38")
 
 

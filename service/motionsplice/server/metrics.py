@@ -1,0 +1,66 @@
+"""Prometheus metrics. The registry is made here and only here, so multiprocess mode
+(``--workers N`` with ``PROMETHEUS_MULTIPROC_DIR``) can be switched on in `make_registry` alone.
+Each app gets its own registry: several apps in one process (tests) never collide."""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+
+LATENCY_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
+
+
+def make_registry() -> CollectorRegistry:
+    return CollectorRegistry(auto_describe=True)
+
+
+class Metrics:
+    content_type = CONTENT_TYPE_LATEST
+
+    def __init__(self, registry: CollectorRegistry | None = None):
+        self.registry = registry or make_registry()
+        r = self.registry
+        self.http_requests = Counter(
+            "motionsplice_http_requests_total",
+            "HTTP requests by route template, method and status",
+            ["route", "method", "status"],
+            registry=r,
+        )
+        self.http_latency = Histogram(
+            "motionsplice_http_request_duration_seconds",
+            "HTTP request latency by route template and method",
+            ["route", "method"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.active_streams = Gauge("motionsplice_ws_active_streams", "Websocket streams currently open", registry=r)
+        self.streams = Counter(
+            "motionsplice_ws_streams_total", "Websocket streams ended, by close code", ["close_code"], registry=r
+        )
+        self.frames_sent = Counter(
+            "motionsplice_ws_frames_sent_total", "Frames sent on websocket streams", ["encoding"], registry=r
+        )
+        self.frames_dropped = Counter(
+            "motionsplice_ws_frames_dropped_total",
+            "Realtime frames dropped because the client read too slowly (latest wins)",
+            registry=r,
+        )
+        self.send_latency = Histogram(
+            "motionsplice_ws_send_latency_seconds",
+            "Time from a frame being due (realtime) or queued (asap) to the websocket accepting it",
+            buckets=LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.splice_compute = Histogram(
+            "motionsplice_splice_compute_seconds",
+            "Splice computation time (threadpool), by kind",
+            ["kind"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.ws_errors = Counter(
+            "motionsplice_ws_errors_total", "Websocket error messages sent, by code", ["code"], registry=r
+        )
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)
