@@ -1,0 +1,206 @@
+"""`motionsplice <subcommand>`: command-line edge of the library.
+
+Each subcommand is two small functions, registered with `@subcommand`:
+
+    def _splice_arguments(parser): parser.add_argument(...)
+
+    @subcommand("splice", "splice actions onto locomotion", _splice_arguments)
+    def _splice(args) -> int: ...
+
+Heavy imports (the server, the built-in generator) stay inside the functions, so
+`motionsplice info` starts fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import MotionspliceError
+
+
+@dataclass(frozen=True)
+class Subcommand:
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+SUBCOMMANDS: dict[str, Subcommand] = {}
+
+
+def subcommand(name: str, help: str, add_arguments: Callable[[argparse.ArgumentParser], None] = lambda p: None):
+    """Register the decorated `run(args) -> exit code` as `motionsplice <name>`."""
+
+    def register(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+        SUBCOMMANDS[name] = Subcommand(name, help, add_arguments, run)
+        return run
+
+    return register
+
+
+# -- info ---------------------------------------------------------------------------------------
+
+
+def _info_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "path", nargs="?", default=None, help="a .bvh clip, a .toml database manifest, or 'builtin' (default)"
+    )
+    parser.add_argument("--json", action="store_true", help="print JSON instead of text")
+    parser.add_argument("--root", default=None, help="manifest: folder its clip paths are relative to")
+    units = parser.add_mutually_exclusive_group()
+    units.add_argument("--scale", type=float, default=None, help="BVH: metres per file unit")
+    units.add_argument("--height-m", type=float, default=None, help="BVH: scale to this standing height")
+    parser.add_argument(
+        "--frames", type=int, nargs=2, metavar=("START", "STOP"), default=None, help="BVH: frames [START, STOP)"
+    )
+
+
+def guess_unit_m(file_height: float) -> tuple[float, str]:
+    """Metres per file unit from a rig's rest height in file units, with the reason."""
+    from .bvh import CMU_UNIT_M
+
+    if 0.5 <= file_height <= 3.0:
+        return 1.0, "metres"
+    if 15.0 <= file_height <= 45.0:
+        return CMU_UNIT_M, "CMU cgspeed units"
+    if 50.0 <= file_height <= 300.0:
+        return 0.01, "centimetres"
+    if 500.0 <= file_height <= 3000.0:
+        return 0.001, "millimetres"
+    raise MotionspliceError(f"cannot guess the units of a rig {file_height:.3g} units tall; pass --scale or --height-m")
+
+
+def bvh_summary(
+    path: str | Path,
+    scale: float | None = None,
+    height_m: float | None = None,
+    frames: Sequence[int] | None = None,
+) -> dict:
+    """Joints, frames, fps, duration, height and foot contacts of one BVH file."""
+    from .body_partition import canonical_joint_names, partition_skeleton, partition_summary
+    from .bvh import load_bvh
+    from .footsteps import detect_foot_contacts
+
+    unit = "given"
+    if scale is None and height_m is None:
+        scale, unit = guess_unit_m(load_bvh(path).skeleton.height())
+    clip = load_bvh(path, scale=scale, height_m=height_m)
+    total = clip.num_frames
+    start, stop = (0, total) if frames is None else frames
+    if not 0 <= start < stop <= total:
+        raise MotionspliceError(f"frames [{start}, {stop}) outside the file's {total} frames")
+    clip = clip.slice(start, stop)
+    canonical = canonical_joint_names(clip.skeleton)
+    renamed = canonical.names != clip.skeleton.names
+    clip = clip.with_(skeleton=canonical)
+    partition = partition_skeleton(clip.skeleton)
+    contacts = detect_foot_contacts(clip, partition) if clip.num_frames >= 3 else None
+    return {
+        "file": str(path),
+        "joints": clip.skeleton.num_joints,
+        "joint_names": list(clip.skeleton.names),
+        "renamed_to_canonical": renamed,
+        "frames": clip.num_frames,
+        "file_frames": total,
+        "first_frame": start,
+        "fps": round(clip.fps, 4),
+        "duration_s": round(clip.duration_s, 4),
+        "unit": unit,
+        "height_m": round(clip.skeleton.height(), 4),
+        "partition": partition_summary(clip.skeleton, partition),
+        "contacts": None if contacts is None else contacts.to_dict(),
+    }
+
+
+def _print_bvh(info: dict) -> None:
+    print(f"{info['file']}")
+    print(
+        f"  joints    {info['joints']}" + ("  (renamed to canonical CMU names)" if info["renamed_to_canonical"] else "")
+    )
+    print(f"  frames    {info['frames']} of {info['file_frames']} (from frame {info['first_frame']})")
+    print(f"  fps       {info['fps']:g}")
+    print(f"  duration  {info['duration_s']:.3f} s")
+    print(f"  height    {info['height_m']:.3f} m (rest pose; units: {info['unit']})")
+    part = info["partition"]
+    print(f"  hands     {part['left_hand']} / {part['right_hand']}; feet {part['left_foot']} / {part['right_foot']}")
+    c = info["contacts"]
+    if c:
+        for side in ("left", "right"):
+            spans = ", ".join(f"{a}-{b}" for a, b in c[side]) or "none"
+            print(f"  {side:5s} foot contacts ({len(c[side])}): {spans}")
+
+
+def _print_database(summary: dict) -> None:
+    print(f"database {summary['name']!r}: {summary['joints']} joints, {summary['fps']:g} fps, "
+          f"height {summary['height_m']:.3f} m, {summary['two_handed']} two-handed samples")  # fmt: skip
+    print("locomotion")
+    for lid, loco in summary["locomotion"].items():
+        c = loco["contacts"]
+        print(
+            f"  {lid:18s} {loco['frames']:5d} frames {loco['duration_s']:7.3f} s  "
+            f"{'loop' if loco['loopable'] else 'once'}  {loco['speed_mps']:.2f} m/s  "
+            f"contacts L{len(c['left'])} R{len(c['right'])}"
+        )
+    print("actions")
+    for hand, actions in summary["actions"].items():
+        for aid, act in actions.items():
+            apexes = ", ".join(f"{e['apex_frame']}/{e['frames']}" for e in act["examples"])
+            print(f"  {hand:5s} {aid:12s} {act['kind']:6s} {len(act['examples'])} examples (apex/frames): {apexes}")
+            for e in act["examples"]:
+                print(f"        {e['source']}")
+
+
+@subcommand("info", "summarise a BVH clip, a database manifest or the built-in database", _info_arguments)
+def _info(args: argparse.Namespace) -> int:
+    path = args.path
+    if path is not None and path != "builtin" and Path(path).suffix.lower() == ".bvh":
+        info = bvh_summary(path, args.scale, args.height_m, args.frames)
+        if args.json:
+            print(json.dumps(info, indent=1))
+        else:
+            _print_bvh(info)
+        return 0
+    from .database import load_database
+
+    summary = load_database(path, root=args.root).summary()
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        _print_database(summary)
+    return 0
+
+
+# -- entry point --------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="motionsplice", description=__doc__.splitlines()[0])
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for sub in SUBCOMMANDS.values():
+        p = subparsers.add_parser(sub.name, help=sub.help, description=sub.help)
+        sub.add_arguments(p)
+        p.set_defaults(run=sub.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.run(args) or 0)
+    except MotionspliceError as err:
+        print(f"motionsplice {args.command}: error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
