@@ -1,12 +1,23 @@
 """BVH read and write for any hierarchy and channel order.
 
-Units are normalised to metres on load; each joint keeps its own channel order for writing.
+Units are normalised to metres on load (`scale` metres per file unit, or `height_m` for the
+rig's standing height); each joint keeps its own channel order for writing. Joints may carry
+3 rotation channels, 3 position channels, or both (6, in any order). Position channels of
+the root give `Clip.root_pos`; those of other joints give `Clip.local_translation` (they
+replace the joint's OFFSET, as the root's do). Angles are intrinsic Euler angles in degrees
+in the file's channel order (BVH's convention: "Zrotation Yrotation Xrotation" is Rz Ry Rx).
+
+Reading is defensive: the header is checked before the body is read, the body must fit the
+size its `Frames:` line can explain, and every malformed file raises `BVHError` naming the
+line and what was expected.
 """
 
 from __future__ import annotations
 
+import io
 import os
-from pathlib import Path
+import re
+import warnings
 
 import numpy as np
 
@@ -17,17 +28,33 @@ from .skeleton import Skeleton
 
 CMU_UNIT_M = 0.056444  # cgspeed CMU conversion: one unit is (1/0.45)*2.54 cm
 
+# The hierarchy (and the MOTION/Frames/Frame Time lines) must lie within this many bytes:
+# a large file of garbage is rejected after reading this much, not all of it.
+HEADER_LIMIT_BYTES = 1 << 20
+# Upper bound on the text of one channel value including its separator ("-123.4567890123 ");
+# a body larger than Frames * width * this is not a BVH body and is rejected unread.
+MAX_BYTES_PER_VALUE = 64
+# An fps within this relative distance of an integer is snapped to it (120.00048 -> 120).
+FPS_SNAP_TOLERANCE = 1e-4
+
 _POS = ("Xposition", "Yposition", "Zposition")
 _ROT = ("Xrotation", "Yrotation", "Zrotation")
+_MOTION_RE = re.compile(rb"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE | re.IGNORECASE)
+_FRAMES_RE = re.compile(r"^frames:\s*(\S*)$", re.IGNORECASE)
+_FRAME_TIME_RE = re.compile(r"^frame\s+time:\s*(\S*)$", re.IGNORECASE)
 
 
+# -- hierarchy ---------------------------------------------------------------------------
 class _Lines:
     """Whitespace-split lines of the hierarchy with 1-based line numbers (CRLF/tabs tolerant)."""
 
-    def __init__(self, text: str, path: str | None):
-        self.rows = [(i + 1, ln.split()) for i, ln in enumerate(text.splitlines())]
+    def __init__(self, text: str, path: str | None, motion_line: int | None = None):
+        # split on "\n" only (not str.splitlines) so numbering matches the byte offsets we
+        # count for the motion section, also for files with stray "\r" or form feeds
+        self.rows = [(i + 1, ln.split()) for i, ln in enumerate(text.split("\n"))]
         self.pos = 0
         self.path = path
+        self.motion_line = motion_line  # the MOTION line that ends the text, if any
 
     def next(self, expected: str) -> tuple[int, list[str]]:
         while self.pos < len(self.rows):
@@ -35,8 +62,12 @@ class _Lines:
             self.pos += 1
             if toks:
                 return num, toks
-        last = self.rows[-1][0] if self.rows else 1
-        raise BVHError(f"unexpected end of file, expected {expected}", last, self.path)
+        if self.motion_line is not None:
+            raise BVHError(f"expected {expected}, got MOTION", self.motion_line, self.path)
+        raise BVHError(f"unexpected end of file, expected {expected}", self.last_content_line(), self.path)
+
+    def last_content_line(self) -> int:
+        return next((num for num, toks in reversed(self.rows) if toks), 1)
 
     def error(self, line: int, msg: str) -> BVHError:
         return BVHError(msg, line, self.path)
@@ -46,21 +77,51 @@ def _floats(lines: _Lines, line: int, toks: list[str], n: int, what: str) -> lis
     if len(toks) != n:
         raise lines.error(line, f"expected {n} numbers for {what}, got {len(toks)}")
     try:
-        return [float(t) for t in toks]
+        values = [float(t) for t in toks]
     except ValueError:
         raise lines.error(line, f"expected numbers for {what}, got {' '.join(toks)!r}") from None
+    if not all(np.isfinite(values)):
+        raise lines.error(line, f"expected finite numbers for {what}")
+    return values
+
+
+def _parse_channels(lines: _Lines, num: int, toks: list[str], name: str) -> tuple[str, ...]:
+    if toks[0].upper() != "CHANNELS" or len(toks) < 2:
+        raise lines.error(num, f"expected 'CHANNELS <count> <names...>' for joint {name!r}")
+    try:
+        count = int(toks[1])
+    except ValueError:
+        raise lines.error(num, f"expected a channel count, got {toks[1]!r}") from None
+    # channel names are matched case-insensitively and stored in the canonical spelling
+    canonical = {c.lower(): c for c in _POS + _ROT}
+    chans = []
+    for c in toks[2:]:
+        if c.lower() not in canonical:
+            raise lines.error(num, f"unknown channel {c!r} (expected X/Y/Z position/rotation)")
+        chans.append(canonical[c.lower()])
+    if count != len(chans):
+        raise lines.error(num, f"CHANNELS says {count} but lists {len(chans)} channels")
+    if len(set(chans)) != len(chans):
+        raise lines.error(num, f"repeated channel in {' '.join(chans)!r}")
+    n_rot = sum(c in _ROT for c in chans)
+    n_pos = len(chans) - n_rot
+    if n_rot not in (0, 3):
+        raise lines.error(num, f"expected three rotation channels or none, got {n_rot}")
+    if n_pos not in (0, 3):
+        raise lines.error(num, f"expected three position channels or none, got {n_pos}")
+    return tuple(chans)
 
 
 def _parse_hierarchy(lines: _Lines):
     names, parents, offsets, channels, ends = [], [], [], [], {}
     num, toks = lines.next("HIERARCHY")
     if toks[0].upper() != "HIERARCHY":
-        raise lines.error(num, f"expected HIERARCHY, got {toks[0]!r}")
+        raise lines.error(num, f"expected HIERARCHY, got {toks[0][:40]!r}")
     num, toks = lines.next("ROOT")
     if toks[0].upper() != "ROOT" or len(toks) < 2:
         raise lines.error(num, "expected 'ROOT <name>'")
-    stack: list[int] = []  # joint indices; -2 marks an End Site block
-    pending = (" ".join(toks[1:]), -1, num)
+    stack: list[int] = []  # indices of the joints whose blocks are open
+    pending: tuple[str, int, int] | None = (" ".join(toks[1:]), -1, num)
     while True:
         if pending is not None:
             name, parent, decl_line = pending
@@ -73,21 +134,7 @@ def _parse_hierarchy(lines: _Lines):
                 raise lines.error(num, f"expected OFFSET for joint {name!r}")
             off = _floats(lines, num, toks[1:], 3, "OFFSET")
             num, toks = lines.next("CHANNELS")
-            if toks[0].upper() != "CHANNELS" or len(toks) < 2:
-                raise lines.error(num, f"expected CHANNELS for joint {name!r}")
-            try:
-                count = int(toks[1])
-            except ValueError:
-                raise lines.error(num, f"expected a channel count, got {toks[1]!r}") from None
-            chans = tuple(toks[2:])
-            if count != len(chans):
-                raise lines.error(num, f"CHANNELS says {count} but lists {len(chans)} channels")
-            for c in chans:
-                if c not in _POS and c not in _ROT:
-                    raise lines.error(num, f"unknown channel {c!r}")
-            rot = [c for c in chans if c in _ROT]
-            if len(rot) not in (0, 3) or len(set(rot)) != len(rot):
-                raise lines.error(num, "expected three distinct rotation channels (or none)")
+            chans = _parse_channels(lines, num, toks, name)
             if name in names:
                 raise lines.error(decl_line, f"duplicate joint name {name!r}")
             names.append(name)
@@ -101,12 +148,8 @@ def _parse_hierarchy(lines: _Lines):
         if head == "JOINT":
             if len(toks) < 2:
                 raise lines.error(num, "expected 'JOINT <name>'")
-            if not stack or stack[-1] < 0:
-                raise lines.error(num, "JOINT outside a joint block")
             pending = (" ".join(toks[1:]), stack[-1], num)
         elif head == "END":
-            if not stack or stack[-1] < 0:
-                raise lines.error(num, "End Site outside a joint block")
             owner = stack[-1]
             n2, t2 = lines.next("{")
             if t2 != ["{"]:
@@ -123,160 +166,265 @@ def _parse_hierarchy(lines: _Lines):
             if not stack:
                 return names, parents, offsets, channels, ends
         else:
-            raise lines.error(num, f"expected JOINT, End Site or '}}', got {toks[0]!r}")
+            raise lines.error(num, f"expected JOINT, End Site or '}}', got {toks[0][:40]!r}")
 
 
-def _read_text(path: Path, max_hierarchy_bytes: int = 1 << 20) -> tuple[str, bytes, int]:
-    """Hierarchy text, raw motion bytes, and the line number where MOTION starts.
+# -- file layout ---------------------------------------------------------------------------
+def _header_lines(tail: bytes, first_line: int, path: str) -> tuple[int, float, int, int]:
+    """Parse 'Frames:' and 'Frame Time:' from the bytes after MOTION.
 
-    The hierarchy must appear within the first MiB: a large file of garbage is rejected
-    after reading that much, not after parsing all of it.
+    Returns (frames, frame_time_s, bytes consumed, line number of the first body line).
     """
-    with open(path, "rb") as f:
-        head = f.read(max_hierarchy_bytes)
-        idx = head.find(b"MOTION")
-        if idx < 0:
-            if not head.lstrip().upper().startswith(b"HIERARCHY"):
-                raise BVHError("expected HIERARCHY at the start of the file", 1, str(path))
-            # Parse what we have so structural errors are named by line; else MOTION is missing.
-            text = head.decode("utf-8", errors="replace")
-            if len(head) < max_hierarchy_bytes:
-                return text, b"", -1
-            raise BVHError("no MOTION section within the first MiB", None, str(path))
-        rest = f.read()
-    hierarchy = head[:idx].decode("utf-8", errors="replace")
-    motion_line = hierarchy.count("\n") + 1
-    return hierarchy, head[idx:] + rest, motion_line
+    found: list[tuple[int, str]] = []
+    pos, line = 0, first_line
+    while len(found) < 2:
+        end = tail.find(b"\n", pos)
+        if end < 0:
+            # the last header line may end the file without a newline
+            if pos < len(tail) and tail[pos:].strip():
+                found.append((line, tail[pos:].decode("utf-8", errors="replace").strip()))
+                pos = len(tail)
+                continue
+            what = "'Frames: <count>'" if not found else "'Frame Time: <seconds>'"
+            raise BVHError(f"unexpected end of header, expected {what}", line, path)
+        text = tail[pos:end].decode("utf-8", errors="replace").strip()
+        if text:
+            found.append((line, text))
+        pos, line = end + 1, line + 1
+    (frames_line, frames_text), (time_line, time_text) = found
+    m = _FRAMES_RE.match(frames_text)
+    if m is None:
+        raise BVHError(f"expected 'Frames: <count>', got {frames_text[:40]!r}", frames_line, path)
+    try:
+        frames = int(m.group(1))
+    except ValueError:
+        raise BVHError(f"expected a frame count, got {m.group(1)[:40]!r}", frames_line, path) from None
+    if frames < 1:
+        raise BVHError(f"expected at least one frame, got Frames: {frames}", frames_line, path)
+    m = _FRAME_TIME_RE.match(time_text)
+    if m is None:
+        raise BVHError(f"expected 'Frame Time: <seconds>', got {time_text[:40]!r}", time_line, path)
+    try:
+        frame_time = float(m.group(1))
+    except ValueError:
+        raise BVHError(f"expected a frame time in seconds, got {m.group(1)[:40]!r}", time_line, path) from None
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise BVHError(f"frame time must be a positive number, got {frame_time}", time_line, path)
+    return frames, frame_time, pos, line
+
+
+def snap_fps(frame_time_s: float) -> float:
+    """The frame rate of a frame time, snapped to an integer within 0.01% (0.0083333 -> 120)."""
+    fps = 1.0 / frame_time_s
+    nearest = round(fps)
+    if nearest >= 1 and abs(fps - nearest) <= FPS_SNAP_TOLERANCE * nearest:
+        return float(nearest)
+    return fps
+
+
+def _diagnose_body(body: bytes, first_line: int, frames: int, width: int, path: str) -> BVHError:
+    """Find the first bad line of a motion body the fast parser refused (error path only)."""
+    rows = 0
+    line = first_line
+    last_content_line = first_line - 1
+    for raw in body.split(b"\n"):
+        toks = raw.split()
+        if toks:
+            last_content_line = line
+            if rows == frames:
+                return BVHError(f"expected {frames} frame lines (Frames: {frames}), found more", line, path)
+            if len(toks) != width:
+                return BVHError(f"expected {width} channel values, got {len(toks)}", line, path)
+            for col, tok in enumerate(toks):
+                try:
+                    value = float(tok)
+                except ValueError:
+                    shown = tok[:40].decode("utf-8", errors="replace")
+                    return BVHError(f"expected a number in column {col + 1}, got {shown!r}", line, path)
+                if not np.isfinite(value):
+                    return BVHError(f"expected a finite number in column {col + 1}", line, path)
+            rows += 1
+        line += 1
+    return BVHError(f"file ends after {rows} of {frames} frames (Frames: {frames})", last_content_line, path)
+
+
+def _read_motion(f, body_bytes: int, first_line: int, frames: int, width: int, path: str) -> np.ndarray:
+    body = f.read(body_bytes)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "input contained no data" is handled below
+            values = np.loadtxt(io.BytesIO(body), dtype=float, comments=None, ndmin=2)
+    except ValueError:
+        raise _diagnose_body(body, first_line, frames, width, path) from None
+    if values.shape != (frames, width) or not np.isfinite(values).all():
+        raise _diagnose_body(body, first_line, frames, width, path)
+    return values
+
+
+def _scale_factor(skeleton_u: Skeleton, scale: float | None, height_m: float | None, path: str) -> float:
+    if scale is not None and height_m is not None:
+        raise BVHError("give scale or height_m, not both", None, path)
+    if height_m is not None:
+        if not (np.isfinite(height_m) and height_m > 0):
+            raise BVHError(f"height_m must be a positive number, got {height_m}", None, path)
+        rig_height = skeleton_u.height()
+        if rig_height <= 0:
+            raise BVHError("cannot scale by height: the rest pose has zero height", None, path)
+        return float(height_m) / rig_height
+    if scale is not None:
+        if not (np.isfinite(scale) and scale > 0):
+            raise BVHError(f"scale must be a positive number, got {scale}", None, path)
+        return float(scale)
+    return 1.0
 
 
 def load_bvh(path: str | os.PathLike, scale: float | None = None, height_m: float | None = None) -> Clip:
     """Read a BVH file into a Clip in metres.
 
-    scale:    metres per file unit (e.g. CMU_UNIT_M); None with height_m=None means
-              0.01 when the rig looks like centimetres, else the file's own units.
-    height_m: alternatively, the standing height the rig should have.
+    scale:    metres per file unit (e.g. CMU_UNIT_M for the cgspeed CMU files, 0.01 for cm).
+    height_m: alternatively, the standing height (rest pose, end sites included) to scale to.
+    Neither:  the file's units are taken as metres.
+    The frame rate is snapped to an integer when within 0.01% of one.
+    Raises BVHError (with the line number where there is one) for any malformed file.
     """
-    path = Path(path)
+    path_s = str(path)
     try:
-        hierarchy, motion, motion_line = _read_text(path)
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            head = f.read(HEADER_LIMIT_BYTES)
+            if head.startswith(b"\xef\xbb\xbf"):
+                head = b"   " + head[3:]  # UTF-8 BOM: keep byte offsets, drop the mark
+            if not head.strip():
+                raise BVHError("empty file, expected HIERARCHY", 1, path_s)
+            first = head.lstrip()[:9]
+            if first.upper() != b"HIERARCHY":
+                line = head[: len(head) - len(head.lstrip())].count(b"\n") + 1
+                raise BVHError(f"expected HIERARCHY at the start of the file, got {first!r}", line, path_s)
+            m = _MOTION_RE.search(head)
+            if m is None:
+                if len(head) >= HEADER_LIMIT_BYTES:
+                    raise BVHError(f"no MOTION line within the first {HEADER_LIMIT_BYTES} bytes", None, path_s)
+                # parse what there is, so a broken hierarchy is named by its line
+                lines = _Lines(head.decode("utf-8", errors="replace"), path_s)
+                _parse_hierarchy(lines)
+                _expect_blank_rest(lines)
+                raise BVHError("expected MOTION after the hierarchy", lines.last_content_line(), path_s)
+            motion_line = head.count(b"\n", 0, m.start()) + 1
+            hierarchy = head[: m.start()].decode("utf-8", errors="replace")
+            lines = _Lines(hierarchy, path_s, motion_line)
+            names, parents, offsets, channels, ends = _parse_hierarchy(lines)
+            _expect_blank_rest(lines)
+            end_of_motion_line = m.end() + 1  # past the newline that ends "MOTION"
+            frames, frame_time, used, body_line = _header_lines(head[end_of_motion_line:], motion_line + 1, path_s)
+            width = sum(len(c) for c in channels)
+            if width == 0:
+                raise BVHError("the hierarchy declares no channels", motion_line, path_s)
+            body_start = end_of_motion_line + used
+            body_bytes = size - body_start
+            limit = frames * width * MAX_BYTES_PER_VALUE + 1024
+            if body_bytes > limit:
+                raise BVHError(
+                    f"motion data is {body_bytes} bytes, more than {frames} frames of {width} "
+                    f"channels can take (at most {limit})",
+                    body_line - 1,
+                    path_s,
+                )
+            f.seek(body_start)
+            values = _read_motion(f, body_bytes, body_line, frames, width, path_s)
     except OSError as e:
-        raise BVHError(f"cannot read file: {e.strerror or e}", None, str(path)) from None
-    lines = _Lines(hierarchy, str(path))
-    names, parents, offsets, channels, ends = _parse_hierarchy(lines)
+        raise BVHError(f"cannot read file: {e.strerror or e}", None, path_s) from None
+    skeleton_u = Skeleton(
+        tuple(names), np.asarray(parents, dtype=np.int64), np.asarray(offsets, dtype=float), ends, tuple(channels)
+    )
+    factor = _scale_factor(skeleton_u, scale, height_m, path_s)
+    return clip_from_channels(skeleton_u, values, snap_fps(frame_time), factor)
+
+
+def _expect_blank_rest(lines: _Lines) -> None:
     while lines.pos < len(lines.rows):
         num, toks = lines.rows[lines.pos]
         lines.pos += 1
         if toks:
-            raise lines.error(num, f"expected MOTION after the hierarchy, got {toks[0]!r}")
-    if motion_line < 0:
-        raise BVHError("expected MOTION section after the hierarchy", len(lines.rows), str(path))
-    values, frames, frame_time = _parse_motion(motion, motion_line, sum(len(c) for c in channels), str(path))
-
-    offsets_u = np.asarray(offsets, dtype=float)
-    skeleton_u = Skeleton(tuple(names), np.asarray(parents), offsets_u, ends, tuple(channels))
-    if height_m is not None:
-        factor = float(height_m) / max(skeleton_u.height(), 1e-12)
-    elif scale is not None:
-        factor = float(scale)
-    else:
-        factor = 1.0
-    return _clip_from_channels(skeleton_u, values, frames, 1.0 / frame_time, factor)
+            raise lines.error(num, f"expected MOTION after the hierarchy, got {toks[0][:40]!r}")
 
 
-def _parse_motion(data: bytes, line0: int, width: int, path: str) -> tuple[np.ndarray, int, float]:
-    parts = data.split(b"\n", 3)
-    if len(parts) < 3:
-        raise BVHError("expected 'Frames:' and 'Frame Time:' after MOTION", line0, path)
-    frames_line = parts[1].decode("utf-8", errors="replace").split()
-    if len(frames_line) != 2 or frames_line[0].lower() != "frames:":
-        raise BVHError("expected 'Frames: <count>'", line0 + 1, path)
-    try:
-        frames = int(frames_line[1])
-    except ValueError:
-        raise BVHError(f"expected a frame count, got {frames_line[1]!r}", line0 + 1, path) from None
-    time_line = parts[2].decode("utf-8", errors="replace").split()
-    if len(time_line) != 3 or [t.lower() for t in time_line[:2]] != ["frame", "time:"]:
-        raise BVHError("expected 'Frame Time: <seconds>'", line0 + 2, path)
-    try:
-        frame_time = float(time_line[2])
-    except ValueError:
-        raise BVHError(f"expected a frame time, got {time_line[2]!r}", line0 + 2, path) from None
-    if not (frame_time > 0 and np.isfinite(frame_time)):
-        raise BVHError("frame time must be positive", line0 + 2, path)
-    if frames < 1:
-        raise BVHError("expected at least one frame", line0 + 1, path)
-    body = parts[3] if len(parts) > 3 else b""
-    rows = body.split(b"\n")
-    while rows and not rows[-1].strip():
-        rows.pop()
-    rows = [r for r in rows if r.strip()]
-    if len(rows) != frames:
-        raise BVHError(
-            f"expected {frames} frame lines, found {len(rows)}", line0 + 3 + min(len(rows), frames), path
-        )
-    try:
-        values = np.array(b" ".join(rows).split(), dtype=float)
-    except ValueError:
-        for i, r in enumerate(rows):
-            try:
-                np.array(r.split(), dtype=float)
-            except ValueError:
-                bad = next(t for t in r.split() if not _is_float(t))
-                raise BVHError(
-                    f"expected a number, got {bad.decode(errors='replace')!r}", line0 + 3 + i, path
-                ) from None
-        raise
-    if values.size != frames * width:
-        for i, r in enumerate(rows):
-            n = len(r.split())
-            if n != width:
-                raise BVHError(f"expected {width} channel values, got {n}", line0 + 3 + i, path)
-    if not np.all(np.isfinite(values)):
-        raise BVHError("channel values must be finite numbers", line0 + 3, path)
-    return values.reshape(frames, width), frames, frame_time
+# -- channels <-> clip -----------------------------------------------------------------------
+def _columns(skeleton: Skeleton) -> tuple[dict[str, tuple[list[int], list[int]]], list[tuple[int, list[int]]]]:
+    """Column layout of the motion table.
 
-
-def _is_float(tok: bytes) -> bool:
-    try:
-        float(tok)
-        return True
-    except ValueError:
-        return False
-
-
-def _clip_from_channels(sk: Skeleton, values: np.ndarray, frames: int, fps: float, factor: float) -> Clip:
-    joints = sk.num_joints
-    local_rot = np.tile(quat.IDENTITY, (frames, joints, 1))
-    root_pos = np.tile(sk.offsets[0], (frames, 1))
-    translation = None
+    Returns (rotation groups: euler order -> (joints, columns (3 per joint, in order)),
+             position blocks: [(joint, [x_col, y_col, z_col])]).
+    """
+    rot_groups: dict[str, tuple[list[int], list[int]]] = {}
+    pos_blocks: list[tuple[int, list[int]]] = []
     col = 0
-    for j, chans in enumerate(sk.channels):
-        n = len(chans)
-        block = values[:, col : col + n]
-        col += n
-        pos_idx = [i for i, c in enumerate(chans) if c in _POS]
-        rot_idx = [i for i, c in enumerate(chans) if c in _ROT]
-        if pos_idx:
-            p = np.tile(sk.offsets[j], (frames, 1)) if j else np.zeros((frames, 3))
-            for i in pos_idx:
-                p[:, "XYZ".index(chans[i][0])] = block[:, i]
-            if j == 0:
-                root_pos = p
-            else:
-                if translation is None:
-                    translation = np.tile(sk.offsets, (frames, 1, 1))
-                translation[:, j] = p
-        if rot_idx:
-            order = "".join(chans[i][0] for i in rot_idx)
-            local_rot[:, j] = quat.from_euler(order, block[:, rot_idx])
-    skeleton = sk.scaled(factor)
-    if translation is not None:
-        translation = translation * factor
-    return Clip(skeleton, root_pos * factor, local_rot, fps, translation)
+    for j, chans in enumerate(skeleton.channels):
+        rot = [(c[0], col + i) for i, c in enumerate(chans) if c in _ROT]
+        pos = {c[0]: col + i for i, c in enumerate(chans) if c in _POS}
+        if rot:
+            order = "".join(axis for axis, _ in rot)
+            joints, cols = rot_groups.setdefault(order, ([], []))
+            joints.append(j)
+            cols.extend(c for _, c in rot)
+        if pos:
+            pos_blocks.append((j, [pos["X"], pos["Y"], pos["Z"]]))
+        col += len(chans)
+    return rot_groups, pos_blocks
 
 
-def save_bvh(clip: Clip, path: str | os.PathLike, scale: float = 1.0, precision: int = 6) -> None:
-    """Write a clip as BVH in each joint's own channel order; lengths are metres / scale."""
+def clip_from_channels(skeleton_u: Skeleton, values: np.ndarray, fps: float, factor: float = 1.0) -> Clip:
+    """A Clip from a BVH motion table (F, C) in file units and degrees; lengths times factor."""
+    frames = values.shape[0]
+    joints = skeleton_u.num_joints
+    local_rot = np.empty((frames, joints, 4))
+    local_rot[:] = quat.IDENTITY
+    rot_groups, pos_blocks = _columns(skeleton_u)
+    for order, (group, cols) in rot_groups.items():
+        # one vectorised conversion for every joint sharing this rotation order
+        angles = values[:, cols].reshape(frames, len(group), 3)
+        local_rot[:, group] = quat.from_euler(order, angles)
+    root_pos = np.tile(skeleton_u.offsets[0] * factor, (frames, 1))
+    translation = None
+    for j, cols in pos_blocks:
+        if j == 0:
+            root_pos = values[:, cols] * factor
+        else:
+            if translation is None:
+                translation = np.tile(skeleton_u.offsets * factor, (frames, 1, 1))
+            translation[:, j] = values[:, cols] * factor
+    return Clip(skeleton_u.scaled(factor), root_pos, local_rot, fps, translation)
+
+
+def channel_table(clip: Clip, scale: float = 1.0) -> np.ndarray:
+    """The BVH motion table (F, C) of a clip: each joint's channels in its own order.
+
+    Positions in file units (metres / scale), angles in degrees.
+    """
+    sk = clip.skeleton
+    frames = clip.num_frames
+    width = sum(len(c) for c in sk.channels)
+    table = np.empty((frames, width))
+    rot_groups, pos_blocks = _columns(sk)
+    for order, (group, cols) in rot_groups.items():
+        table[:, cols] = quat.to_euler(order, clip.local_rot[:, group]).reshape(frames, -1)
+    for j, cols in pos_blocks:
+        if j == 0:
+            p = clip.root_pos
+        elif clip.local_translation is not None:
+            p = clip.local_translation[:, j]
+        else:
+            p = np.broadcast_to(sk.offsets[j], (frames, 3))
+        table[:, cols] = p / scale
+    return table
+
+
+def save_bvh(clip: Clip, path: str | os.PathLike, scale: float = 1.0, precision: int = 10) -> None:
+    """Write a clip as BVH in each joint's own channel order; lengths are metres / scale.
+
+    precision: decimals written; the default 10 keeps a round trip within 1e-9 m.
+    """
+    if not (np.isfinite(scale) and scale > 0):
+        raise BVHError(f"scale must be a positive number, got {scale}", None, str(path))
     sk = clip.skeleton
     inv = 1.0 / scale
     fmt = f"{{:.{precision}f}}"
@@ -303,25 +451,11 @@ def save_bvh(clip: Clip, path: str | os.PathLike, scale: float = 1.0, precision:
     write(0, 0)
     out.append("MOTION")
     out.append(f"Frames: {clip.num_frames}")
-    out.append(f"Frame Time: {1.0 / clip.fps:.8f}")
-    columns = []
-    for j, chans in enumerate(sk.channels):
-        rot = [c for c in chans if c in _ROT]
-        euler = quat.to_euler("".join(c[0] for c in rot), clip.local_rot[:, j]) if rot else None
-        if j == 0:
-            p = clip.root_pos
-        elif clip.local_translation is not None:
-            p = clip.local_translation[:, j]
-        else:
-            p = np.broadcast_to(sk.offsets[j], (clip.num_frames, 3))
-        for c in chans:
-            if c in _POS:
-                columns.append(p[:, "XYZ".index(c[0])] * inv)
-            else:
-                columns.append(euler[:, rot.index(c)])
-    table = np.stack(columns, axis=1) if columns else np.zeros((clip.num_frames, 0))
-    out.append("")
-    text = "\n".join(out[:-1]) + "\n"
-    with open(path, "w", newline="\n") as f:
-        f.write(text)
-        np.savetxt(f, table, fmt=f"%.{precision}f", delimiter=" ")
+    out.append(f"Frame Time: {1.0 / clip.fps:.12f}")
+    table = channel_table(clip, scale)
+    try:
+        with open(path, "w", newline="\n") as f:
+            f.write("\n".join(out) + "\n")
+            np.savetxt(f, table, fmt=f"%.{precision}f", delimiter=" ")
+    except OSError as e:
+        raise BVHError(f"cannot write file: {e.strerror or e}", None, str(path)) from None

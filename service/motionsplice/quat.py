@@ -103,11 +103,33 @@ def weighted_average(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
 
 
 def from_euler(order: str, angles_deg: np.ndarray) -> np.ndarray:
-    """Intrinsic Euler angles in degrees, axes in the given order (BVH convention), -> quats."""
+    """Intrinsic Euler angles in degrees, axes in the given order (BVH convention), -> quats.
+
+    "ZYX" means q = qz(a0) * qy(a1) * qx(a2). Tait-Bryan orders (three distinct axes) use a
+    closed form (several times faster than scipy on whole clips); others go through scipy.
+    """
+    order = order.upper()
     angles = np.asarray(angles_deg, dtype=float)
-    flat = angles.reshape(-1, 3)
-    q = Rotation.from_euler(order.upper(), flat, degrees=True).as_quat()
-    return q.reshape((*angles.shape[:-1], 4))
+    if len(order) != 3 or set(order) != {"X", "Y", "Z"}:
+        flat = angles.reshape(-1, 3)
+        q = Rotation.from_euler(order, flat, degrees=True).as_quat()
+        return q.reshape((*angles.shape[:-1], 4))
+    i, j, k = ("XYZ".index(a) for a in order)
+    # e_i x e_j = sign * e_k: +1 for cyclic orders (XYZ, YZX, ZXY), -1 otherwise
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0
+    half = np.radians(angles) * 0.5
+    s = np.sin(half)
+    c = np.cos(half)
+    s0, s1, s2 = s[..., 0], s[..., 1], s[..., 2]
+    c0, c1, c2 = c[..., 0], c[..., 1], c[..., 2]
+    # product of the three axis rotations, expanded: (s0 e_i, c0)(s1 e_j, c1)(s2 e_k, c2)
+    c0c1, s0s1, s0c1, c0s1 = c0 * c1, s0 * s1, s0 * c1, c0 * s1
+    out = np.empty((*angles.shape[:-1], 4))
+    out[..., i] = s0c1 * c2 + sign * c0s1 * s2
+    out[..., j] = c0s1 * c2 - sign * s0c1 * s2
+    out[..., k] = c0c1 * s2 + sign * s0s1 * c2
+    out[..., 3] = c0c1 * c2 - sign * s0s1 * s2
+    return out
 
 
 def to_euler(order: str, q: np.ndarray) -> np.ndarray:

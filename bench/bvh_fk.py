@@ -1,0 +1,121 @@
+"""Parse + forward kinematics of every shared CMU clip: motionsplice vs pybvh, side by side.
+
+Each run reads the file from disk (OS page cache warm) and computes world positions of all
+joints for all frames:
+  motionsplice: load_bvh(path, scale=CMU_UNIT_M).global_positions()
+  pybvh:        read_bvh_file(path, world_up="+y").joint_positions()
+(world_up is given so pybvh skips its up-axis auto-detection; that makes pybvh faster, not
+slower.) Runs alternate between the two libraries so machine noise hits both alike; we
+report the median per clip and the ratio pybvh / motionsplice (> 1 means we are faster).
+The FK results are also compared (max abs difference in metres) so speed is not bought with
+wrong answers.
+
+Run: .venv/bin/python bench/bvh_fk.py [--runs 15]   -> prints a table, writes bench/out/bvh_fk.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pybvh
+from motionsplice.bvh import CMU_UNIT_M, load_bvh
+
+CLIPS = ("16_21", "16_11", "16_35", "131_01", "143_23", "79_38")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cmu_dir() -> Path:
+    override = os.environ.get("MOTIONSPLICE_CMU_DIR")
+    return Path(override) if override else ROOT.parent / "shared" / "mocap" / "cmu"
+
+
+def ours(path: Path) -> np.ndarray:
+    return load_bvh(path, scale=CMU_UNIT_M).global_positions()
+
+
+def theirs(path: Path) -> np.ndarray:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return pybvh.read_bvh_file(path, world_up="+y").joint_positions()
+
+
+def timed(fn, path: Path) -> tuple[float, np.ndarray]:
+    start = time.perf_counter()
+    result = fn(path)
+    return time.perf_counter() - start, result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=15, help="timed runs per clip and library (>= 5)")
+    args = parser.parse_args()
+    runs = max(5, args.runs)
+    folder = cmu_dir()
+    rows = []
+    print(f"{'clip':8} {'frames':>6} {'ours ms':>9} {'pybvh ms':>9} {'ratio':>6} {'max |dpos| m':>13}")
+    for name in CLIPS:
+        path = folder / f"{name}.bvh"
+        ours(path), theirs(path)  # warm-up: page cache, imports, scipy/numpy first calls
+        t_ours, t_theirs = [], []
+        for _ in range(runs):
+            t, p_ours = timed(ours, path)
+            t_ours.append(t)
+            t, p_theirs = timed(theirs, path)
+            t_theirs.append(t)
+        # pybvh works in file units: scale its positions to metres to compare
+        max_diff = float(np.abs(p_ours - p_theirs * CMU_UNIT_M).max())
+        med_ours, med_theirs = statistics.median(t_ours), statistics.median(t_theirs)
+        row = {
+            "clip": name,
+            "frames": int(p_ours.shape[0]),
+            "joints": int(p_ours.shape[1]),
+            "ours_median_ms": med_ours * 1e3,
+            "pybvh_median_ms": med_theirs * 1e3,
+            "ratio_pybvh_over_ours": med_theirs / med_ours,
+            "max_abs_position_diff_m": max_diff,
+        }
+        rows.append(row)
+        print(
+            f"{name:8} {row['frames']:6d} {row['ours_median_ms']:9.2f} {row['pybvh_median_ms']:9.2f} "
+            f"{row['ratio_pybvh_over_ours']:6.2f} {max_diff:13.2e}"
+        )
+    total_ours = sum(r["ours_median_ms"] for r in rows)
+    total_theirs = sum(r["pybvh_median_ms"] for r in rows)
+    ratios = [r["ratio_pybvh_over_ours"] for r in rows]
+    summary = {
+        "runs_per_clip": runs,
+        "total_ours_ms": total_ours,
+        "total_pybvh_ms": total_theirs,
+        "ratio_total": total_theirs / total_ours,
+        "ratio_min": min(ratios),
+        "ratio_median": statistics.median(ratios),
+        "goal_ratio": 2.0,
+    }
+    print(
+        f"total    {'':6} {total_ours:9.2f} {total_theirs:9.2f} {summary['ratio_total']:6.2f}"
+        f"   (per-clip ratio min {summary['ratio_min']:.2f}, median {summary['ratio_median']:.2f}; goal >= 2)"
+    )
+    out = {
+        "benchmark": "bvh_fk",
+        "what": "parse + FK (world positions, all joints, all frames) per CMU clip; median seconds",
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "numpy": np.__version__},
+        "pybvh_version": pybvh.__version__,
+        "clips": rows,
+        "summary": summary,
+    }
+    out_dir = ROOT / "bench" / "out"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "bvh_fk.json").write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {out_dir / 'bvh_fk.json'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""Forward kinematics: a loop over the skeleton's depth levels, vectorised over frames.
+
+All joints at the same depth are posed together: a CMU rig's 31 joints are 10 levels, so
+the Python loop runs 9 times. Internally rotations are held component-major as `(4, J, F)`
+and positions as `(3, J, F)`, with the joints permuted so that each level is one contiguous
+slice; each step is then a few dozen elementwise operations on contiguous `(n, F)` rows.
+Same maths as `quat.mul` / `quat.rotate`, several times faster than applying them joint by
+joint to `(F, J, 4)` slices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
+    """Joint indices grouped by depth (root first), each group in ascending order."""
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    return [np.flatnonzero(depth == d) for d in range(int(depth.max(initial=0)) + 1)]
+
+
+def forward_kinematics(
+    parents: np.ndarray, root_pos: np.ndarray, local_rot: np.ndarray, offsets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """World joint positions (F, J, 3) and rotations (F, J, 4, quaternions x, y, z, w).
+
+    parents:   (J,) parent indices, -1 for the root, topological order
+    root_pos:  (F, 3) root world positions
+    local_rot: (F, J, 4) unit quaternions, each joint relative to its parent
+    offsets:   (J, 3) rest offsets, or (F, J, 3) per-frame local translations
+    """
+    parents = np.asarray(parents)
+    levels = depth_levels(parents)
+    order = np.concatenate(levels)  # level-major joint order
+    slot = np.empty_like(order)
+    slot[order] = np.arange(len(order))  # joint index -> position in level-major order
+    # component-major, level-major copies of the inputs
+    local = local_rot[:, order].transpose(2, 1, 0).copy()  # (4, J, F)
+    world = np.empty_like(local)
+    pos = np.empty((3, len(order), local.shape[2]))
+    # (3, J, F) per-frame translations, or (3, J, 1) rest offsets broadcasting over frames
+    off = offsets[:, order].transpose(2, 1, 0) if offsets.ndim == 3 else offsets[order].T[:, :, None]
+    world[:, 0] = local[:, 0]
+    pos[:, 0] = root_pos.T
+    start = 1
+    for level in levels[1:]:
+        stop = start + len(level)
+        parent_slots = slot[parents[level]]
+        ax, ay, az, aw = world[:, parent_slots]  # (n, F) each, gathered
+        bx, by, bz, bw = local[:, start:stop]
+        out = world[:, start:stop]
+        # Hamilton product parent * local
+        out[0] = aw * bx + ax * bw + ay * bz - az * by
+        out[1] = aw * by - ax * bz + ay * bw + az * bx
+        out[2] = aw * bz + ax * by - ay * bx + az * bw
+        out[3] = aw * bw - ax * bx - ay * by - az * bz
+        # offset rotated by the parent's world rotation: v + w t + u x t, with t = 2 u x v
+        vx, vy, vz = off[:, start:stop]
+        tx = 2.0 * (ay * vz - az * vy)
+        ty = 2.0 * (az * vx - ax * vz)
+        tz = 2.0 * (ax * vy - ay * vx)
+        px, py, pz = pos[:, parent_slots]
+        pos[0, start:stop] = px + vx + aw * tx + (ay * tz - az * ty)
+        pos[1, start:stop] = py + vy + aw * ty + (az * tx - ax * tz)
+        pos[2, start:stop] = pz + vz + aw * tz + (ax * ty - ay * tx)
+        start = stop
+    # back to joint order and (F, J, k) layout, as fresh contiguous arrays
+    positions = np.ascontiguousarray(pos[:, slot].transpose(2, 1, 0))
+    rotations = np.ascontiguousarray(world[:, slot].transpose(2, 1, 0))
+    return positions, rotations

@@ -1,0 +1,483 @@
+"""BVH read/write and forward kinematics, on the real CMU clips and on hand-written files."""
+
+from __future__ import annotations
+
+import io
+import time
+import tracemalloc
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from motionsplice import quat
+from motionsplice.bvh import CMU_UNIT_M, channel_table, load_bvh, save_bvh, snap_fps
+from motionsplice.errors import BVHError
+from scipy.spatial.transform import Rotation
+
+# frames per clip, from shared/mocap/cmu/README.md
+CMU_FRAMES = {"16_21": 313, "16_11": 534, "16_35": 163, "131_01": 994, "143_23": 815, "79_38": 542}
+
+
+def raw_motion(path: Path) -> np.ndarray:
+    """The motion table of a BVH file, read independently of motionsplice.bvh."""
+    data = path.read_bytes()
+    start = data.index(b"\n", data.index(b"Frame Time")) + 1
+    return np.loadtxt(io.BytesIO(data[start:]), ndmin=2)
+
+
+def angle_diff_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Difference of angles, wrapped to [-180, 180)."""
+    return (a - b + 180.0) % 360.0 - 180.0
+
+
+def rotation_columns(channels) -> np.ndarray:
+    flags = [c.endswith("rotation") for chans in channels for c in chans]
+    return np.array(flags, dtype=bool)
+
+
+# -- the real CMU clips ------------------------------------------------------------------
+def test_every_cmu_clip_loads(cmu_clips):
+    for name, clip in cmu_clips.items():
+        assert clip.num_frames == CMU_FRAMES[name], name
+        assert clip.skeleton.num_joints == 31, name
+        assert len(clip.skeleton.end_sites) == 7, name
+        assert clip.fps == 120.0, name  # frame time .0083333 snapped
+        assert np.isfinite(clip.root_pos).all() and np.isfinite(clip.local_rot).all()
+        np.testing.assert_allclose(np.linalg.norm(clip.local_rot, axis=-1), 1.0, atol=1e-12)
+        # in metres: a person of plausible size, hips around a metre up at the start
+        assert 1.2 < clip.skeleton.height() < 2.0, (name, clip.skeleton.height())
+        assert 0.5 < clip.root_pos[-1, 1] < 1.3, (name, clip.root_pos[-1])
+
+
+def test_channels_match_the_file(cmu_dir, cmu_clips):
+    """The clip's channels, re-derived from its quaternions, equal the file's numbers."""
+    for name, clip in cmu_clips.items():
+        raw = raw_motion(cmu_dir / f"{name}.bvh")
+        table = channel_table(clip, scale=CMU_UNIT_M)
+        assert table.shape == raw.shape
+        rot = rotation_columns(clip.skeleton.channels)
+        np.testing.assert_allclose(table[:, ~rot], raw[:, ~rot], atol=1e-9, err_msg=name)
+        assert np.abs(angle_diff_deg(table[:, rot], raw[:, rot])).max() < 1e-6, name
+
+
+@pytest.mark.parametrize("scale", [CMU_UNIT_M, 1.0])
+def test_cmu_round_trip(cmu_clips, tmp_path, scale):
+    """read -> write -> read: channels to 1e-6, joint positions to 1e-9 m (file units or metres)."""
+    for name, clip in cmu_clips.items():
+        path = tmp_path / f"{name}.bvh"
+        save_bvh(clip, path, scale=scale)
+        again = load_bvh(path, scale=scale)
+        assert again.skeleton.names == clip.skeleton.names
+        assert again.skeleton.channels == clip.skeleton.channels
+        np.testing.assert_array_equal(again.skeleton.parents, clip.skeleton.parents)
+        assert again.fps == clip.fps
+        a, b = channel_table(clip), channel_table(again)
+        rot = rotation_columns(clip.skeleton.channels)
+        assert np.abs(angle_diff_deg(a[:, rot], b[:, rot])).max() < 1e-6, name
+        assert np.abs(a[:, ~rot] - b[:, ~rot]).max() < 1e-9, name
+        assert np.abs(clip.global_positions() - again.global_positions()).max() < 1e-9, name
+        ends_a, ends_b = clip.end_site_positions(), again.end_site_positions()
+        for j in ends_a:
+            assert np.abs(ends_a[j] - ends_b[j]).max() < 1e-9, name
+
+
+def test_fk_agrees_with_pybvh(cmu_dir, cmu_clips):
+    pybvh = pytest.importorskip("pybvh")
+    for name, clip in cmu_clips.items():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ref = pybvh.read_bvh_file(cmu_dir / f"{name}.bvh", world_up="+y")
+        assert ref.joint_names == list(clip.skeleton.names)
+        # pybvh works in file units; compare in metres
+        ref_pos = ref.joint_positions() * CMU_UNIT_M
+        assert np.abs(clip.global_positions() - ref_pos).max() < 1e-9, name
+        # end sites too: pybvh's node list interleaves them; find each by its parent joint
+        tips = ref.joint_tips
+        nodes = ref.node_positions() * CMU_UNIT_M
+        for j, pos in clip.end_site_positions().items():
+            tip = tips[clip.skeleton.names[j]]
+            assert tip is not None
+            assert np.abs(pos - nodes[:, tip]).max() < 1e-9, name
+
+
+def test_global_rotations_are_consistent_with_positions(cmu_clips):
+    """World rotation of a parent carries each child's offset to the child's world position."""
+    clip = cmu_clips["143_23"]
+    pos, rot = clip.global_transforms()
+    np.testing.assert_allclose(np.linalg.norm(rot, axis=-1), 1.0, atol=1e-12)
+    sk = clip.skeleton
+    for j in range(1, sk.num_joints):
+        p = sk.parents[j]
+        expected = pos[:, p] + quat.rotate(rot[:, p], sk.offsets[j])
+        assert np.abs(pos[:, j] - expected).max() < 1e-12
+        np.testing.assert_allclose(
+            quat.canonical(rot[:, j]), quat.canonical(quat.mul(rot[:, p], clip.local_rot[:, j])), atol=1e-12
+        )
+
+
+def test_resample_120_to_60_keeps_positions(cmu_clips):
+    for name, clip in cmu_clips.items():
+        half = clip.resample(60.0)
+        assert half.fps == 60.0
+        assert half.num_frames == (clip.num_frames - 1) // 2 + 1
+        original = clip.global_positions()[::2]
+        resampled = half.global_positions()
+        assert np.abs(resampled - original).max() < 1e-3, name  # 1 mm at shared frames
+
+
+def test_resample_between_frames_interpolates(cmu_clips):
+    """At 50 fps most samples fall between 120 fps frames; joints stay near their neighbours."""
+    clip = cmu_clips["16_21"]
+    resampled = clip.resample(50.0)
+    pos = clip.global_positions()
+    t = np.arange(resampled.num_frames) / 50.0 * clip.fps
+    lo = np.floor(t).astype(int)
+    hi = np.minimum(lo + 1, clip.num_frames - 1)
+    a = (t - lo)[:, None, None]
+    linear = pos[lo] * (1 - a) + pos[hi] * a
+    # slerped joint rotations vs linearly interpolated positions: close, not equal
+    assert np.abs(resampled.global_positions() - linear).max() < 5e-3
+
+
+def test_height_m_scales_the_rig(cmu_dir):
+    clip = load_bvh(cmu_dir / "16_35.bvh", height_m=1.75)
+    assert clip.skeleton.height() == pytest.approx(1.75)
+    reference = load_bvh(cmu_dir / "16_35.bvh", scale=CMU_UNIT_M)
+    factor = 1.75 / reference.skeleton.height()
+    np.testing.assert_allclose(clip.global_positions(), reference.global_positions() * factor, atol=1e-12)
+
+
+@pytest.mark.parametrize("kwargs", [{"scale": 0.0}, {"scale": -1.0}, {"height_m": float("nan")}])
+def test_bad_scale_is_rejected(cmu_dir, kwargs):
+    with pytest.raises(BVHError, match="positive"):
+        load_bvh(cmu_dir / "16_35.bvh", **kwargs)
+
+
+def test_euler_conversion_matches_scipy_in_every_order():
+    rng = np.random.default_rng(3)
+    angles = rng.uniform(-400.0, 400.0, size=(50, 4, 3))
+    for order in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"):
+        expected = Rotation.from_euler(order, angles.reshape(-1, 3), degrees=True).as_quat().reshape(50, 4, 4)
+        got = quat.from_euler(order, angles)
+        np.testing.assert_allclose(quat.canonical(got), quat.canonical(expected), atol=1e-12, err_msg=order)
+
+
+def test_fps_snap():
+    assert snap_fps(0.0083333) == 120.0
+    assert snap_fps(0.008333) == 120.0
+    assert snap_fps(1 / 30.0) == 30.0
+    assert snap_fps(0.0333333) == 30.0
+    assert snap_fps(1 / 23.976) == pytest.approx(23.976)  # not within 0.01% of 24: kept
+    assert snap_fps(0.01) == 100.0
+
+
+# -- hand-written files: any hierarchy, channel order, layout ----------------------------------
+# Root rotation-first in XYZ order; a 6-channel non-root joint with Xposition first and
+# interleaved rotations; several rotation orders; end sites.
+HIERARCHY_TEMPLATE = [
+    "HIERARCHY",
+    "ROOT Pelvis",
+    "{",
+    "\tOFFSET 1.5 90.0 -2.0",
+    "\tCHANNELS 6 Xrotation Yrotation Zrotation Xposition Yposition Zposition",
+    "\tJOINT Chest",
+    "\t{",
+    "\t\tOFFSET 0.0 20.0 1.0",
+    "\t\tCHANNELS 3 Yrotation Xrotation Zrotation",
+    "\t\tJOINT Arm",
+    "\t\t{",
+    "\t\t\tOFFSET 15.0 5.0 0.0",
+    "\t\t\tCHANNELS 6 Xposition Zrotation Yposition Xrotation Zposition Yrotation",
+    "\t\t\tEnd Site",
+    "\t\t\t{",
+    "\t\t\t\tOFFSET 25.0 0.0 0.0",
+    "\t\t\t}",
+    "\t\t}",
+    "\t\tJOINT Head",
+    "\t\t{",
+    "\t\t\tOFFSET 0.0 12.0 0.0",
+    "\t\t\tCHANNELS 3 Zrotation Yrotation Xrotation",
+    "\t\t\tEnd Site",
+    "\t\t\t{",
+    "\t\t\t\tOFFSET 0.0 10.0 0.0",
+    "\t\t\t}",
+    "\t\t}",
+    "\t}",
+    "\tJOINT Leg",
+    "\t{",
+    "\t\tOFFSET -10.0 -5.0 0.0",
+    "\t\tCHANNELS 3 Xrotation Zrotation Yrotation",
+    "\t\tEnd Site",
+    "\t\t{",
+    "\t\t\tOFFSET 0.0 -40.0 0.0",
+    "\t\t}",
+    "\t}",
+    "}",
+]
+JOINTS = ["Pelvis", "Chest", "Arm", "Head", "Leg"]
+PARENTS = [-1, 0, 1, 1, 0]
+CHANNELS = [
+    ["Xrotation", "Yrotation", "Zrotation", "Xposition", "Yposition", "Zposition"],
+    ["Yrotation", "Xrotation", "Zrotation"],
+    ["Xposition", "Zrotation", "Yposition", "Xrotation", "Zposition", "Yrotation"],
+    ["Zrotation", "Yrotation", "Xrotation"],
+    ["Xrotation", "Zrotation", "Yrotation"],
+]
+OFFSETS = np.array([[1.5, 90.0, -2.0], [0.0, 20.0, 1.0], [15.0, 5.0, 0.0], [0.0, 12.0, 0.0], [-10.0, -5.0, 0.0]])
+END_SITES = {2: [25.0, 0.0, 0.0], 3: [0.0, 10.0, 0.0], 4: [0.0, -40.0, 0.0]}
+FRAMES = 5
+WIDTH = sum(len(c) for c in CHANNELS)
+
+
+def sample_motion(seed: int = 7) -> np.ndarray:
+    """Random channel values; middle Euler angles within +-80 deg so triplets are unique."""
+    rng = np.random.default_rng(seed)
+    cols = []
+    for chans in CHANNELS:
+        rot_seen = 0
+        for c in chans:
+            if c.endswith("position"):
+                cols.append(rng.uniform(-30, 30, FRAMES))
+            else:
+                limit = 80.0 if rot_seen == 1 else 170.0
+                cols.append(rng.uniform(-limit, limit, FRAMES))
+                rot_seen += 1
+    return np.stack(cols, axis=1)
+
+
+def bvh_text(values: np.ndarray, newline: str = "\n", frame_time: str = "0.0333333") -> str:
+    lines = [*HIERARCHY_TEMPLATE, "MOTION", f"Frames: {len(values)}", f"Frame Time: {frame_time}"]
+    lines += [" ".join(f"{v:.6f}" for v in row) for row in values]
+    if newline == "mixed":
+        return "".join(ln + ("\r\n" if i % 2 else "\n") for i, ln in enumerate(lines))
+    return newline.join(lines) + newline
+
+
+def reference_fk(values: np.ndarray) -> np.ndarray:
+    """World joint positions by rotation matrices, independent of motionsplice (file units)."""
+    frames = len(values)
+    world_r = np.zeros((frames, len(JOINTS), 3, 3))
+    world_p = np.zeros((frames, len(JOINTS), 3))
+    col = 0
+    for j, chans in enumerate(CHANNELS):
+        block = values[:, col : col + len(chans)]
+        col += len(chans)
+        rot = [(c[0], block[:, i]) for i, c in enumerate(chans) if c.endswith("rotation")]
+        local_r = Rotation.from_euler("".join(a for a, _ in rot), np.stack([v for _, v in rot], 1), degrees=True)
+        pos = {c[0]: block[:, i] for i, c in enumerate(chans) if c.endswith("position")}
+        translation = np.stack([pos["X"], pos["Y"], pos["Z"]], 1) if pos else np.tile(OFFSETS[j], (frames, 1))
+        if PARENTS[j] < 0:
+            world_r[:, j] = local_r.as_matrix()
+            world_p[:, j] = translation
+        else:
+            p = PARENTS[j]
+            world_r[:, j] = world_r[:, p] @ local_r.as_matrix()
+            world_p[:, j] = world_p[:, p] + np.einsum("fij,fj->fi", world_r[:, p], translation)
+    return world_p
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n", "mixed"])
+def test_hand_written_file_loads_and_round_trips(tmp_path, newline):
+    values = sample_motion()
+    path = tmp_path / "hand.bvh"
+    path.write_bytes(bvh_text(values, newline).encode())
+    clip = load_bvh(path, scale=0.01)
+    assert clip.skeleton.names == tuple(JOINTS)
+    assert [list(c) for c in clip.skeleton.channels] == CHANNELS
+    np.testing.assert_array_equal(clip.skeleton.parents, PARENTS)
+    np.testing.assert_allclose(clip.skeleton.offsets, OFFSETS * 0.01)
+    assert sorted(clip.skeleton.end_sites) == sorted(END_SITES)
+    assert clip.fps == 30.0
+    assert clip.local_translation is not None  # the Arm's position channels
+    # FK against an independent rotation-matrix implementation, in metres
+    expected = reference_fk(np.round(values, 6)) * 0.01
+    assert np.abs(clip.global_positions() - expected).max() < 1e-9
+    # the table written back equals the file's numbers, in each joint's own order
+    table = channel_table(clip, scale=0.01)
+    rot = rotation_columns(CHANNELS)
+    assert np.abs(angle_diff_deg(table[:, rot], np.round(values, 6)[:, rot])).max() < 1e-6
+    assert np.abs(table[:, ~rot] - np.round(values, 6)[:, ~rot]).max() < 1e-9
+    # write -> read
+    out = tmp_path / "again.bvh"
+    save_bvh(clip, out, scale=0.01)
+    text = out.read_text()
+    for chans in CHANNELS:
+        assert f"CHANNELS {len(chans)} {' '.join(chans)}" in text
+    again = load_bvh(out, scale=0.01)
+    assert again.fps == 30.0
+    assert np.abs(again.global_positions() - clip.global_positions()).max() < 1e-9
+    table_again = channel_table(again, scale=0.01)
+    assert np.abs(angle_diff_deg(table_again[:, rot], table[:, rot])).max() < 1e-6
+    assert np.abs(table_again[:, ~rot] - table[:, ~rot]).max() < 1e-9
+
+
+def test_tab_and_space_layouts_are_equivalent(tmp_path):
+    values = sample_motion(11)
+    tabs = bvh_text(values)
+    spaces = tabs.replace("\t", "    ").replace(" ", "  ")
+    (tmp_path / "a.bvh").write_text(tabs)
+    (tmp_path / "b.bvh").write_text(spaces)
+    a, b = load_bvh(tmp_path / "a.bvh"), load_bvh(tmp_path / "b.bvh")
+    np.testing.assert_array_equal(a.global_positions(), b.global_positions())
+
+
+def test_single_frame_file(tmp_path):
+    values = sample_motion()[:1]
+    (tmp_path / "one.bvh").write_text(bvh_text(values))
+    clip = load_bvh(tmp_path / "one.bvh")
+    assert clip.num_frames == 1
+    assert np.abs(clip.global_positions() - reference_fk(np.round(values, 6))).max() < 1e-9
+
+
+# -- malformed files -------------------------------------------------------------------
+def _line_of(lines: list[str], prefix: str) -> int:
+    """1-based number of the first line starting (after indentation) with prefix."""
+    return next(i + 1 for i, ln in enumerate(lines) if ln.strip().startswith(prefix))
+
+
+def _valid_lines() -> list[str]:
+    return bvh_text(sample_motion()).split("\n")[:-1]
+
+
+def _motion_row_line(lines: list[str], row: int) -> int:
+    return _line_of(lines, "Frame Time") + 1 + row
+
+
+def _mutations():
+    """(id, mutate(lines) -> text, expected line number or None, message fragment)."""
+    base = _valid_lines()
+
+    def replace_line(number: int, new: str):
+        return lambda ls: "\n".join([*ls[: number - 1], new, *ls[number:]]) + "\n"
+
+    def drop_line(number: int):
+        return lambda ls: "\n".join(ls[: number - 1] + ls[number:]) + "\n"
+
+    row1 = _motion_row_line(base, 1)
+    row2 = _motion_row_line(base, 2)
+    last_row = _motion_row_line(base, FRAMES - 1)
+    frames_line = _line_of(base, "Frames:")
+    head_channels = _line_of(base, "CHANNELS 3 Yrotation")
+    chest_offset = _line_of(base, "OFFSET 0.0 20.0")
+    motion_line = _line_of(base, "MOTION")
+    short_row = " ".join(base[row1 - 1].split()[:-1])
+    long_row = base[row1 - 1] + " 1.0"
+    bad_number = " ".join(["abc", *base[row2 - 1].split()[1:]])
+    return [
+        ("truncated motion", lambda ls: "\n".join(ls[: row2 - 1]) + "\n", row1, f"file ends after 2 of {FRAMES}"),
+        ("truncated mid-row", lambda ls: "\n".join([*ls[: row2 - 1], ls[row2 - 1][:20]]), row2, "channel values"),
+        ("truncated hierarchy", lambda ls: "\n".join(ls[:20]) + "\n", 20, "unexpected end"),
+        (
+            "row with a value missing",
+            replace_line(row1, short_row),
+            row1,
+            f"expected {WIDTH} channel values, got {WIDTH - 1}",
+        ),
+        (
+            "row with a value too many",
+            replace_line(row1, long_row),
+            row1,
+            f"expected {WIDTH} channel values, got {WIDTH + 1}",
+        ),
+        ("non-number in motion", replace_line(row2, bad_number), row2, "'abc'"),
+        ("nan in motion", replace_line(row2, bad_number.replace("abc", "nan")), row2, "finite"),
+        ("non-number in offset", replace_line(chest_offset, "\t\tOFFSET 0.0 twenty 1.0"), chest_offset, "numbers"),
+        ("channel count", replace_line(head_channels, "\t\tCHANNELS 3 Yrotation Xrotation"), head_channels, "says 3"),
+        (
+            "unknown channel",
+            replace_line(head_channels, "\t\tCHANNELS 3 Yrotation Xrotation Wrotation"),
+            head_channels,
+            "unknown channel",
+        ),
+        ("missing MOTION", lambda ls: "\n".join(ls[: motion_line - 1]) + "\n", motion_line - 1, "MOTION"),
+        ("MOTION line removed", drop_line(motion_line), motion_line, "MOTION"),
+        (
+            "missing closing brace",
+            drop_line(motion_line - 1),
+            motion_line - 1,
+            "expected JOINT, End Site or '}', got MOTION",
+        ),
+        (
+            "extra closing brace",
+            lambda ls: "\n".join([*ls[: motion_line - 1], "}", *ls[motion_line - 1 :]]) + "\n",
+            motion_line,
+            "expected MOTION",
+        ),
+        ("missing opening brace", drop_line(3), 3, "'{'"),
+        ("frame count not a number", replace_line(frames_line, "Frames: many"), frames_line, "frame count"),
+        ("zero frames", replace_line(frames_line, "Frames: 0"), frames_line, "at least one frame"),
+        ("fewer frames than rows", replace_line(frames_line, "Frames: 2"), _motion_row_line(base, 2), "found more"),
+        ("more frames than rows", replace_line(frames_line, "Frames: 9"), last_row, f"file ends after {FRAMES} of 9"),
+        ("missing frame time", drop_line(frames_line + 1), frames_line + 1, "Frame Time"),
+        ("negative frame time", replace_line(frames_line + 1, "Frame Time: -0.01"), frames_line + 1, "positive"),
+        ("empty file", lambda ls: "", 1, "empty"),
+        ("whitespace only", lambda ls: "\n \n\t\n", 1, "empty"),
+        ("not a BVH", lambda ls: "hello world\n" * 10, 1, "HIERARCHY"),
+    ]
+
+
+@pytest.mark.parametrize("case", _mutations(), ids=lambda c: c[0])
+def test_malformed_file_raises_bvh_error_with_line(tmp_path, case):
+    _, mutate, line, fragment = case
+    path = tmp_path / "bad.bvh"
+    path.write_text(mutate(_valid_lines()))
+    with pytest.raises(BVHError) as info:
+        load_bvh(path)
+    assert info.value.line == line, str(info.value)
+    assert fragment in str(info.value)
+    assert f"line {line}" in str(info.value)
+    assert str(path) in str(info.value)
+
+
+def test_binary_garbage_raises_bvh_error(tmp_path):
+    path = tmp_path / "garbage.bvh"
+    path.write_bytes(np.random.default_rng(0).bytes(50_000))
+    with pytest.raises(BVHError, match="HIERARCHY"):
+        load_bvh(path)
+
+
+def test_garbage_after_a_valid_header_raises_bvh_error(tmp_path):
+    text = bvh_text(sample_motion())
+    header = text[: text.index("Frame Time")]
+    path = tmp_path / "garbage_body.bvh"
+    path.write_bytes(header.encode() + b"Frame Time: 0.01\n" + np.random.default_rng(1).bytes(2000))
+    with pytest.raises(BVHError) as info:
+        load_bvh(path)
+    assert info.value.line is not None
+
+
+def test_missing_file_raises_bvh_error(tmp_path):
+    with pytest.raises(BVHError, match="cannot read"):
+        load_bvh(tmp_path / "nope.bvh")
+
+
+def _write_garbage(path: Path, prefix: bytes, size: int) -> None:
+    block = np.random.default_rng(2).bytes(1 << 20)
+    with open(path, "wb") as f:
+        f.write(prefix)
+        for _ in range(size // len(block)):
+            f.write(block)
+
+
+@pytest.mark.parametrize("with_header", [False, True], ids=["garbage", "valid header then garbage"])
+def test_100mb_of_garbage_is_rejected_quickly_with_bounded_memory(tmp_path, with_header):
+    size = 100 << 20
+    prefix = b""
+    if with_header:
+        text = bvh_text(sample_motion())
+        prefix = text[: text.index("Frame Time")].encode() + b"Frame Time: 0.01\n"
+    path = tmp_path / "big.bvh"
+    _write_garbage(path, prefix, size)
+    assert path.stat().st_size >= size
+    tracemalloc.start()
+    try:
+        start = time.perf_counter()
+        with pytest.raises(BVHError):
+            load_bvh(path)
+        elapsed = time.perf_counter() - start
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 8 << 20, f"peak {peak / 2**20:.1f} MiB"  # the header limit is 1 MiB
+    assert elapsed < 2.0, f"{elapsed:.2f} s"
