@@ -33,9 +33,17 @@ TEST_API_KEY = "test-key-7f3c"
 
 
 def _real_splicer_available() -> bool:
-    return (REPO / "service" / "motionsplice" / "splicer.py").is_file() and (
-        REPO / "service" / "motionsplice" / "builtin_database.py"
-    ).is_file()
+    # TEMPORARY: the real splicer once it is committed; MOTIONSPLICE_TEST_FAKE_SPLICER=0/1 overrides.
+    forced = os.environ.get("MOTIONSPLICE_TEST_FAKE_SPLICER")
+    if forced is not None:
+        return forced == "0"
+    tracked = subprocess.run(
+        ["git", "ls-files", "service/motionsplice/splicer.py", "service/motionsplice/builtin_database.py"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
+    return len(tracked) == 2
 
 
 def free_port() -> int:

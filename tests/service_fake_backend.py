@@ -56,6 +56,9 @@ class FakeSplicer:
             "right": {"reach": ActionSpace.from_vertices("right", cube * [-1, 1, 1])},
         }
 
+    def action_space(self, hand, action, height_m):
+        return self.action_spaces[hand][action].scaled(height_m / self.db.skeleton.height())
+
     def _clip(self, request, targets: dict) -> Clip:
         sk = self.db.skeleton.scaled(request.height_m / self.db.skeleton.height())
         frames = round(request.duration_s * FPS) + 1

@@ -12,7 +12,7 @@ import struct
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +37,6 @@ class Backend:
     load_time_s: float = 0.0
     # (SpliceRequest, HandTask) classes; None means motionsplice.splicer's
     request_classes: tuple | None = None
-    _action_spaces: dict = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -70,12 +69,17 @@ class Backend:
     def check_known(self, model: SpliceRequestModel) -> None:
         """Name the unknown clip or action up front, with what exists (clearer than a deep error)."""
         if model.locomotion not in self.db.locomotion:
-            raise RequestError(f"unknown locomotion {model.locomotion!r}; known: {sorted(self.db.locomotion)}")
+            raise _coded(
+                RequestError(f"unknown locomotion {model.locomotion!r}; known: {sorted(self.db.locomotion)}"),
+                "unknown_locomotion",
+            )
         for hand in ("left", "right"):
             task = getattr(model, hand)
-            if task is not None and task.action not in self.db.actions.get(hand, {}):
-                raise RequestError(
-                    f"unknown {hand}-hand action {task.action!r}; known: {sorted(self.db.actions.get(hand, {}))}"
+            known = self.db.actions.get(hand, {})
+            if task is not None and task.action not in known:
+                raise _coded(
+                    RequestError(f"unknown {hand}-hand action {task.action!r}; known: {sorted(known)}"),
+                    "unknown_action",
                 )
 
     def splice(self, model: SpliceRequestModel):
@@ -133,27 +137,10 @@ class Backend:
         return {"database": self.name, "locomotion": locomotion, "actions": actions}
 
     def action_space(self, hand: str, action: str, height_m: float):
-        """The hand's goal hull for an action, scaled to a character height (character frame)."""
+        """The hand's goal hull for an action at a character height (character frame, metres)."""
         if action not in self.db.actions.get(hand, {}):
             raise KeyError(action)
-        space = self._native_action_space(hand, action)
-        return space.scaled(self.scale_for(height_m))
-
-    def _native_action_space(self, hand: str, action: str):
-        # Prefer the splicer's own hulls (the ones it really uses); build from the examples otherwise.
-        spaces = getattr(self.splicer, "action_spaces", None)
-        if isinstance(spaces, dict):
-            space = spaces.get(hand, {}).get(action) if isinstance(spaces.get(hand), dict) else None
-            if space is None:
-                space = spaces.get((hand, action))
-            if space is not None:
-                return space
-        key = (hand, action)
-        if key not in self._action_spaces:
-            from ..action_space import ActionSpace
-
-            self._action_spaces[key] = ActionSpace.from_action(self.db.actions[hand][action], self.db.partition)
-        return self._action_spaces[key]
+        return self.splicer.action_space(hand, action, height_m)
 
 
 def _coded(error: Exception, code: str) -> Exception:
@@ -182,10 +169,6 @@ def load_backend(settings: Settings) -> Backend:
 
     splicer = Splicer(db)
     backend = Backend(db=db, splicer=splicer)
-    # Build every hull now so no request pays for it.
-    for hand in ("left", "right"):
-        for action in db.actions.get(hand, {}):
-            backend._native_action_space(hand, action)
     backend.load_time_s = time.perf_counter() - started
     return backend
 

@@ -30,7 +30,7 @@ from ..errors import MotionspliceError
 from .backend import FrameData, jsonable
 from .errors import library_error_status, validation_details
 from .logging import stream_id_var
-from .models import Encoding, Pace, StartMessage, UpdateMessage
+from .models import Encoding, HandTaskModel, Pace, SpliceRequestModel, StartMessage, UpdateMessage
 
 log = logging.getLogger("motionsplice.server.stream")
 
@@ -129,6 +129,12 @@ class OutboundQueue:
 
 def _dumps(payload: dict) -> str:
     return json.dumps(jsonable(payload), separators=(",", ":"), allow_nan=False)
+
+
+def with_target(model: SpliceRequestModel, hand: str, target: list[float]) -> SpliceRequestModel:
+    """The request after an update: later re-splices start from every target moved so far."""
+    task = getattr(model, hand)
+    return model.model_copy(update={hand: HandTaskModel(action=task.action if task else "reach", target=target)})
 
 
 class TokenBucket:
@@ -244,15 +250,17 @@ class StreamSession:
 
     async def prepare(self, start: StartMessage):
         backend = self.state.backend
-        result = await self._splice("splice", backend.splice, start.request)
+        self.model = start.request  # the request with every applied update's target
+        result = await self._splice("splice", backend.splice, self.model)
         if start.resume is not None:
             # Splices are deterministic: replaying the acknowledged updates rebuilds the same frames.
             for update in sorted(start.resume.updates, key=lambda u: u.at_seq):
                 if update.at_seq >= result.clip.num_frames:
                     raise CloseStream(CLOSE_POLICY, "invalid_resume", f"update at_seq {update.at_seq} is past the end")
                 result = await self._splice(
-                    "resplice", backend.resplice, start.request, result, update.at_seq, update.hand.value, update.target
+                    "resplice", backend.resplice, self.model, result, update.at_seq, update.hand.value, update.target
                 )
+                self.model = with_target(self.model, update.hand.value, update.target)
                 self.updates_applied += 1
         frames = await self.state.compute("format", FrameData, result.clip, start.positions)
         return result, frames
@@ -284,7 +292,7 @@ class StreamSession:
             self.installed.clear()
             try:
                 new = await self.state.compute(
-                    "resplice", backend.resplice, self.start.request, self.result, from_frame, hand, update.target
+                    "resplice", backend.resplice, self.model, self.result, from_frame, hand, update.target
                 )
                 frames = await self.state.compute("format", FrameData, new.clip, self.start.positions)
             except MotionspliceError as e:
@@ -302,6 +310,7 @@ class StreamSession:
                 )
             else:
                 self.result, self.frames = new, frames
+                self.model = with_target(self.model, hand, update.target)
                 self.updates_applied += 1
                 hand_report = (new.report.get("hands") or {}).get(hand) or {}
                 self.out.put_control(
@@ -341,6 +350,8 @@ class StreamSession:
                 if dropped:
                     self.frames_dropped += dropped
                     self.metrics.frames_dropped.inc(dropped)
+                # Let the sender take it: drops must mean a slow client, not a busy producer.
+                await asyncio.sleep(0)
             else:
                 await self.out.put_frame_waiting(item)
             seq += 1

@@ -1,0 +1,95 @@
+"""Websocket client helpers for the service tests (decoding per docs/protocol.md)."""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import websockets
+
+
+def decode_binary(message: bytes, header: dict) -> dict:
+    """A binary frame as the JSON layout, using only the header's layout and joint count."""
+    joints = len(header["skeleton"]["joints"])
+    assert len(message) == header["layout"]["frame_bytes"]
+    seq, t = struct.unpack_from("<If", message)
+    body = np.frombuffer(message, "<f4", offset=8).astype(float)
+    frame = {"seq": seq, "t": t, "root": body[:3], "rot": body[3 : 3 + 4 * joints].reshape(joints, 4)}
+    if header["positions"]:
+        frame["pos"] = body[3 + 4 * joints :].reshape(joints, 3)
+    return frame
+
+
+def as_arrays(frame: dict) -> dict:
+    return {k: (np.asarray(v, float) if k in ("root", "rot", "pos") else v) for k, v in frame.items()}
+
+
+@dataclass
+class StreamRecord:
+    header: dict | None = None
+    frames: list[dict] = field(default_factory=list)
+    arrivals: list[float] = field(default_factory=list)  # monotonic seconds per frame
+    controls: list[dict] = field(default_factory=list)  # ack / error / end in order
+    close_code: int | None = None
+    close_reason: str = ""
+    binary_sizes: set = field(default_factory=set)
+
+    @property
+    def end(self) -> dict | None:
+        ends = [c for c in self.controls if c["type"] == "end"]
+        return ends[-1] if ends else None
+
+    @property
+    def errors(self) -> list[dict]:
+        return [c for c in self.controls if c["type"] == "error"]
+
+    @property
+    def acks(self) -> list[dict]:
+        return [c for c in self.controls if c["type"] == "ack"]
+
+    def seqs(self) -> list[int]:
+        return [f["seq"] for f in self.frames]
+
+
+def start_message(request: dict, **options) -> dict:
+    return {"type": "start", "request": request, **options}
+
+
+async def run_stream(url: str, first, on_frame=None, raw_first: bool = False, **connect) -> StreamRecord:
+    """Connect, send the first message, record everything until the server closes.
+
+    on_frame(ws, record) runs after each frame (to send updates/stop mid-stream).
+    raw_first: send `first` as is (str or bytes) instead of JSON-encoding it.
+    """
+    record = StreamRecord()
+    async with websockets.connect(url, max_size=2**24, **connect) as ws:
+        try:
+            await ws.send(first if raw_first else json.dumps(first))
+            async for message in ws:
+                now = time.monotonic()
+                if isinstance(message, bytes):
+                    record.binary_sizes.add(len(message))
+                    record.frames.append(decode_binary(message, record.header))
+                    record.arrivals.append(now)
+                else:
+                    data = json.loads(message)
+                    if data["type"] == "header":
+                        record.header = data
+                    elif data["type"] == "frame":
+                        record.frames.append(as_arrays(data))
+                        record.arrivals.append(now)
+                    else:
+                        record.controls.append(data)
+                        continue
+                    if data["type"] == "header":
+                        continue
+                if on_frame is not None:
+                    await on_frame(ws, record)
+        except websockets.ConnectionClosed:
+            pass
+        record.close_code = ws.close_code
+        record.close_reason = ws.close_reason or ""
+    return record

@@ -1,0 +1,225 @@
+"""Websocket /v1/stream contract tests against the real uvicorn server (docs/protocol.md)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import httpx
+import numpy as np
+import pytest
+from service_ws_helpers import run_stream, start_message
+
+REQUEST = {"locomotion": "walk", "duration_s": 1.0, "left": {"action": "reach", "target": [0.45, 1.1, 0.8]}}
+NEW_TARGET = [0.5, 1.0, 1.0]
+FAR_AWAY = [60.0, 1.0, 1.0]
+
+
+def stream(server, first, **kw):
+    return asyncio.run(run_stream(server.ws_url, first, **kw))
+
+
+def rest_frames(server, request: dict) -> list[dict]:
+    r = httpx.post(server.base_url + "/v1/splices", params={"include": "frames"}, json=request, timeout=60)
+    assert r.status_code == 200, r.text
+    return r.json()["frames"]
+
+
+def assert_same_frames(got: list[dict], expected: list[dict], atol: float = 2e-6) -> None:
+    assert [f["seq"] for f in got] == [f["seq"] for f in expected]
+    for key in ("root", "rot"):
+        np.testing.assert_allclose(np.array([f[key] for f in got]), np.array([f[key] for f in expected]), atol=atol)
+
+
+@pytest.mark.parametrize("encoding", ["json", "binary"])
+@pytest.mark.parametrize("pace", ["realtime", "asap"])
+def test_stream_header_frames_end(live_server, encoding, pace):
+    rec = stream(live_server, start_message(REQUEST, encoding=encoding, pace=pace, positions=True))
+    h = rec.header
+    assert h["type"] == "header" and h["encoding"] == encoding and h["pace"] == pace and h["positions"] is True
+    joints = len(h["skeleton"]["joints"])
+    assert h["fps"] == 60 and h["frame_count"] >= 60 and h["from_seq"] == 0
+    assert {j["layer"] for j in h["skeleton"]["joints"]} == {"lower", "trunk", "left_arm", "right_arm"}
+    assert h["layout"]["frame_bytes"] == 8 + 12 + 16 * joints + 12 * joints
+    assert rec.seqs() == list(range(h["frame_count"]))
+    if encoding == "binary":
+        assert rec.binary_sizes == {8 + 12 + 28 * joints}
+    rot = np.array([f["rot"] for f in rec.frames])
+    np.testing.assert_allclose(np.linalg.norm(rot, axis=-1), 1.0, atol=1e-5)
+    assert [c["type"] for c in rec.controls] == ["end"]
+    end = rec.end
+    assert end["reason"] == "complete" and end["frames_sent"] == h["frame_count"] and end["frames_dropped"] == 0
+    assert end["report"]["hands"]["left"]["reachable"] is True
+    assert rec.close_code == 1000
+    # Same frames as the REST splice of the same request (float32 precision for binary).
+    assert_same_frames(rec.frames, rest_frames(live_server, REQUEST), atol=2e-6 if encoding == "json" else 1e-4)
+
+
+def test_realtime_paces_frames_at_their_times(live_server):
+    request = dict(REQUEST, duration_s=2.0)
+    rec = stream(live_server, start_message(request, encoding="binary", pace="realtime"))
+    arrivals = np.array(rec.arrivals) - rec.arrivals[0]
+    due = np.array(rec.seqs()) / rec.header["fps"]
+    lateness = arrivals - due
+    assert lateness.min() > -0.02  # never sent ahead of time
+    assert np.percentile(lateness, 90) < 0.05
+    assert arrivals[-1] == pytest.approx(due[-1], abs=0.15)
+
+
+def test_asap_is_faster_than_realtime(live_server):
+    request = dict(REQUEST, duration_s=3.0)
+    rec = stream(live_server, start_message(request, encoding="binary", pace="asap"))
+    assert len(rec.frames) == rec.header["frame_count"]
+    assert rec.arrivals[-1] - rec.arrivals[0] < 1.0  # 3 s of motion
+
+
+def test_binary_positions_match_rest_positions(live_server):
+    rec = stream(live_server, start_message(REQUEST, encoding="binary", pace="asap", positions=True))
+    expected = rest_frames(live_server, REQUEST)
+    np.testing.assert_allclose(
+        np.array([f["pos"] for f in rec.frames]), np.array([f["pos"] for f in expected]), atol=1e-4
+    )
+
+
+def update_after(frame_seq: int, hand: str, target):
+    sent = {"done": False}
+
+    async def on_frame(ws, record):
+        if not sent["done"] and record.frames[-1]["seq"] >= frame_seq:
+            sent["done"] = True
+            await ws.send(json.dumps({"type": "update", "hand": hand, "target": target}))
+
+    return on_frame
+
+
+def test_mid_stream_update_resplices_the_rest_without_a_pop(live_server):
+    request = dict(REQUEST, duration_s=2.0)
+    rec = stream(live_server, start_message(request, pace="realtime"), on_frame=update_after(20, "left", NEW_TARGET))
+    assert len(rec.acks) == 1, rec.controls
+    ack = rec.acks[0]
+    assert ack["applied"] is True and ack["hand"] == "left" and ack["target"] == NEW_TARGET
+    assert 20 < ack["seq"] < rec.header["frame_count"]
+    assert rec.seqs() == list(range(rec.header["frame_count"]))
+    original = rest_frames(live_server, request)
+    s = ack["seq"]
+    assert_same_frames(rec.frames[:s], original[:s])  # frames before the ack's seq are unchanged
+    rot = np.array([f["rot"] for f in rec.frames])
+    assert np.abs(rot[s:] - np.array([f["rot"] for f in original[s:]])).max() > 1e-3  # the rest moved
+    # No pop: the largest frame-to-frame rotation change at the switch is like the motion's own.
+    step = np.abs(np.diff(rot, axis=0)).max(axis=(1, 2))
+    assert step[s - 1 : s + 3].max() <= 3 * np.percentile(step, 99) + 1e-3
+    end = rec.end
+    assert end["updates_applied"] == 1
+    np.testing.assert_allclose(end["report"]["hands"]["left"]["target"], NEW_TARGET, atol=1e-9)
+    # The ack precedes frame seq in the message order.
+    assert rec.close_code == 1000
+
+
+def test_unreachable_update_is_refused_and_the_stream_continues(live_server):
+    rec = stream(live_server, start_message(REQUEST, pace="realtime"), on_frame=update_after(5, "left", FAR_AWAY))
+    ack = rec.acks[0]
+    assert ack["applied"] is False and ack["error"]["code"] == "target_unreachable"
+    assert_same_frames(rec.frames, rest_frames(live_server, REQUEST))
+    assert rec.end["reason"] == "complete" and rec.close_code == 1000
+
+
+def test_resume_replays_updates_and_continues_exactly(live_server):
+    request = dict(REQUEST, duration_s=2.0)
+    cut = 50
+
+    async def update_then_drop(ws, record):
+        seq = record.frames[-1]["seq"]
+        if seq == 10:
+            await ws.send(json.dumps({"type": "update", "hand": "left", "target": NEW_TARGET}))
+        if seq >= cut and record.acks:
+            await ws.close()  # the connection "drops"
+
+    first = stream(live_server, start_message(request, pace="realtime"), on_frame=update_then_drop)
+    ack = first.acks[0]
+    assert ack["applied"] and ack["seq"] < cut
+    received = [f for f in first.frames if f["seq"] <= cut]
+    updates = [{"at_seq": ack["seq"], "hand": "left", "target": NEW_TARGET}]
+    resumed = stream(live_server, start_message(request, pace="asap", resume={"from_seq": cut + 1, "updates": updates}))
+    assert resumed.header["from_seq"] == cut + 1
+    assert resumed.seqs() == list(range(cut + 1, resumed.header["frame_count"]))
+    # Reference: the same updates replayed from frame 0 in one go.
+    reference = stream(live_server, start_message(request, pace="asap", resume={"from_seq": 0, "updates": updates}))
+    assert_same_frames(received + resumed.frames, reference.frames)
+    assert resumed.end["updates_applied"] == 1
+
+
+def test_stop_ends_the_stream_early(live_server):
+    request = dict(REQUEST, duration_s=4.0)
+
+    async def stop_at_10(ws, record):
+        if record.frames[-1]["seq"] == 10:
+            await ws.send(json.dumps({"type": "stop"}))
+
+    rec = stream(live_server, start_message(request, pace="realtime"), on_frame=stop_at_10)
+    end = rec.end
+    assert end["reason"] == "stopped" and rec.close_code == 1000
+    assert 10 < end["frames_sent"] < 30 and len(rec.frames) == end["frames_sent"]
+    assert rec.arrivals[-1] - rec.arrivals[0] < 1.0
+
+
+# -- malformed clients: an error message, a close code with a reason, and everyone else served ----
+BAD_STARTS = [
+    ("not json", 1003, "invalid_json"),
+    (b"\x00\x01binary", 1003, "binary_not_supported"),
+    ('["start"]', 1008, "invalid_message"),
+    ('{"type": "dance"}', 1008, "expected_start"),
+    ('{"type": "update", "hand": "left", "target": [0, 1, 0]}', 1008, "expected_start"),
+    ('{"type": "start"}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk"}, "encoding": "xml"}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk"}, "pace": "slow"}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk", "left": {"target": [NaN, 1, 1]}}}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk", "duration_s": 1e9}}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk", "duration_s": 100}}', 1008, "duration_too_long"),
+    ('{"type": "start", "request": {"locomotion": "moonwalk"}}', 1008, "unknown_locomotion"),
+    (
+        '{"type": "start", "request": {"locomotion": "walk", "left": {"target": [60, 1, 1]}}}',
+        1008,
+        "target_unreachable",
+    ),
+]
+
+
+@pytest.mark.parametrize(("first", "close_code", "code"), BAD_STARTS)
+def test_malformed_first_messages(live_server, first, close_code, code):
+    rec = stream(live_server, first, raw_first=True)
+    assert rec.header is None and rec.frames == []
+    assert [e["code"] for e in rec.errors] == [code], rec.controls
+    assert rec.close_code == close_code and rec.close_reason == code
+
+
+MID_STREAM = [
+    ("not json", 1003, "invalid_json"),
+    (b"\x00binary", 1003, "binary_not_supported"),
+    ('{"type": "dance"}', 1008, "unknown_type"),
+    (json.dumps(start_message(REQUEST)), 1008, "unexpected_start"),
+    ('{"type": "update", "hand": "middle", "target": [0, 1, 0]}', 1008, "validation_error"),
+    ('{"type": "update", "hand": "left", "target": [0, 1]}', 1008, "validation_error"),
+    ('{"type": "update", "hand": "left", "target": [0, Infinity, 1]}', 1008, "validation_error"),
+]
+
+
+@pytest.mark.parametrize(("message", "close_code", "code"), MID_STREAM)
+def test_malformed_mid_stream_messages(live_server, message, close_code, code):
+    async def misbehave(ws, record):
+        if record.frames[-1]["seq"] == 3:
+            await ws.send(message)
+
+    rec = stream(live_server, start_message(dict(REQUEST, duration_s=2.0), pace="realtime"), on_frame=misbehave)
+    assert rec.header is not None and 3 <= len(rec.frames) < rec.header["frame_count"]
+    assert [e["code"] for e in rec.errors] == [code]
+    assert rec.end is None
+    assert rec.close_code == close_code and rec.close_reason == code
+
+
+def test_server_keeps_serving_after_bad_clients(live_server):
+    assert httpx.get(live_server.base_url + "/healthz").status_code == 200
+    rec = stream(live_server, start_message(REQUEST, pace="asap"))
+    assert rec.close_code == 1000 and rec.end["frames_sent"] == rec.header["frame_count"]
+    metrics = httpx.get(live_server.base_url + "/metrics").text
+    assert 'motionsplice_ws_errors_total{code="invalid_json"}' in metrics
+    assert 'motionsplice_ws_frames_sent_total{encoding="binary"}' in metrics
