@@ -176,6 +176,23 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- serve --------------------------------------------------------------------------------------
+
+
+def _serve_arguments(parser: argparse.ArgumentParser) -> None:
+    from .server.__main__ import add_serve_arguments
+
+    add_serve_arguments(parser)
+
+
+@subcommand("serve", "run the HTTP/websocket service (MOTIONSPLICE_* settings: docs/protocol.md)", _serve_arguments)
+def _serve(args: argparse.Namespace) -> int:
+    from .server.__main__ import serve
+
+    serve(args.host, args.port, args.data, args.workers)
+    return 0
+
+
 # -- entry point --------------------------------------------------------------------------------
 
 

@@ -15,7 +15,10 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
     parser.add_argument(
-        "--data", nargs="+", metavar="PATH", help="database manifest(s); default MOTIONSPLICE_DATA or built-in"
+        "--data",
+        nargs="+",
+        metavar="PATH",
+        help="database .toml manifest or .npz archive (default: MOTIONSPLICE_DATA, else built-in)",
     )
     parser.add_argument("--workers", type=int, default=1, help="uvicorn worker processes (default 1)")
 

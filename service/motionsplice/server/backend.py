@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import RequestError
+from ..errors import ManifestError, RequestError
 from .models import HandTaskModel, SpliceRequestModel
 from .settings import Settings
 
@@ -151,26 +151,29 @@ def _coded(error: Exception, code: str) -> Exception:
 def load_backend(settings: Settings) -> Backend:
     """Load the database(s) named by settings (built-in when none) and build the splicer once."""
     started = time.perf_counter()
-    if settings.data:
-        from .. import database
-
-        paths = [Path(p) for p in settings.data]
-        if hasattr(database, "load_database"):
-            db = database.load_database(paths)
-        elif len(paths) == 1:
-            db = database.load_manifest(paths[0])
-        else:
-            raise RequestError("this build loads one manifest at a time")
-    else:
-        from ..builtin_database import build_builtin_database
-
-        db = build_builtin_database()
+    db = load_database_from(settings.data)
     from ..splicer import Splicer
 
     splicer = Splicer(db)
     backend = Backend(db=db, splicer=splicer)
     backend.load_time_s = time.perf_counter() - started
     return backend
+
+
+def load_database_from(paths: list[str]):
+    """The database named by MOTIONSPLICE_DATA: a TOML manifest, a .npz archive, or the built-in one."""
+    from ..database import load_database
+
+    if not paths:
+        return load_database(None)
+    if len(paths) > 1:
+        raise ManifestError(f"one database per server process; got {len(paths)} paths: {paths}")
+    path = Path(paths[0])
+    if path.suffix.lower() == ".npz":
+        from ..database_archive import load_database_archive
+
+        return load_database_archive(path)
+    return load_database(path)
 
 
 BackendLoader = Callable[[Settings], Backend]
