@@ -115,9 +115,13 @@ def hand_trajectory(clip: Clip, partition: BodyPartition, hand: str, frame: str 
         return hand_relative_to_root(clip, partition, hand)
     if frame != "character":
         raise RequestError(f"unknown hand frame {frame!r}; expected one of {HAND_FRAMES}")
-    origin, heading = character_frame(clip, partition)
-    hand_pos = clip.global_positions()[:, partition.hand(hand)]
-    return quat.rotate(quat.conj(heading), hand_pos - origin)
+    pos, rot = clip.global_transforms()
+    origin = pos[:, partition.pelvis] * np.array([1.0, 0.0, 1.0])
+    if partition.left_hip >= 0 and partition.right_hip >= 0:
+        heading = character_frame(clip, partition)[1]
+    else:  # a partition without hip joints: the root's own yaw stands in for the hips' heading
+        heading = quat.yaw(rot[:, partition.pelvis])
+    return quat.rotate(quat.conj(heading), pos[:, partition.hand(hand)] - origin)
 
 
 def locomotion_hand_swing(
