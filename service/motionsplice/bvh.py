@@ -15,6 +15,7 @@ line and what was expected.
 from __future__ import annotations
 
 import io
+import math
 import os
 import re
 import warnings
@@ -40,6 +41,8 @@ FPS_SNAP_TOLERANCE = 1e-4
 _POS = ("Xposition", "Yposition", "Zposition")
 _ROT = ("Xrotation", "Yrotation", "Zrotation")
 _MOTION_RE = re.compile(rb"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE | re.IGNORECASE)
+_CHANNEL_SPELLING = {c.lower(): c for c in _POS + _ROT}
+_LEADING_SPACE_RE = re.compile(rb"\s*")
 _FRAMES_RE = re.compile(r"^frames:\s*(\S*)$", re.IGNORECASE)
 _FRAME_TIME_RE = re.compile(r"^frame\s+time:\s*(\S*)$", re.IGNORECASE)
 
@@ -80,7 +83,7 @@ def _floats(lines: _Lines, line: int, toks: list[str], n: int, what: str) -> lis
         values = [float(t) for t in toks]
     except ValueError:
         raise lines.error(line, f"expected numbers for {what}, got {' '.join(toks)!r}") from None
-    if not all(np.isfinite(values)):
+    if not all(map(math.isfinite, values)):
         raise lines.error(line, f"expected finite numbers for {what}")
     return values
 
@@ -93,12 +96,12 @@ def _parse_channels(lines: _Lines, num: int, toks: list[str], name: str) -> tupl
     except ValueError:
         raise lines.error(num, f"expected a channel count, got {toks[1]!r}") from None
     # channel names are matched case-insensitively and stored in the canonical spelling
-    canonical = {c.lower(): c for c in _POS + _ROT}
     chans = []
     for c in toks[2:]:
-        if c.lower() not in canonical:
+        known = _CHANNEL_SPELLING.get(c.lower())
+        if known is None:
             raise lines.error(num, f"unknown channel {c!r} (expected X/Y/Z position/rotation)")
-        chans.append(canonical[c.lower()])
+        chans.append(known)
     if count != len(chans):
         raise lines.error(num, f"CHANNELS says {count} but lists {len(chans)} channels")
     if len(set(chans)) != len(chans):
@@ -170,24 +173,41 @@ def _parse_hierarchy(lines: _Lines):
 
 
 # -- file layout ---------------------------------------------------------------------------
-def _header_lines(tail: bytes, first_line: int, path: str) -> tuple[int, float, int, int]:
-    """Parse 'Frames:' and 'Frame Time:' from the bytes after MOTION.
+def _find_motion_line(head: bytes) -> tuple[int, int] | None:
+    """(start, end) byte offsets of the line that reads just MOTION, or None.
 
-    Returns (frames, frame_time_s, bytes consumed, line number of the first body line).
+    bytes.find first (fast on a MiB); the case-insensitive regex only when that fails.
+    """
+    pos = 0
+    while (i := head.find(b"MOTION", pos)) >= 0:
+        start = head.rfind(b"\n", 0, i) + 1
+        end = head.find(b"\n", i)
+        end = len(head) if end < 0 else end
+        if head[start:end].strip() == b"MOTION":
+            return start, end
+        pos = i + 6
+    m = _MOTION_RE.search(head)
+    return None if m is None else (m.start(), m.end())
+
+
+def _header_lines(head: bytes, pos: int, first_line: int, path: str) -> tuple[int, float, int, int]:
+    """Parse 'Frames:' and 'Frame Time:' from head[pos:], the bytes after the MOTION line.
+
+    Returns (frames, frame_time_s, byte offset of the body in head, line number of the body).
     """
     found: list[tuple[int, str]] = []
-    pos, line = 0, first_line
+    line = first_line
     while len(found) < 2:
-        end = tail.find(b"\n", pos)
+        end = head.find(b"\n", pos)
         if end < 0:
             # the last header line may end the file without a newline
-            if pos < len(tail) and tail[pos:].strip():
-                found.append((line, tail[pos:].decode("utf-8", errors="replace").strip()))
-                pos = len(tail)
+            if pos < len(head) and head[pos:].strip():
+                found.append((line, head[pos:].decode("utf-8", errors="replace").strip()))
+                pos = len(head)
                 continue
             what = "'Frames: <count>'" if not found else "'Frame Time: <seconds>'"
             raise BVHError(f"unexpected end of header, expected {what}", line, path)
-        text = tail[pos:end].decode("utf-8", errors="replace").strip()
+        text = head[pos:end].decode("utf-8", errors="replace").strip()
         if text:
             found.append((line, text))
         pos, line = end + 1, line + 1
@@ -294,14 +314,15 @@ def load_bvh(path: str | os.PathLike, scale: float | None = None, height_m: floa
             head = f.read(HEADER_LIMIT_BYTES)
             if head.startswith(b"\xef\xbb\xbf"):
                 head = b"   " + head[3:]  # UTF-8 BOM: keep byte offsets, drop the mark
-            if not head.strip():
+            lead = _LEADING_SPACE_RE.match(head).end()
+            if lead == len(head):
                 raise BVHError("empty file, expected HIERARCHY", 1, path_s)
-            first = head.lstrip()[:9]
+            first = head[lead : lead + 9]
             if first.upper() != b"HIERARCHY":
-                line = head[: len(head) - len(head.lstrip())].count(b"\n") + 1
+                line = head.count(b"\n", 0, lead) + 1
                 raise BVHError(f"expected HIERARCHY at the start of the file, got {first!r}", line, path_s)
-            m = _MOTION_RE.search(head)
-            if m is None:
+            motion = _find_motion_line(head)
+            if motion is None:
                 if len(head) >= HEADER_LIMIT_BYTES:
                     raise BVHError(f"no MOTION line within the first {HEADER_LIMIT_BYTES} bytes", None, path_s)
                 # parse what there is, so a broken hierarchy is named by its line
@@ -309,17 +330,17 @@ def load_bvh(path: str | os.PathLike, scale: float | None = None, height_m: floa
                 _parse_hierarchy(lines)
                 _expect_blank_rest(lines)
                 raise BVHError("expected MOTION after the hierarchy", lines.last_content_line(), path_s)
-            motion_line = head.count(b"\n", 0, m.start()) + 1
-            hierarchy = head[: m.start()].decode("utf-8", errors="replace")
+            motion_start, motion_end = motion
+            motion_line = head.count(b"\n", 0, motion_start) + 1
+            hierarchy = head[:motion_start].decode("utf-8", errors="replace")
             lines = _Lines(hierarchy, path_s, motion_line)
             names, parents, offsets, channels, ends = _parse_hierarchy(lines)
             _expect_blank_rest(lines)
-            end_of_motion_line = m.end() + 1  # past the newline that ends "MOTION"
-            frames, frame_time, used, body_line = _header_lines(head[end_of_motion_line:], motion_line + 1, path_s)
+            # past the newline that ends "MOTION"
+            frames, frame_time, body_start, body_line = _header_lines(head, motion_end + 1, motion_line + 1, path_s)
             width = sum(len(c) for c in channels)
             if width == 0:
                 raise BVHError("the hierarchy declares no channels", motion_line, path_s)
-            body_start = end_of_motion_line + used
             body_bytes = size - body_start
             limit = frames * width * MAX_BYTES_PER_VALUE + 1024
             if body_bytes > limit:

@@ -83,7 +83,8 @@ class Clip:
 
     def global_positions(self) -> np.ndarray:
         """(F, J, 3) world joint positions, joints in skeleton.names order."""
-        return self.global_transforms()[0]
+        offsets = self.skeleton.offsets if self.local_translation is None else self.local_translation
+        return forward_kinematics(self.skeleton.parents, self.root_pos, self.local_rot, offsets, rotations=False)[0]
 
     def global_rotations(self) -> np.ndarray:
         """(F, J, 4) world joint orientations."""

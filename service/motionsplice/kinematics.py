@@ -22,14 +22,19 @@ def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
 
 
 def forward_kinematics(
-    parents: np.ndarray, root_pos: np.ndarray, local_rot: np.ndarray, offsets: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+    parents: np.ndarray,
+    root_pos: np.ndarray,
+    local_rot: np.ndarray,
+    offsets: np.ndarray,
+    rotations: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """World joint positions (F, J, 3) and rotations (F, J, 4, quaternions x, y, z, w).
 
     parents:   (J,) parent indices, -1 for the root, topological order
     root_pos:  (F, 3) root world positions
     local_rot: (F, J, 4) unit quaternions, each joint relative to its parent
     offsets:   (J, 3) rest offsets, or (F, J, 3) per-frame local translations
+    rotations: False skips assembling the world rotations (returned as None)
     """
     parents = np.asarray(parents)
     levels = depth_levels(parents)
@@ -68,5 +73,6 @@ def forward_kinematics(
         start = stop
     # back to joint order and (F, J, k) layout, as fresh contiguous arrays
     positions = np.ascontiguousarray(pos[:, slot].transpose(2, 1, 0))
-    rotations = np.ascontiguousarray(world[:, slot].transpose(2, 1, 0))
-    return positions, rotations
+    if not rotations:
+        return positions, None
+    return positions, np.ascontiguousarray(world[:, slot].transpose(2, 1, 0))
