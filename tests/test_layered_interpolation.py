@@ -212,3 +212,77 @@ def test_bad_input(partition):
     wrong = li.TrunkWeights(np.ones((3, 3)), np.ones((3, 3)), "constrained")
     with pytest.raises(RequestError):
         li.layer_trunk(q, q, q, wrong)
+
+
+# -- the built-in database's two-handed samples (ground truth from a nonlinear trunk model) ----------
+
+
+@pytest.fixture(scope="module")
+def builtin():
+    from motionsplice.builtin_database import build_builtin_database
+
+    return build_builtin_database()
+
+
+def _held_out_errors(db, folds: int = 4) -> dict[str, float]:
+    samples, part = db.two_handed, db.partition
+    errors: dict[str, list[np.ndarray]] = {}
+    for fold in range(folds):
+        fit = [s for i, s in enumerate(samples) if i % folds != fold]
+        weights = {m: li.fit_trunk_weights(fit, part, mode=m) for m in li.WEIGHT_MODES}
+        for sample in samples[fold::folds]:
+            base, left, right, truth = li.sample_trunks(sample, part)
+            for mode, w in weights.items():
+                errors.setdefault(mode, []).append(li.trunk_error_deg(li.layer_trunk(base, left, right, w), truth))
+            for v in li.TRANSPLANT_VARIANTS:
+                pred = li.transplant_trunk(base, left, right, v)
+                errors.setdefault(v, []).append(li.trunk_error_deg(pred, truth))
+    out = {}
+    for name, e in errors.items():
+        flat = np.concatenate(e).reshape(-1)
+        out[name] = float(flat.mean())
+        out[name + "_p95"] = float(np.percentile(flat, 95))
+    return out
+
+
+def test_builtin_held_out_layered_beats_transplants(builtin):
+    assert len(builtin.two_handed) >= 16
+    err = _held_out_errors(builtin)
+    best = min(err[v] for v in li.TRANSPLANT_VARIANTS)
+    best_p95 = min(err[v + "_p95"] for v in li.TRANSPLANT_VARIANTS)
+    # the recommended variant: well under every limb transplant, mean and tail
+    assert err[li.RECOMMENDED_MODE] < 0.7 * best
+    assert err[li.RECOMMENDED_MODE + "_p95"] < 0.7 * best_p95
+    # the influence fallback (no samples at all) also beats every transplant
+    assert err["influence"] < best
+    # the paper's constrained weights: beat the one-trunk transplants, and are no worse than the
+    # plain average (its hypothesis class contains w = 0.5; held out it lands on it, see the bench)
+    assert err["constrained"] < 0.9 * min(err["left"], err["right"], err["base"])
+    assert err["constrained"] <= 1.02 * err["average"]
+
+
+def test_builtin_weights_in_range(builtin):
+    constrained = li.fit_trunk_weights(builtin.two_handed, builtin.partition)
+    assert np.all((constrained.w_left >= 0) & (constrained.w_left <= 1))
+    assert np.allclose(constrained.w_left + constrained.w_right, 1.0)
+    free = li.fit_trunk_weights(builtin.two_handed, builtin.partition, mode=li.RECOMMENDED_MODE)
+    lo, hi = li.FREE_WEIGHT_RANGE
+    assert np.all((free.w_left >= lo) & (free.w_left <= hi))
+    assert free.sample_count == len(builtin.two_handed)
+    # the Neck joint never moves in the built-in trunk model: its DOFs are degenerate -> 0.5
+    neck = list(builtin.partition.trunk).index(builtin.skeleton.index("Neck"))
+    assert np.all(constrained.w_left[neck] == 0.5) and constrained.degenerate_dofs >= 3
+
+
+def test_action_layer(walk, partition, cmu_trunk_motions):
+    base = np.repeat(walk.local_rot[:1, partition.trunk], len(cmu_trunk_motions[0]), axis=0)
+    rest = quat.from_rotvec(np.full((6, 3), 0.1))
+    action = li.from_deviation(rest, cmu_trunk_motions[0])
+    layer = li.action_layer(base, action, neutral=rest)
+    assert np.allclose(li.trunk_deviation(layer, base), cmu_trunk_motions[0], atol=1e-10)
+    ease = np.linspace(0.0, 1.0, len(action))
+    eased = li.action_layer(base, action, neutral=rest, activity=ease)
+    assert np.max(li.trunk_error_deg(eased[:1], base[:1])) < 1e-9
+    assert np.allclose(li.trunk_deviation(eased, base), cmu_trunk_motions[0] * ease[:, None, None], atol=1e-10)
+    with pytest.raises(RequestError):
+        li.action_layer(base, action, activity=np.ones(3))

@@ -23,6 +23,17 @@ Other modes (options, measured against the paper's in bench/layered.py):
                w_left = |dL| / (|dL| + |dR|) per DOF and frame (0.5 where both vanish),
                w_right = 1 - w_left; computed inside `layer_trunk`.
 
+Measured (bench/layered.py, 4-fold over the built-in database's 64 two-handed samples, held-out
+trunk error over all frames and trunk joints, mean / p95 degrees): constrained 0.60 / 2.90,
+free 0.20 / 1.00, additive 0.17 / 1.23, influence 0.22 / 1.68; transplants: average 0.60 / 2.87,
+left 0.68 / 4.12, right 0.72 / 4.47, base 1.20 / 5.75. The paper's w1 + w2 = 1 can only
+interpolate between the two layers' trunks, but a trunk carrying two reaches bends about as much
+as the two single-reach bends together (fitted free weights ~0.86-1.07 each), so the constrained
+fit lands on the plain average (w ~0.4-0.6). It also scales a lone layer's deviation by its
+weight when only one hand acts (one-hand error 0.36 / 2.27 vs free 0.08 / 0.50, additive and
+influence exact). Hence ``RECOMMENDED_MODE = "free"`` for the splicer; ``DEFAULT_MODE`` stays the
+paper's.
+
 The limb-transplant baseline (Ikemoto & Forsyth; the paper's Fig. 9) pastes both arms on one
 trunk: `transplant_trunk(..., variant)` with variant "left", "right", "base" or "average"
 (the constrained combination with w = 0.5, i.e. a fair plain average).
@@ -31,12 +42,15 @@ API (stable; the splicer composes it):
 
 - ``trunk_deviation(rot (..., T, 4), base) -> (..., T, 3)`` and ``from_deviation(base, dev)``.
 - ``sample_trunks(sample, partition, base=None) -> (base, left, right, both)``, each (F, T, 4).
-- ``fit_trunk_weights(samples, partition, base=None, mode="constrained") -> TrunkWeights``
-  (no samples -> the influence fallback).
+- ``fit_trunk_weights(samples, partition, base=None, mode=DEFAULT_MODE) -> TrunkWeights``
+  (no samples -> the influence fallback). The splicer should pass ``mode=RECOMMENDED_MODE``.
 - ``layer_trunk(base_rot, left_rot, right_rot, weights) -> (F, T, 4)``: local rotations of the
   trunk joints ``partition.trunk`` (in that order). base_rot may be (T, 4) or (F, T, 4). In the
-  splicer: base = the locomotion's trunk, left/right = each layer's trunk (the aligned action's
-  trunk rotations where that hand acts, the locomotion's elsewhere).
+  splicer: base = the locomotion's trunk, left/right = each layer's trunk (``action_layer``).
+- ``action_layer(base_rot, action_trunk, neutral=None, activity=None) -> (F, T, 4)``: builds a
+  layer's trunk from an action: base * exp(activity * rotvec(neutral^-1 * action_trunk)), i.e.
+  the action's trunk motion relative to its own rest pose, on the locomotion's trunk, eased.
+  A hand without an action: pass ``base_rot`` itself as that layer.
 - ``transplant_trunk(base_rot, left_rot, right_rot, variant) -> (F, T, 4)``.
 - ``trunk_error_deg(predicted, truth) -> (F, T)``: geodesic angle per frame and joint.
 
@@ -56,6 +70,8 @@ from .body_partition import BodyPartition
 from .errors import RequestError
 
 WEIGHT_MODES = ("constrained", "free", "additive", "influence")
+DEFAULT_MODE = "constrained"  # the paper's eq. 3
+RECOMMENDED_MODE = "free"  # measurably better held out (see module docstring)
 TRANSPLANT_VARIANTS = ("left", "right", "base", "average")
 DOF_PER_JOINT = 3
 _EPS = 1e-12  # squared-radian sums below this carry no information about a DOF
@@ -191,7 +207,7 @@ def fit_trunk_weights(
     samples: Sequence,
     partition: BodyPartition,
     base: np.ndarray | None = None,
-    mode: str = "constrained",
+    mode: str = DEFAULT_MODE,
 ) -> TrunkWeights:
     """Per-DOF trunk weights from two-handed samples (eqs. 2-3 for mode "constrained").
 
@@ -218,6 +234,37 @@ def fit_trunk_weights(
 
 
 # -- synthesis (eq. 1) and the baseline -----------------------------------------------------------------
+
+
+def action_layer(
+    base_rot: np.ndarray,
+    action_trunk: np.ndarray,
+    neutral: np.ndarray | None = None,
+    activity: np.ndarray | None = None,
+) -> np.ndarray:
+    """A layer's trunk for the splicer: the action's trunk motion carried onto the base trunk.
+
+    base_rot (F, T, 4): the locomotion's trunk; action_trunk (F, T, 4): the (time-aligned,
+    spatially aligned) action's trunk on the same frames; neutral (T, 4): the action's own rest
+    trunk (default: its first frame), so only what the action adds is transferred, not the
+    difference between standing and walking trunks; activity (F,) in [0, 1]: ease weights that
+    scale the deviation (0 -> the base itself). Returns base * exp(activity * d_action).
+    """
+    action = np.asarray(action_trunk, dtype=float)
+    if action.ndim != 3 or action.shape[-1] != 4:
+        raise RequestError(f"action trunk must be (F, T, 4), got {action.shape}")
+    rest = action[0] if neutral is None else np.asarray(neutral, dtype=float)
+    deviation = trunk_deviation(action, rest)
+    if activity is not None:
+        a = np.asarray(activity, dtype=float).reshape(-1)
+        if a.shape != (action.shape[0],):
+            raise RequestError(f"activity must be (F={action.shape[0]},), got {a.shape}")
+        deviation = deviation * a[:, None, None]
+    try:
+        base = np.broadcast_to(np.asarray(base_rot, dtype=float), action.shape)
+    except ValueError:
+        raise RequestError(f"base trunk {np.shape(base_rot)} does not broadcast to {action.shape}") from None
+    return from_deviation(base, deviation)
 
 
 def _check_trunks(base_rot, left_rot, right_rot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
