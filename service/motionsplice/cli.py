@@ -193,6 +193,25 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- bake -----------------------------------------------------------------------------------------
+
+
+def _bake_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out", help="path of the .npz archive to write")
+    parser.add_argument("--data", default=None, help="a .toml manifest to bake instead of the built-in database")
+
+
+@subcommand("bake", "write a database (built-in by default) as a .npz archive the server loads fast", _bake_arguments)
+def _bake(args: argparse.Namespace) -> int:
+    from .database import load_database
+    from .database_archive import save_database
+
+    db = load_database(args.data)
+    save_database(db, args.out)
+    print(f"baked database {db.name!r} to {args.out}")
+    return 0
+
+
 # -- entry point --------------------------------------------------------------------------------
 
 

@@ -9,7 +9,6 @@ array lives in the archive under a numbered key, so adding a field needs no form
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import os
 from pathlib import Path
@@ -91,7 +90,7 @@ def load_database_archive(path: str | os.PathLike) -> database.MotionDatabase:
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as data:
-            header = json.loads(io.BytesIO(data["header"].tobytes()).read())
+            header = json.loads(data["header"].tobytes())
             if header.get("format") != FORMAT:
                 raise ManifestError(f"{path}: not a {FORMAT} archive")
             arrays = {k: data[k] for k in data.files if k != "header"}

@@ -1,0 +1,80 @@
+"""The baked .npz archive reproduces the database it was made from, array for array."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+from motionsplice.database_archive import load_database_archive, save_database
+from motionsplice.errors import ManifestError
+
+
+@pytest.fixture(scope="module")
+def builtin_db():
+    from motionsplice.builtin_database import build_builtin_database
+
+    return build_builtin_database()
+
+
+def _assert_clips_equal(a, b):
+    assert a.skeleton.names == b.skeleton.names
+    np.testing.assert_array_equal(a.skeleton.parents, b.skeleton.parents)
+    np.testing.assert_array_equal(a.skeleton.offsets, b.skeleton.offsets)
+    assert a.skeleton.channels == b.skeleton.channels
+    assert a.skeleton.end_sites.keys() == b.skeleton.end_sites.keys()
+    np.testing.assert_array_equal(a.root_pos, b.root_pos)
+    np.testing.assert_array_equal(a.local_rot, b.local_rot)
+    assert a.fps == b.fps
+
+
+def test_archive_round_trip_is_exact(builtin_db, tmp_path):
+    path = tmp_path / "builtin.npz"
+    save_database(builtin_db, path)
+    loaded = load_database_archive(path)
+    assert loaded.name == builtin_db.name and loaded.fps == builtin_db.fps
+    assert loaded.locomotion.keys() == builtin_db.locomotion.keys()
+    for key, loco in builtin_db.locomotion.items():
+        _assert_clips_equal(loco.clip, loaded.locomotion[key].clip)
+        np.testing.assert_array_equal(loco.contacts.left, loaded.locomotion[key].contacts.left)
+        assert loco.speed_mps == loaded.locomotion[key].speed_mps
+    for hand in ("left", "right"):
+        assert loaded.actions[hand].keys() == builtin_db.actions[hand].keys()
+        for action_id, action in builtin_db.actions[hand].items():
+            other = loaded.actions[hand][action_id]
+            assert (other.kind, other.hand, len(other.examples)) == (action.kind, action.hand, len(action.examples))
+            for ex, ex2 in zip(action.examples, other.examples, strict=True):
+                assert ex.apex_frame == ex2.apex_frame
+                _assert_clips_equal(ex.clip, ex2.clip)
+    assert len(loaded.two_handed) == len(builtin_db.two_handed)
+    _assert_clips_equal(builtin_db.two_handed[0].both, loaded.two_handed[0].both)
+    np.testing.assert_array_equal(builtin_db.partition.left_arm, loaded.partition.left_arm)
+    # The archive holds arrays only: nothing in it needs pickle to load.
+    with zipfile.ZipFile(path) as z:
+        for name in z.namelist():
+            with z.open(name) as f:
+                np.lib.format.read_array(f, allow_pickle=False)
+
+
+def test_archive_errors_are_clear(tmp_path):
+    garbage = tmp_path / "bad.npz"
+    garbage.write_bytes(b"not an archive")
+    with pytest.raises(ManifestError, match="cannot read database archive"):
+        load_database_archive(garbage)
+    other = tmp_path / "other.npz"
+    np.savez(other, header=np.frombuffer(b'{"format": "something-else"}', dtype=np.uint8))
+    with pytest.raises(ManifestError, match="not a motionsplice-database"):
+        load_database_archive(other)
+
+
+def test_bake_cli_writes_a_loadable_archive(tmp_path):
+    out = tmp_path / "baked.npz"
+    done = subprocess.run(
+        [sys.executable, "-m", "motionsplice.cli", "bake", str(out)], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    db = load_database_archive(out)
+    assert {"idle", "walk", "run"} <= db.locomotion.keys()
+    assert len(db.actions["left"]["reach"].examples) >= 40
