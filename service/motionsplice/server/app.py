@@ -429,6 +429,9 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
     async def stream(websocket: WebSocket):
         await stream_endpoint(websocket, state)
 
+    from .viewer import mount_viewer
+
+    mount_viewer(app)  # GET /viewer: static page, not in the API schema
     return app
 
 
