@@ -3,19 +3,30 @@
 Conventions everywhere: right-handed, Y up, metres, seconds; quaternions (x, y, z, w).
 """
 
+from .body_partition import BodyPartition, canonical_joint_names, partition_skeleton
 from .bvh import load_bvh, save_bvh
 from .clip import Clip
+from .database import MotionDatabase, load_database, load_manifest
 from .errors import BVHError, ManifestError, MotionspliceError, RequestError, UnreachableTargetError
+from .footsteps import FootContacts, detect_foot_contacts
 from .skeleton import Skeleton
 
 __all__ = [
     "BVHError",
+    "BodyPartition",
     "Clip",
+    "FootContacts",
     "ManifestError",
+    "MotionDatabase",
     "MotionspliceError",
     "RequestError",
     "Skeleton",
     "UnreachableTargetError",
+    "canonical_joint_names",
+    "detect_foot_contacts",
     "load_bvh",
+    "load_database",
+    "load_manifest",
+    "partition_skeleton",
     "save_bvh",
 ]
