@@ -52,6 +52,7 @@ class ActionSchedule:
     ease_out_s: float
     rule: str  # "passing" | "requested" | "earliest" | "gesture"
     shifted_s: float  # > 0 when t_s was negative and the action was moved later by this much
+    contact_shift_s: float = 0.0  # passing contact moved by this much to where the target is reachable
 
     @property
     def end_time_s(self) -> float:
@@ -84,9 +85,7 @@ def contact_time(root_pos: np.ndarray, fps: float, target: np.ndarray) -> Contac
     seg_start, seg_vec = ground[:-1], np.diff(ground, axis=0)
     seg_len2 = np.sum(seg_vec**2, axis=1)
     # closest point on every segment at once: cheap, and exact for a piecewise-linear path
-    along = np.where(
-        seg_len2 > 0, np.sum((goal - seg_start) * seg_vec, axis=1) / np.maximum(seg_len2, 1e-300), 0
-    )
+    along = np.where(seg_len2 > 0, np.sum((goal - seg_start) * seg_vec, axis=1) / np.maximum(seg_len2, 1e-300), 0)
     along = np.clip(along, 0.0, 1.0)
     closest = seg_start + along[:, None] * seg_vec
     dist = np.linalg.norm(goal - closest, axis=1)
@@ -107,6 +106,7 @@ def schedule_action(
     ease_out_s: float = DEFAULT_EASE_S,
     default_start_s: float = DEFAULT_GESTURE_START_S,
     snap_to_frame: bool = True,
+    contact_shift_s: float = 0.0,
 ) -> ActionSchedule:
     """Schedule one hand's action (Sec. 4.2): contact time, start time, ease windows.
 
@@ -116,6 +116,7 @@ def schedule_action(
     target:        world target or None for a gesture
     contact_time_s / start_time_s: optional requested times (contact wins over start)
     snap_to_frame: round the contact time to a frame so the apex is a real output frame
+    contact_shift_s: added to a passing t_P (see `reachable_contact_frame`)
     """
     if not (np.isfinite(apex_offset_s) and 0 <= apex_offset_s <= duration_s):
         raise RequestError(f"apex offset {apex_offset_s} must lie within the action's {duration_s} s")
@@ -125,7 +126,8 @@ def schedule_action(
             raise RequestError(f"contact_time_s must lie in [0, {clip_end_s:.3f}] s, got {contact_time_s}")
         t_p, rule = float(contact_time_s), "requested"
     elif target is not None and not is_stationary(root_pos):
-        t_p, rule = contact_time(root_pos, fps, target).time_s, "passing"
+        t_p, rule = contact_time(root_pos, fps, target).time_s + float(contact_shift_s), "passing"
+        t_p = min(max(t_p, 0.0), clip_end_s)
     elif target is not None:
         t_p, rule = ease_in_s + apex_offset_s, "earliest"
     else:
@@ -152,7 +154,30 @@ def schedule_action(
         ease_out_s=float(ease_out_s),
         rule=rule,
         shifted_s=float(shifted),
+        contact_shift_s=float(contact_shift_s) if rule == "passing" else 0.0,
     )
+
+
+def reachable_contact_frame(frame: int, depth_m: np.ndarray, max_shift_frames: int, margin_m: float) -> int:
+    """The frame nearest `frame` at which the target lies at least margin_m inside the hand's hull.
+
+    depth_m: (F,) how deep the target is inside the hull at each frame (negative outside), in
+    the character frame of that frame. At the passing time a target beside the path sits on
+    the edge of a reach space (its lateral extreme); a few frames earlier it is slightly ahead
+    and well inside. Searches at most max_shift_frames either way, earlier first on ties;
+    keeps `frame` when it is already inside with the margin, and the deepest frame of the
+    window when none reaches the margin but some are deeper than `frame`.
+    """
+    depth = np.asarray(depth_m, dtype=float)
+    if depth[frame] >= margin_m:
+        return int(frame)
+    for shift in range(1, max_shift_frames + 1):
+        for f in (frame - shift, frame + shift):
+            if 0 <= f < len(depth) and depth[f] >= margin_m:
+                return int(f)
+    lo, hi = max(frame - max_shift_frames, 0), min(frame + max_shift_frames + 1, len(depth))
+    best = lo + int(np.argmax(depth[lo:hi]))
+    return int(best) if depth[best] > depth[frame] else int(frame)
 
 
 def smoothstep(x: np.ndarray) -> np.ndarray:
