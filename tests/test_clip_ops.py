@@ -9,6 +9,7 @@ from motionsplice.body_partition import canonical_joint_names, partition_skeleto
 from motionsplice.clip import (
     Clip,
     character_frame,
+    close_cycle,
     find_cycle,
     heading_angles,
     loop_to,
@@ -213,6 +214,24 @@ def test_loop_of_a_turning_cycle_keeps_turning(clips60, partition):
     net = np.degrees(heading_angles(cycle, partition))
     assert net[-1] - net[0] > 15  # one stride of the veer turns left noticeably
     assert deg[3 * period] - deg[0] == pytest.approx(3 * (net[-1] - net[0]), abs=3.0)
+
+
+def test_close_cycle_makes_the_last_frame_the_first_moved_by_one_step(clips60, partition):
+    cycle = _cycle(clips60, partition, "16_21")
+    closed = close_cycle(cycle, partition)
+    angles = heading_angles(closed, partition)
+    step = quat.from_yaw(angles[-1] - angles[0])
+    pos = closed.global_positions()
+    ground = np.array([1.0, 0.0, 1.0])
+    first_moved = quat.rotate(step, pos[0] - closed.root_pos[0] * ground) + closed.root_pos[-1] * ground
+    np.testing.assert_allclose(pos[-1], first_moved, atol=1e-6)
+    raw = cycle.global_positions()
+    raw_angles = heading_angles(cycle, partition)
+    raw_moved = quat.rotate(quat.from_yaw(raw_angles[-1] - raw_angles[0]), raw[0] - cycle.root_pos[0] * ground)
+    assert np.abs(raw[-1] - (raw_moved + cycle.root_pos[-1] * ground)).max() > 1e-3  # there was a seam to close
+    # only the frames near the ends change
+    middle = slice(10, cycle.num_frames - 10)
+    np.testing.assert_allclose(closed.local_rot[middle], cycle.local_rot[middle], atol=1e-12)
 
 
 def test_loop_to_validates_and_handles_short_durations(clips60, partition):

@@ -88,6 +88,7 @@ def test_drink_apex_at_the_mouth_and_mirrored_to_the_left(db):
     left = db.action("left", "drink").examples
     assert len(right) == len(left) == 1
     assert "mirrored" in left[0].source
+    assert left[0].clip.skeleton is db.skeleton  # the mirror image is put back on the database rig
     for hand, example in (("right", right[0]), ("left", left[0])):
         pos = example.clip.global_positions()
         to_head = np.linalg.norm(pos[:, db.partition.hand(hand)] - pos[:, db.partition.head], axis=-1)
