@@ -454,22 +454,26 @@ def save_bvh(clip: Clip, path: str | os.PathLike, scale: float = 1.0, precision:
     for j in range(1, sk.num_joints):
         children[int(sk.parents[j])].append(j)
 
-    def write(j: int, depth: int) -> None:
-        ind = "\t" * depth
-        out.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {sk.names[j]}")
-        out.append(f"{ind}{{")
-        out.append(f"{ind}\tOFFSET " + " ".join(fmt.format(v * inv) for v in sk.offsets[j]))
-        out.append(f"{ind}\tCHANNELS {len(sk.channels[j])} " + " ".join(sk.channels[j]))
-        for c in children[j]:
-            write(c, depth + 1)
-        if j in sk.end_sites:
-            out.append(f"{ind}\tEnd Site")
-            out.append(f"{ind}\t{{")
-            out.append(f"{ind}\t\tOFFSET " + " ".join(fmt.format(v * inv) for v in sk.end_sites[j]))
-            out.append(f"{ind}\t}}")
-        out.append(f"{ind}}}")
+    def offset_line(ind: str, values: np.ndarray) -> str:
+        return f"{ind}OFFSET " + " ".join(fmt.format(v * inv) for v in values)
 
-    write(0, 0)
+    # depth-first with an explicit stack (no recursion limit on deep rigs); ("close", j)
+    # entries write a joint's end site and closing brace after its children
+    stack: list[tuple[str, int, int]] = [("open", 0, 0)]
+    while stack:
+        what, j, depth = stack.pop()
+        ind = "\t" * depth
+        if what == "open":
+            out.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {sk.names[j]}")
+            out.append(f"{ind}{{")
+            out.append(offset_line(ind + "\t", sk.offsets[j]))
+            out.append(f"{ind}\tCHANNELS {len(sk.channels[j])} " + " ".join(sk.channels[j]))
+            stack.append(("close", j, depth))
+            stack.extend(("open", c, depth + 1) for c in reversed(children[j]))
+        else:
+            if j in sk.end_sites:
+                out += [f"{ind}\tEnd Site", f"{ind}\t{{", offset_line(ind + "\t\t", sk.end_sites[j]), f"{ind}\t}}"]
+            out.append(f"{ind}}}")
     out.append("MOTION")
     out.append(f"Frames: {clip.num_frames}")
     out.append(f"Frame Time: {1.0 / clip.fps:.12f}")
