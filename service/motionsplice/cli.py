@@ -150,10 +150,16 @@ def _print_database(summary: dict) -> None:
     print("actions")
     for hand, actions in summary["actions"].items():
         for aid, act in actions.items():
-            apexes = ", ".join(f"{e['apex_frame']}/{e['frames']}" for e in act["examples"])
-            print(f"  {hand:5s} {aid:12s} {act['kind']:6s} {len(act['examples'])} examples (apex/frames): {apexes}")
-            for e in act["examples"]:
-                print(f"        {e['source']}")
+            examples = act["examples"]
+            apexes = _shortened([f"{e['apex_frame']}/{e['frames']}" for e in examples])
+            print(f"  {hand:5s} {aid:12s} {act['kind']:6s} {len(examples)} examples (apex/frames): {apexes}")
+            print(f"        sources: {_shortened([e['source'] for e in examples], 4)}")
+
+
+def _shortened(items: list[str], keep: int = 8) -> str:
+    """The first `keep` items joined, and how many more there are."""
+    text = ", ".join(items[:keep])
+    return text + (f", ... ({len(items) - keep} more)" if len(items) > keep else "")
 
 
 @subcommand("info", "summarise a BVH clip, a database manifest or the built-in database", _info_arguments)
