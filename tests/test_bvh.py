@@ -322,6 +322,23 @@ def test_tab_and_space_layouts_are_equivalent(tmp_path):
     np.testing.assert_array_equal(a.global_positions(), b.global_positions())
 
 
+def test_bom_blank_lines_and_lowercase_channel_names(tmp_path):
+    values = sample_motion(5)
+    text = bvh_text(values)
+    plain = tmp_path / "plain.bvh"
+    plain.write_text(text)
+    lines = text.split("\n")
+    body_start = lines.index(next(ln for ln in lines if ln.startswith("Frame Time"))) + 1
+    lines[body_start:body_start] = ["", "   "]  # blank lines before and inside the body
+    lines.insert(body_start + 4, "")
+    odd = "\n".join(lines).replace("Zrotation Yrotation Xrotation", "zrotation YROTATION Xrotation")
+    messy = tmp_path / "messy.bvh"
+    messy.write_bytes(b"\xef\xbb\xbf" + odd.encode())
+    a, b = load_bvh(plain), load_bvh(messy)
+    assert b.skeleton.channels == a.skeleton.channels  # canonical spelling kept
+    np.testing.assert_array_equal(a.global_positions(), b.global_positions())
+
+
 def test_single_frame_file(tmp_path):
     values = sample_motion()[:1]
     (tmp_path / "one.bvh").write_text(bvh_text(values))
