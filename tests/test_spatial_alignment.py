@@ -114,9 +114,9 @@ def test_alignment_lowers_residual_on_real_pairs(clips, partition, locomotion, a
 def test_whole_arm_cloud_is_biased_by_the_acting_arm(clips, partition):
     """Why the default cloud is the torso: whole arms make the trunk fit worse than no alignment."""
     walk, drink = clips["16_21"], clips["79_38"]
-    ref, mov = sa._normalised_pairs(walk, drink, max(walk.num_frames, drink.num_frames))
-    trunk_ref = sa.pivot_point_cloud(ref, partition, "torso")
-    trunk_mov = sa.pivot_point_cloud(mov, partition, "torso")
+    trunk_ref, trunk_mov = sa.normalised_pairs(
+        sa.pivot_point_cloud(walk, partition, "torso"), sa.pivot_point_cloud(drink, partition, "torso")
+    )
     torso_fit = sa.align_upper_body(walk, drink, partition, cloud="torso")
     full_fit = sa.align_upper_body(walk, drink, partition, cloud="upper_body")
     before = sa._rms(trunk_ref, trunk_mov)
@@ -130,8 +130,9 @@ def test_per_pair_keeps_action_motion_per_frame_erases_it(clips, partition):
     pair = sa.align_upper_body(walk, drink, partition, mode="pair")
     per_frame = sa.align_upper_body(walk, drink, partition, mode="per_frame")
     assert per_frame.rms_after_m <= pair.rms_after_m  # per frame always fits at least as well
-    _, mov = sa._normalised_pairs(walk, drink, per_frame.frame_pairs)
-    cloud = sa.pivot_point_cloud(mov, partition)
+    _, cloud = sa.normalised_pairs(
+        sa.pivot_point_cloud(walk, partition), sa.pivot_point_cloud(drink, partition), per_frame.frame_pairs
+    )
 
     def own_motion(points):  # RMS deviation of the torso from its own mean pose
         return float(np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=-1))))
@@ -199,6 +200,9 @@ def test_precompute_alignments_keys_every_pair(clips, partition):
     assert set(table) == {(loco, "right", act) for loco in ("walk", "run") for act in ("drink", "punch")}
     for alignment in table.values():
         assert alignment.rms_after_m < alignment.rms_before_m
+    # the load-time table (clouds cached per clip) equals aligning each pair on its own
+    direct = sa.align_upper_body(run, [clips["79_38"]], partition)
+    assert np.allclose(table[("run", "right", "drink")].qr, direct.qr, atol=1e-12)
     # both punch examples are aligned together: one qr over all their pairs
     assert table[("walk", "right", "punch")].frame_pairs == 2 * max(walk.num_frames, 150)
 
@@ -208,3 +212,14 @@ def test_bad_arguments(clips, partition):
         sa.align_upper_body(clips["16_21"], clips["79_38"], partition, mode="dtw")
     with pytest.raises(RequestError):
         sa.align_upper_body(clips["16_21"], [], partition)
+
+
+def test_resample_cloud_is_linear_in_normalised_time():
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(11, 4, 3))
+    out = sa.resample_cloud(points, 21)
+    assert out.shape == (21, 4, 3)
+    assert np.allclose(out[::2], points)  # every other frame is an original one
+    assert np.allclose(out[1], 0.5 * (points[0] + points[1]))
+    assert np.array_equal(sa.resample_cloud(points, 11), points)
+    assert np.allclose(sa.resample_cloud(points[:1], 5), np.repeat(points[:1], 5, axis=0))

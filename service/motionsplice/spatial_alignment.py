@@ -3,8 +3,8 @@
 After Heck et al. and Horn: the reference motion is the locomotion's upper body, the
 integrated motion an action's upper body. Both become point clouds of upper-body joint
 positions in their own pelvis frame (translated to the pelvis, pelvis rotation removed),
-paired frame by frame after normalising time (both clips sampled at the same K normalised
-times). Horn's closed form gives the rotation qr that best maps the integrated cloud onto
+paired frame by frame after normalising time (each clip's cloud linearly resampled to the same
+K normalised times). Horn's closed form gives the rotation qr that best maps the integrated cloud onto
 the reference cloud; it is computed once per (locomotion, hand, action) at database load.
 
 API (stable; the splicer composes it):
@@ -169,16 +169,39 @@ def upper_body_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "t
     Joints in `upper_body_joints(partition, cloud)` order, metres.
     """
     joints = upper_body_joints(partition, cloud)
-    pos, rot = clip.global_transforms()
-    pelvis = partition.pelvis
-    rel = pos[:, joints] - pos[:, pelvis, None]
-    return quat.rotate(quat.conj(rot[:, pelvis, None]), rel)
+    sk = clip.skeleton
+    pelvis = int(partition.pelvis)
+    chains = [sk.chain(int(j)) for j in joints]
+    if not all(pelvis in chain for chain in chains):
+        pos, rot = clip.global_transforms()
+        rel = pos[:, joints] - pos[:, pelvis, None]
+        return quat.rotate(quat.conj(rot[:, pelvis, None]), rel)
+    # FK from the pelvis with its transform set to identity: the pelvis frame directly, and only
+    # along the chains the cloud needs (a loop over those joints, vectorised over frames)
+    needed = sorted({j for chain in chains for j in chain[chain.index(pelvis) + 1 :]})
+    offsets = sk.offsets if clip.local_translation is None else clip.local_translation
+    frames = clip.num_frames
+    pos = {pelvis: np.zeros((frames, 3))}
+    rot = {pelvis: np.broadcast_to(quat.IDENTITY, (frames, 4))}
+    for j in needed:
+        parent = int(sk.parents[j])
+        offset = offsets[j] if offsets.ndim == 2 else offsets[:, j]
+        pos[j] = pos[parent] + quat.rotate(rot[parent], offset)
+        rot[j] = quat.mul(rot[parent], clip.local_rot[:, j])
+    return np.stack([pos[int(j)] for j in joints], axis=1)
 
 
-def _normalised_pairs(reference: Clip, integrated: Clip, frame_pairs: int) -> tuple[Clip, Clip]:
-    """Both clips sampled at the same K normalised times 0..1 (time normalisation of the pair)."""
-    u = np.linspace(0.0, 1.0, frame_pairs)
-    return reference.sample(u * reference.duration_s), integrated.sample(u * integrated.duration_s)
+def resample_cloud(points: np.ndarray, frame_count: int) -> np.ndarray:
+    """(F, N, 3) cloud linearly resampled to `frame_count` frames at normalised times 0..1."""
+    frames = points.shape[0]
+    if frame_count == frames:
+        return points
+    if frames == 1:
+        return np.repeat(points, frame_count, axis=0)
+    where = np.linspace(0.0, frames - 1, frame_count)
+    i0 = np.minimum(np.floor(where).astype(np.int64), frames - 2)
+    a = (where - i0)[:, None, None]
+    return points[i0] * (1.0 - a) + points[i0 + 1] * a
 
 
 def pivot_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "torso") -> np.ndarray:
@@ -187,6 +210,31 @@ def pivot_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "torso"
     joints = upper_body_joints(partition, cloud)
     pivot = int(np.nonzero(joints == base_joint(partition))[0][0])
     return points - points[:, pivot : pivot + 1]
+
+
+def pivot_point_clouds(clips: Sequence[Clip], partition: BodyPartition, cloud: str = "torso") -> list[np.ndarray]:
+    """`pivot_point_cloud` of many clips of one rig, in one vectorised FK pass over all their frames."""
+    clips = list(clips)
+    if not clips:
+        return []
+    first = clips[0]
+    batchable = all(
+        c.skeleton.same_topology(first.skeleton)
+        and np.array_equal(c.skeleton.offsets, first.skeleton.offsets)
+        and c.local_translation is None
+        for c in clips
+    )
+    if not batchable:
+        return [pivot_point_cloud(c, partition, cloud) for c in clips]
+    frames = [c.num_frames for c in clips]
+    joined = Clip(
+        first.skeleton,
+        np.concatenate([c.root_pos for c in clips]),
+        np.concatenate([c.local_rot for c in clips]),
+        first.fps,
+    )
+    points = pivot_point_cloud(joined, partition, cloud)
+    return np.split(points, np.cumsum(frames)[:-1])
 
 
 def _rms(a: np.ndarray, b: np.ndarray) -> float:
@@ -214,21 +262,39 @@ def align_upper_body(
     clips = [integrated] if isinstance(integrated, Clip) else list(integrated)
     if not clips:
         raise RequestError("align_upper_body needs at least one integrated clip")
-    ref_clouds, mov_clouds = [], []
     for clip in clips:
         if clip.skeleton.num_joints != reference.skeleton.num_joints:
             raise RequestError(
-                f"integrated clip has {clip.skeleton.num_joints} joints, "
-                f"reference has {reference.skeleton.num_joints}"
+                f"integrated clip has {clip.skeleton.num_joints} joints, reference has {reference.skeleton.num_joints}"
             )
-        k = frame_pairs or max(reference.num_frames, clip.num_frames)
-        if k < 1:
-            raise RequestError("frame_pairs must be at least 1")
-        ref_k, mov_k = _normalised_pairs(reference, clip, k)
-        ref_clouds.append(pivot_point_cloud(ref_k, partition, cloud))
-        mov_clouds.append(pivot_point_cloud(mov_k, partition, cloud))
-    ref = np.concatenate(ref_clouds)
-    mov = np.concatenate(mov_clouds)
+    if frame_pairs is not None and frame_pairs < 1:
+        raise RequestError("frame_pairs must be at least 1")
+    ref_cloud = pivot_point_cloud(reference, partition, cloud)
+    mov_clouds = [pivot_point_cloud(clip, partition, cloud) for clip in clips]
+    return align_point_clouds(ref_cloud, mov_clouds, mode, frame_pairs, cloud)
+
+
+def normalised_pairs(
+    reference_cloud: np.ndarray, moving_cloud: np.ndarray, frame_pairs: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Both clouds at the same K normalised times (K defaults to the longer one's frame count)."""
+    k = frame_pairs or max(reference_cloud.shape[0], moving_cloud.shape[0])
+    return resample_cloud(reference_cloud, k), resample_cloud(moving_cloud, k)
+
+
+def align_point_clouds(
+    reference_cloud: np.ndarray,
+    moving_clouds: Sequence[np.ndarray],
+    mode: str = "pair",
+    frame_pairs: int | None = None,
+    cloud: str = "torso",
+) -> UpperBodyAlignment:
+    """`align_upper_body` on precomputed pivot clouds (F, N, 3) (see `pivot_point_cloud`)."""
+    if mode not in ALIGNMENT_MODES:
+        raise RequestError(f"unknown alignment mode {mode!r}; expected one of {ALIGNMENT_MODES}")
+    pairs = [normalised_pairs(reference_cloud, m, frame_pairs) for m in moving_clouds]
+    ref = np.concatenate([r for r, _ in pairs])
+    mov = np.concatenate([m for _, m in pairs])
     before = _rms(ref, mov)
     if mode == "pair":
         # all frame pairs form one cloud: one rotation for the whole pair
@@ -257,9 +323,7 @@ def aligned_base_orientation(qp: np.ndarray, qr: np.ndarray) -> np.ndarray:
     return quat.mul(qp, qr)
 
 
-def apply_alignment(
-    local_rot: np.ndarray, alignment: UpperBodyAlignment | np.ndarray, base: int
-) -> np.ndarray:
+def apply_alignment(local_rot: np.ndarray, alignment: UpperBodyAlignment | np.ndarray, base: int) -> np.ndarray:
     """Action local rotations (F, J, 4) with the base joint's rotation left-multiplied by qr.
 
     Only the base joint (``base_joint(partition)``) changes; returns a new array.
@@ -279,13 +343,17 @@ def precompute_alignments(
     `db` is a `database.MotionDatabase`.
     """
     out: dict[tuple[str, str, str], UpperBodyAlignment] = {}
+    # each clip's cloud is computed once: FK dominates, the Horn fits are cheap
+    keys = [(hand, action_id) for hand, actions in db.actions.items() for action_id in actions]
+    clips = [ex.clip for hand, action_id in keys for ex in db.actions[hand][action_id].examples]
+    flat = pivot_point_clouds(clips, db.partition, cloud)
+    action_clouds = {}
+    for hand, action_id in keys:
+        count = len(db.actions[hand][action_id].examples)
+        action_clouds[(hand, action_id)], flat = flat[:count], flat[count:]
     for loco_id, loco in db.locomotion.items():
-        for hand, actions in db.actions.items():
-            for action_id, action in actions.items():
-                clips = [ex.clip for ex in action.examples]
-                if not clips:
-                    continue
-                out[(loco_id, hand, action_id)] = align_upper_body(
-                    loco.clip, clips, db.partition, mode=mode, cloud=cloud
-                )
+        ref_cloud = pivot_point_cloud(loco.clip, db.partition, cloud)
+        for (hand, action_id), clouds in action_clouds.items():
+            if clouds:
+                out[(loco_id, hand, action_id)] = align_point_clouds(ref_cloud, clouds, mode=mode, cloud=cloud)
     return out
