@@ -199,6 +199,93 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- splice -------------------------------------------------------------------------------------
+
+
+def _splice_arguments(parser: argparse.ArgumentParser) -> None:
+    hand_help = "ACTION[:X,Y,Z][@CONTACT_S]: an action id, optionally a world target (metres) and a contact time"
+    parser.add_argument("--locomotion", required=True, help="locomotion id (see `motionsplice info`)")
+    parser.add_argument("--duration", type=float, default=4.0, help="seconds (default 4)")
+    parser.add_argument("--left", default=None, metavar="SPEC", help="left hand: " + hand_help)
+    parser.add_argument("--right", default=None, metavar="SPEC", help="right hand: " + hand_help)
+    parser.add_argument("--data", default=None, help="a .toml manifest or .npz archive (default: built-in database)")
+    parser.add_argument("--root", default=None, help="manifest: folder its clip paths are relative to")
+    parser.add_argument("--height", type=float, default=1.75, help="character height in metres (default 1.75)")
+    parser.add_argument("--start", default="0,0,0", metavar="X,Y,Z", help="start position, metres (default 0,0,0)")
+    parser.add_argument("--heading", type=float, default=0.0, help="start heading, degrees; 0 faces +Z")
+    parser.add_argument("--clamp", action="store_true", help="clamp unreachable targets instead of failing")
+    parser.add_argument(
+        "--units",
+        choices=("m", "cm"),
+        default="m",
+        help="BVH length unit: metres (default; Blender: import at scale 1.0) or centimetres (scale 0.01)",
+    )
+    parser.add_argument("-o", "--output", default=None, help="write the motion as BVH here (Y up, +Z forward)")
+
+
+def _xyz(text: str, what: str) -> tuple[float, float, float]:
+    from .errors import RequestError
+
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise RequestError(f"{what} must be X,Y,Z numbers, got {text!r}") from None
+    if len(values) != 3:
+        raise RequestError(f"{what} must be 3 numbers X,Y,Z, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def parse_hand_spec(spec: str | None, hand: str):
+    """'reach:0.45,1.3,2.0@1.5' -> HandTask('reach', target, contact_time_s=1.5); None -> None."""
+    import numpy as np
+
+    from .errors import RequestError
+    from .splicer import HandTask
+
+    if spec is None:
+        return None
+    contact = None
+    if "@" in spec:
+        spec, _, when = spec.partition("@")
+        try:
+            contact = float(when)
+        except ValueError:
+            raise RequestError(f"--{hand}: contact time after '@' must be seconds, got {when!r}") from None
+    action, _, target = spec.partition(":")
+    if not action:
+        raise RequestError(f"--{hand}: missing action id in {spec!r}")
+    xyz = np.array(_xyz(target, f"--{hand} target")) if target else None
+    return HandTask(action, xyz, contact_time_s=contact)
+
+
+@subcommand(
+    "splice", "splice hand actions onto a locomotion; print the report as JSON, optionally write BVH", _splice_arguments
+)
+def _splice(args: argparse.Namespace) -> int:
+    from .bvh import save_bvh
+    from .database import load_database
+    from .splicer import Splicer, SpliceRequest
+
+    request = SpliceRequest(
+        locomotion=args.locomotion,
+        duration_s=args.duration,
+        start_position=_xyz(args.start, "--start"),
+        start_heading_deg=args.heading,
+        height_m=args.height,
+        left=parse_hand_spec(args.left, "left"),
+        right=parse_hand_spec(args.right, "right"),
+        on_unreachable="clamp" if args.clamp else "error",
+    )
+    db = load_database(args.data, root=args.root)
+    result = Splicer(db).splice(request)
+    if args.output:
+        save_bvh(result.clip, args.output, scale=1.0 if args.units == "m" else 0.01)
+        result.report["bvh"] = {"path": str(args.output), "units": args.units}
+    print(json.dumps(result.report, indent=1))
+    return 0
+
+
 # -- bake -----------------------------------------------------------------------------------------
 
 

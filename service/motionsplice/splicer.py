@@ -53,8 +53,8 @@ from .pseudo_blending import (
     BlendContext,
     ExampleStack,
     IPBResult,
-    blend_clip,
     blend_pose,
+    blend_rotations,
     make_apex_evaluator,
     solve_blend,
     time_normalize,
@@ -161,6 +161,8 @@ class _HandPlan:
     ease: np.ndarray | None = None  # (F,)
     touch_up: dict | None = None
     hull_centroid: np.ndarray | None = None  # world centre of that hull's vertices at contact
+    blend_key: bytes | None = None  # weights of the cached blend
+    blend_cache: Clip | None = None
 
 
 class Splicer:
@@ -698,7 +700,7 @@ class Splicer:
             return time_scale(0.0, 0.0, 0.0, 1.0)
         first = plans[0]
         d_hand, t_hand = self._swing(view, locomotion, first.hand)
-        blended = blend_clip(first.model.stack, first.weights).clip
+        blended = self._blended(first)
         d_action = action_hand_path_m(blended, self.partition, first.hand)
         return time_scale(d_hand, t_hand, d_action, blended.duration_s)
 
@@ -732,11 +734,32 @@ class Splicer:
 
     def _place_action(self, times: np.ndarray, plan: _HandPlan, scale: float) -> None:
         """The blended, spatially aligned action on the output timeline, and its ease weights."""
-        blended = blend_clip(plan.model.stack, plan.weights).clip
+        blended = self._blended(plan)
         aligned = blended.with_(local_rot=apply_alignment(blended.local_rot, plan.alignment, self._base_joint))
         local = action_local_times(times, plan.schedule, scale)
         plan.action_rot = aligned.sample(local).local_rot
         plan.ease = ease_weights(times, plan.schedule)
+
+    def _blended(self, plan: _HandPlan) -> Clip:
+        """The blended action clip for plan's weights (cached per weights).
+
+        Only the joints the splice takes from the action — trunk and this hand's arm — are
+        blended (Markley mean); the rest, which the splice never uses, come from the example
+        with the largest weight. The root is the weighted mean.
+        """
+        key = plan.weights.tobytes()
+        if plan.blend_key == key:
+            return plan.blend_cache
+        stack = plan.model.stack
+        w = plan.weights / plan.weights.sum()
+        joints = np.concatenate([self._trunk, np.asarray(self.partition.arm(plan.hand), dtype=np.int64)])
+        rot = stack.local_rot[int(np.argmax(w))].copy()
+        active = np.nonzero(np.abs(w) > 1e-12)[0]  # index the few blended examples before the joints
+        rot[:, joints] = blend_rotations(stack.local_rot[active][:, :, joints], w[active])
+        rot = quat.make_continuous(rot, axis=0)
+        clip = Clip(stack.skeleton, np.einsum("k,kfi->fi", w, stack.root_pos), rot, stack.fps)
+        plan.blend_key, plan.blend_cache = key, clip
+        return clip
 
     def _touch_up(self, clip: Clip, plan: _HandPlan) -> Clip:
         frame = self._frame_at(clip, plan.schedule.contact_time_s)
