@@ -3,7 +3,8 @@
 Run:  .venv/bin/python bench/footsteps_plot.py   -> bench/out/footsteps.png, bench/out/footsteps.json
 
 Used to count steps by eye for tests/test_footsteps.py. Clips are at the database rate (60 fps),
-T-pose reference frames dropped, joints renamed to canonical names.
+T-pose reference frames dropped, joints renamed to canonical names. Also times (medians of
+repeated runs) the detector per clip and loading tests/data/cmu_manifest.toml.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import matplotlib
@@ -20,12 +22,23 @@ import matplotlib.pyplot as plt
 import numpy as np
 from motionsplice.body_partition import canonical_joint_names, partition_skeleton
 from motionsplice.bvh import CMU_UNIT_M, load_bvh
+from motionsplice.database import load_manifest
 from motionsplice.footsteps import detect_foot_contacts, foot_signals
 
 HERE = Path(__file__).resolve().parent
 CMU_DIR = Path(os.environ.get("MOTIONSPLICE_CMU_DIR", HERE.parents[1] / "shared" / "mocap" / "cmu"))
 # file -> first motion frame (frame 0 of these files is a T-pose reference)
 CLIPS = {"16_21": 1, "16_11": 0, "16_35": 1, "131_01": 0}
+MANIFEST = HERE.parent / "tests" / "data" / "cmu_manifest.toml"
+
+
+def median_s(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
 
 
 def main() -> int:
@@ -36,7 +49,8 @@ def main() -> int:
         clip = clip.with_(skeleton=canonical_joint_names(clip.skeleton)).resample(60.0)
         part = partition_skeleton(clip.skeleton)
         contacts = detect_foot_contacts(clip, part)
-        summary[name] = {"frames": clip.num_frames, **contacts.to_dict()}
+        detect_ms = 1e3 * median_s(lambda c=clip, p=part: detect_foot_contacts(c, p), 7)
+        summary[name] = {"frames": clip.num_frames, "detect_ms_median": round(detect_ms, 3), **contacts.to_dict()}
         t = clip.times_s
         ax_h, ax_v = axes[2 * row], axes[2 * row + 1]
         for side, color in (("left", "tab:blue"), ("right", "tab:red")):
@@ -63,9 +77,15 @@ def main() -> int:
     out = HERE / "out"
     out.mkdir(exist_ok=True)
     fig.savefig(out / "footsteps.png", dpi=70)
-    (out / "footsteps.json").write_text(json.dumps(summary, indent=1))
+    manifest_s = median_s(lambda: load_manifest(MANIFEST, root=CMU_DIR), 3)
+    report = {"clips": summary, "load_manifest_s_median": round(manifest_s, 3)}
+    (out / "footsteps.json").write_text(json.dumps(report, indent=1))
     for name, s in summary.items():
-        print(f"{name}: {len(s['left'])} left, {len(s['right'])} right: L {s['left']} R {s['right']}")
+        print(
+            f"{name}: {len(s['left'])} left, {len(s['right'])} right contacts "
+            f"(detector {s['detect_ms_median']:.2f} ms for {s['frames']} frames): L {s['left']} R {s['right']}"
+        )
+    print(f"load_manifest(cmu_manifest.toml): {manifest_s:.2f} s (median of 3)")
     return 0
 
 
