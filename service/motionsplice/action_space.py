@@ -21,7 +21,8 @@ API (stable; the splicer and the server use it):
   hull, for the second hand: rotate by the pelvis displacement Pq that the first hand's task
   causes, about the pelvis), ``space.scaled(factor)`` (another character height, about the
   character-frame origin), ``space.bounds -> (2, 3)`` [min, max], ``space.to_dict()`` ->
-  ``{"hand", "vertices", "tetrahedra", "bounds"}`` (JSON-ready lists).
+  ``{"hand", "vertices", "tetrahedra", "bounds"}`` (JSON-ready lists), ``space.depth(points)``
+  (signed distance to the hull surface: positive inside).
 
 Degenerate inputs (fewer than 4 examples, all apexes coplanar/collinear) raise
 ``DegenerateActionSpaceError``: a hull with no volume cannot enclose targets, and silently
@@ -33,7 +34,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.spatial import Delaunay, QhullError
+from scipy.spatial import ConvexHull, Delaunay, QhullError
 
 from . import quat
 from .body_partition import BodyPartition
@@ -54,9 +55,7 @@ class DegenerateActionSpaceError(MotionspliceError):
 # -- the character frame ---------------------------------------------------------------------------
 
 
-def character_frame(
-    root_pos: np.ndarray, left_hip: np.ndarray, right_hip: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def character_frame(root_pos: np.ndarray, left_hip: np.ndarray, right_hip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Origin (3,) at the root's ground projection and yaw-only heading quaternion (4,).
 
     The heading comes from the hips: forward = left x up, with left = left_hip - right_hip
@@ -106,8 +105,7 @@ def apex_hand_position(example: ActionExample, partition: BodyPartition, hand: s
     clip = example.clip
     if not 0 <= example.apex_frame < clip.num_frames:
         raise DegenerateActionSpaceError(
-            f"example {example.source!r}: apex frame {example.apex_frame} outside its "
-            f"{clip.num_frames} frames"
+            f"example {example.source!r}: apex frame {example.apex_frame} outside its {clip.num_frames} frames"
         )
     frame = example.apex_frame
     pos = clip.slice(frame, frame + 1).global_positions()[0]
@@ -208,12 +206,13 @@ class ActionSpace:
         self.sources = tuple(sources) if sources is not None else tuple(f"v{i}" for i in range(len(vertices)))
         self.tetrahedra = np.asarray(self._delaunay.simplices, dtype=np.int64)  # (T, 4)
         self.hull_triangles = np.asarray(self._delaunay.convex_hull, dtype=np.int64)  # (M, 3)
+        hull = ConvexHull(vertices)
+        self._facet_normals = hull.equations[:, :3]  # outward unit normals
+        self._facet_offsets = hull.equations[:, 3]
 
     # -- construction --------------------------------------------------------------------------
     @classmethod
-    def from_examples(
-        cls, examples: Sequence[ActionExample], partition: BodyPartition, hand: str
-    ) -> ActionSpace:
+    def from_examples(cls, examples: Sequence[ActionExample], partition: BodyPartition, hand: str) -> ActionSpace:
         vertices = np.array([apex_hand_position(e, partition, hand) for e in examples]).reshape(-1, 3)
         return cls(hand, vertices, [e.source for e in examples])
 
@@ -280,6 +279,17 @@ class ActionSpace:
         dist = np.linalg.norm(cand - p, axis=1)
         best = int(np.argmin(dist))
         return cand[best], float(dist[best])
+
+    def depth(self, points: np.ndarray) -> float | np.ndarray:
+        """Signed distance to the hull surface: positive inside (how deep), negative outside."""
+        pts = np.asarray(points, dtype=float)
+        flat = pts.reshape(-1, 3)
+        # for a convex hull, the distance of an inside point to the surface is its least facet distance
+        inside_depth = -(flat @ self._facet_normals.T + self._facet_offsets).max(axis=1)
+        out = inside_depth.copy()
+        for i in np.nonzero(inside_depth < 0)[0]:
+            out[i] = -self.nearest_reachable(flat[i])[1]
+        return float(out[0]) if pts.ndim == 1 else out
 
     # -- derived spaces ------------------------------------------------------------------------
     def transformed(self, rotation_quat: np.ndarray, pivot: np.ndarray | None = None) -> ActionSpace:

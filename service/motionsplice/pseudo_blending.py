@@ -388,18 +388,35 @@ def _clip_weights(w: np.ndarray) -> np.ndarray:
     return w / w.sum()
 
 
-def _query_weights(space: ActionSpace, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _query_weights(
+    space: ActionSpace, q: np.ndarray, extrapolation: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(tetra vertices (4,), local weights (4,), the query actually used) for a query point.
 
-    Outside the hull the query is clamped to its nearest hull point: blends never extrapolate.
+    Inside the hull: the enclosing tetrahedron's barycentric weights. Outside: the tetrahedron
+    of the nearest hull point, and the query pulled back toward that point until no weight is
+    below -extrapolation (0 = clamp to the hull: blends never extrapolate).
     """
+    q = np.asarray(q, dtype=float)
     tetra = space.find_tetrahedron(q)
-    if tetra < 0:
-        q, _ = space.nearest_reachable(q)
-        tetra = space.nearest_tetrahedron(q)
-    verts = space.tetrahedron_vertices(tetra)
-    local = _clip_weights(barycentric_weights(q, space.vertices[verts]))
-    return verts, local, np.asarray(q, dtype=float)
+    if tetra >= 0:
+        verts = space.tetrahedron_vertices(tetra)
+        return verts, _clip_weights(barycentric_weights(q, space.vertices[verts])), q
+    near, _ = space.nearest_reachable(q)
+    verts = space.tetrahedron_vertices(space.nearest_tetrahedron(near))
+    corners = space.vertices[verts]
+    w_near = _clip_weights(barycentric_weights(near, corners))
+    if extrapolation <= 0.0:
+        return verts, w_near, near
+    w_far = barycentric_weights(q, corners)
+    # weights are affine along near -> q: stop where the first one reaches -extrapolation
+    falling = w_far < w_near
+    reach = np.ones(4)
+    reach[falling] = (w_near[falling] + extrapolation) / (w_near[falling] - w_far[falling])
+    t = float(np.clip(reach.min(), 0.0, 1.0))
+    used = near + t * (q - near)
+    local = w_near + t * (w_far - w_near)
+    return verts, local / local.sum(), used
 
 
 class _Tracker:
@@ -522,6 +539,67 @@ def _enclosing_pseudo_tetrahedron(tetrahedra: np.ndarray, pseudo: np.ndarray, p:
     return best if min_weight[best] > -np.inf else current
 
 
+def _solve_query(
+    space: ActionSpace,
+    evaluator: Callable,
+    target: np.ndarray,
+    method: str,
+    secant: bool,
+    tolerance: float,
+    max_iterations: int,
+    min_error_m: float,
+    damping: float,
+    extrapolation: float,
+    max_step_ratio: float,
+    backtrack: bool,
+) -> IPBResult:
+    """Iterate on the query point q whose barycentric weights are blended (shared by shift/secant).
+
+    Step dq = J^-1 (P_G - P'_G) with J = I (query shift) or a Broyden secant model of q -> P'_G;
+    |dq| is capped at max_step_ratio * |P_G - P'_G| (a trust region: the map is close to the
+    identity); with backtrack, a step that raises the error is halved and retried (each retry is
+    an evaluation, counted as an iteration).
+    """
+    started = time.perf_counter()
+    target, count = _prepare(space, evaluator, target)
+    track = _Tracker(target, tolerance, min_error_m)
+    jac = np.eye(3)
+    verts, local, q = _query_weights(space, target, extrapolation)
+    w = _full_weights(count, verts, local)
+    point = np.asarray(evaluator(w))
+    calls = 1
+    err = track.record(point, w, verts)
+    shrink = 1.0
+    while calls <= max_iterations and not track.done():
+        residual = target - point
+        try:
+            step = np.linalg.solve(jac, residual) if secant else residual
+        except np.linalg.LinAlgError:
+            jac = np.eye(3)
+            step = residual
+        step = damping * shrink * step
+        cap = max_step_ratio * float(np.linalg.norm(residual))
+        size = float(np.linalg.norm(step))
+        if size > cap > 0:
+            step *= cap / size
+        verts_new, local_new, q_new = _query_weights(space, q + step, extrapolation)
+        w_new = _full_weights(count, verts_new, local_new)
+        new_point = np.asarray(evaluator(w_new))
+        calls += 1
+        new_err = track.record(new_point, w_new, verts_new)
+        if secant:
+            dq = q_new - q
+            norm2 = float(dq @ dq)
+            if norm2 > 1e-16:
+                jac = jac + np.outer(new_point - point - jac @ dq, dq) / norm2
+        if backtrack and new_err > err:
+            shrink *= 0.5  # stay at q, try a shorter step with the updated model
+            continue
+        shrink = 1.0
+        q, point, err = q_new, new_point, new_err
+    return track.result(method, calls, started)
+
+
 def ipb_query_shift(
     space: ActionSpace,
     evaluator: Callable,
@@ -530,23 +608,15 @@ def ipb_query_shift(
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     min_error_m: float = DEFAULT_MIN_ERROR_M,
     damping: float = 1.0,
+    extrapolation: float = 0.0,
+    max_step_ratio: float = 3.0,
+    backtrack: bool = False,
 ) -> IPBResult:
-    """All four vertices move by the error: query q <- q + damping (P_G - P'_G), re-finding its tetra."""
-    started = time.perf_counter()
-    target, count = _prepare(space, evaluator, target)
-    track = _Tracker(target, tolerance, min_error_m)
-    q = target.copy()
-    calls = 0
-    for it in range(max_iterations + 1):
-        verts, local, q = _query_weights(space, q)
-        w = _full_weights(count, verts, local)
-        point = np.asarray(evaluator(w))
-        calls += 1
-        track.record(point, w, verts)
-        if track.done() or it == max_iterations:
-            break
-        q = q + damping * (target - point)
-    return track.result("shift", calls, started)
+    """All four vertices move by the error: q <- q + damping (P_G - P'_G), re-finding its tetrahedron."""
+    return _solve_query(
+        space, evaluator, target, "shift", False, tolerance, max_iterations, min_error_m,
+        damping, extrapolation, max_step_ratio, backtrack,
+    )  # fmt: skip
 
 
 def ipb_secant(
@@ -556,41 +626,20 @@ def ipb_secant(
     tolerance: float = DEFAULT_TOLERANCE,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     min_error_m: float = DEFAULT_MIN_ERROR_M,
+    damping: float = 1.0,
+    extrapolation: float = 0.0,
+    max_step_ratio: float = 3.0,
+    backtrack: bool = True,
 ) -> IPBResult:
     """Query shift with a Broyden ("good") secant model J of q -> P'_G, starting from J = I.
 
-    Step: q <- q + J^-1 (P_G - P'_G); after each step J += (dP - J dq) dq^T / |dq|^2 with the
-    step actually taken (queries are clamped to the hull).
+    Step: q <- q + J^-1 (P_G - P'_G), capped and backtracked (see _solve_query); after each
+    evaluation J += (dP - J dq) dq^T / |dq|^2 with the step actually taken (clamped queries).
     """
-    started = time.perf_counter()
-    target, count = _prepare(space, evaluator, target)
-    track = _Tracker(target, tolerance, min_error_m)
-    jac = np.eye(3)
-    verts, local, q = _query_weights(space, target)
-    w = _full_weights(count, verts, local)
-    point = np.asarray(evaluator(w))
-    calls = 1
-    track.record(point, w, verts)
-    for _ in range(max_iterations):
-        if track.done():
-            break
-        try:
-            step = np.linalg.solve(jac, target - point)
-        except np.linalg.LinAlgError:
-            jac = np.eye(3)
-            step = target - point
-        verts, local, q_new = _query_weights(space, q + step)
-        w = _full_weights(count, verts, local)
-        new_point = np.asarray(evaluator(w))
-        calls += 1
-        track.record(new_point, w, verts)
-        dq = q_new - q
-        dp = new_point - point
-        norm2 = float(dq @ dq)
-        if norm2 > 1e-16:
-            jac = jac + np.outer(dp - jac @ dq, dq) / norm2
-        q, point = q_new, new_point
-    return track.result("secant", calls, started)
+    return _solve_query(
+        space, evaluator, target, "secant", True, tolerance, max_iterations, min_error_m,
+        damping, extrapolation, max_step_ratio, backtrack,
+    )  # fmt: skip
 
 
 class _Reached(Exception):
@@ -721,12 +770,15 @@ def two_bone_ik(
     hand: np.ndarray,
     target: np.ndarray,
     bend_axis_hint: np.ndarray | None = None,
+    pole: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """World delta rotations (shoulder_delta, elbow_delta) that bring hand onto target.
 
     Apply elbow_delta about the elbow to the forearm, then shoulder_delta about the shoulder to
     the whole arm. The elbow bends in its current plane (bend_axis_hint when the arm is straight);
-    targets out of reach are approached as far as the bone lengths allow.
+    targets out of reach are approached as far as the bone lengths allow. pole (a world
+    direction) additionally swivels the arm about the shoulder-target line so the elbow points
+    that way; without it the swivel is the least rotation from the current pose.
     """
     upper = float(np.linalg.norm(elbow - shoulder))
     lower = float(np.linalg.norm(hand - elbow))
@@ -746,6 +798,15 @@ def two_bone_ik(
     elbow_delta = quat.from_rotvec(axis * (wanted - current))
     new_hand = elbow + quat.rotate(elbow_delta, to_hand)
     shoulder_delta = _rotation_between(new_hand - shoulder, target - shoulder)
+    if pole is not None:
+        line = target - shoulder
+        line = line / np.linalg.norm(line)
+        bent = quat.rotate(shoulder_delta, elbow - shoulder)
+        have = bent - (bent @ line) * line
+        want = np.asarray(pole, dtype=float) - (np.asarray(pole, dtype=float) @ line) * line
+        if np.linalg.norm(have) > 1e-9 and np.linalg.norm(want) > 1e-9:
+            angle = np.arctan2(np.cross(have, want) @ line, have @ want)
+            shoulder_delta = quat.mul(quat.from_rotvec(line * angle), shoulder_delta)
     return shoulder_delta, elbow_delta
 
 
