@@ -163,3 +163,28 @@ def test_bad_input(clips, partition, contacts):
         ta.time_scale(0.3, 0.5, 1.0, 1.0, scale_range=(1.5, 2.0))
     with pytest.raises(RequestError):
         ta.time_scale(-0.3, 0.5, 1.0, 1.0)
+
+
+def test_precomputed_mean_step_gives_the_same_alignment(clips, partition, contacts):
+    step = ta.mean_step(clips["16_21"], contacts["16_21"], partition, "right")
+    assert step.steps >= 4 and step.frame == "character"
+    split = ta.time_align_action(step, clips["punch"], partition, "right")
+    whole = ta.time_align(clips["16_21"], contacts["16_21"], clips["punch"], partition, "right")
+    assert split == whole
+    idle = ta.mean_step(
+        clips["16_21"], FootContacts(np.zeros((0, 2), int), np.zeros((0, 2), int), 60.0), partition, "left"
+    )
+    assert (idle.steps, idle.d_hand_m, idle.t_hand_s) == (0, 0.0, 0.0)
+
+
+def test_precompute_mean_steps_on_builtin_database():
+    from motionsplice.builtin_database import build_builtin_database
+
+    db = build_builtin_database()
+    table = ta.precompute_mean_steps(db)
+    assert set(table) == {(loco, hand) for loco in db.locomotion for hand in ("left", "right")}
+    if {"idle", "walk", "run"} <= set(db.locomotion):
+        assert table[("idle", "left")].steps == 0
+        for hand in ("left", "right"):
+            walk, run = table[("walk", hand)], table[("run", hand)]
+            assert run.d_hand_m / run.t_hand_s > walk.d_hand_m / walk.t_hand_s

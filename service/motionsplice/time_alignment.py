@@ -29,6 +29,9 @@ API (stable; the splicer composes it):
 - ``time_align(locomotion, contacts, action, partition, hand, scale_range=SCALE_RANGE,
   frame="character") -> TimeAlignment``: the whole stage for the first hand's action; d_hand, t_hand are the
   mean step (total path / steps, total time / steps).
+- Load time / request time split: ``mean_step(locomotion, contacts, partition, hand, frame)
+  -> MeanStep`` (``precompute_mean_steps(db)`` keyed (locomotion_id, hand)), then
+  ``time_align_action(step, action, partition, hand, scale_range) -> TimeAlignment`` per request.
 - ``TimeAlignment.scaled_duration_s(d)``: another action's duration under the same scale.
 - ``time_scaled(clip, scale) -> Clip``: the clip played at that scale (same fps, duration
   ``scale * clip.duration_s``).
@@ -183,6 +186,48 @@ def time_scale(
     return TimeAlignment(scale, raw, scale != raw, v_hand, **common)
 
 
+@dataclass(frozen=True)
+class MeanStep:
+    """The locomotion side of the formula for one hand: its mean step (load-time constant)."""
+
+    d_hand_m: float  # mean hand path per step
+    t_hand_s: float  # mean time per step
+    steps: int  # consecutive-footstrike pairs measured (0: idle)
+    frame: str  # the measuring frame (HAND_FRAMES)
+
+
+def mean_step(
+    locomotion: Clip, contacts: FootContacts, partition: BodyPartition, hand: str, frame: str = "character"
+) -> MeanStep:
+    """d_hand, t_hand as the mean step: total path / steps, total time / steps (v = total / total)."""
+    paths, durations = locomotion_hand_swing(locomotion, partition, hand, contacts, frame)
+    steps = len(durations)
+    if steps == 0:
+        return MeanStep(0.0, 0.0, 0, frame)
+    return MeanStep(float(paths.sum()) / steps, float(durations.sum()) / steps, steps, frame)
+
+
+def precompute_mean_steps(db, frame: str = "character") -> dict[tuple[str, str], MeanStep]:
+    """Mean step of every (locomotion_id, hand) of a `database.MotionDatabase`, for load time."""
+    return {
+        (loco_id, hand): mean_step(loco.clip, loco.contacts, db.partition, hand, frame)
+        for loco_id, loco in db.locomotion.items()
+        for hand in HANDS
+    }
+
+
+def time_align_action(
+    step: MeanStep,
+    action: Clip,
+    partition: BodyPartition,
+    hand: str,
+    scale_range: tuple[float, float] = SCALE_RANGE,
+) -> TimeAlignment:
+    """The request-time half: an (e.g. blended) action against a precomputed mean step."""
+    d_action = action_hand_path_m(action, partition, hand, step.frame)
+    return time_scale(step.d_hand_m, step.t_hand_s, d_action, action.duration_s, scale_range)
+
+
 def time_align(
     locomotion: Clip,
     contacts: FootContacts,
@@ -194,15 +239,10 @@ def time_align(
 ) -> TimeAlignment:
     """Time scale for `hand`'s action while `locomotion` plays (the same hand is measured in both).
 
-    d_hand / t_hand are the mean step: total path / steps, total time / steps, so v_hand is
-    total path over total time.
+    = time_align_action(mean_step(locomotion, contacts, partition, hand, frame), action, ...).
     """
-    paths, durations = locomotion_hand_swing(locomotion, partition, hand, contacts, frame)
-    steps = len(durations)
-    d_hand = float(paths.sum()) / steps if steps else 0.0
-    t_hand = float(durations.sum()) / steps if steps else 0.0
-    d_action = action_hand_path_m(action, partition, hand, frame)
-    return time_scale(d_hand, t_hand, d_action, action.duration_s, scale_range)
+    step = mean_step(locomotion, contacts, partition, hand, frame)
+    return time_align_action(step, action, partition, hand, scale_range)
 
 
 def time_scaled(clip: Clip, scale: float) -> Clip:
