@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from motionsplice import quat
 from motionsplice.bvh import CMU_UNIT_M, channel_table, load_bvh, save_bvh, snap_fps
-from motionsplice.errors import BVHError
+from motionsplice.errors import BVHError, MotionspliceError
 from scipy.spatial.transform import Rotation
 
 # frames per clip, from shared/mocap/cmu/README.md
@@ -138,6 +138,20 @@ def test_resample_between_frames_interpolates(cmu_clips):
     linear = pos[lo] * (1 - a) + pos[hi] * a
     # slerped joint rotations vs linearly interpolated positions: close, not equal
     assert np.abs(resampled.global_positions() - linear).max() < 5e-3
+
+
+def test_sample_and_resample_reject_bad_input(cmu_clips):
+    clip = cmu_clips["16_35"]
+    for fps in (0.0, -60.0, float("nan"), float("inf")):
+        with pytest.raises(MotionspliceError, match="fps"):
+            clip.resample(fps)
+    with pytest.raises(MotionspliceError, match="finite"):
+        clip.sample(np.array([0.0, float("nan")]))
+    with pytest.raises(MotionspliceError, match="no frames"):
+        clip.slice(0, 0).sample(np.array([0.0]))
+    one = clip.sample(0.5)  # a scalar time gives a one-frame clip
+    assert one.num_frames == 1
+    np.testing.assert_allclose(one.global_positions()[0], clip.global_positions()[60], atol=1e-12)
 
 
 def test_height_m_scales_the_rig(cmu_dir):

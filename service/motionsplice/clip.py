@@ -9,6 +9,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import quat
+from .errors import MotionspliceError
 from .kinematics import forward_kinematics
 from .skeleton import Skeleton
 
@@ -107,7 +108,12 @@ class Clip:
 
         The result's fps is kept; callers that resample set it (see `resample`).
         """
-        t = np.clip(np.asarray(times_s, dtype=float) * self.fps, 0.0, self.num_frames - 1)
+        times = np.atleast_1d(np.asarray(times_s, dtype=float))
+        if times.ndim != 1 or not np.isfinite(times).all():
+            raise MotionspliceError("sample times must be a 1-D array of finite seconds")
+        if self.num_frames == 0:
+            raise MotionspliceError("cannot sample a clip with no frames")
+        t = np.clip(times * self.fps, 0.0, self.num_frames - 1)
         # times that are frames up to rounding (k/60 s at 120 fps) take that frame exactly
         nearest = np.round(t)
         t = np.where(np.abs(t - nearest) < 1e-9, nearest, t)
@@ -123,6 +129,8 @@ class Clip:
 
     def resample(self, fps: float) -> Clip:
         """The same motion at another frame rate, covering the same duration."""
+        if not (np.isfinite(fps) and fps > 0):
+            raise MotionspliceError(f"fps must be a positive number, got {fps}")
         if abs(fps - self.fps) < 1e-9:
             return self
         count = int(np.floor(self.duration_s * fps + 1e-6)) + 1
