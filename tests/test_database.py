@@ -179,6 +179,15 @@ def test_manifest_errors_name_the_entry(tmp_path, cmu_dir, body, message):
         load_manifest(path, root=cmu_dir)
 
 
+def test_manifest_partition_overrides(tmp_path, cmu_dir):
+    path = _manifest(tmp_path, HEAD + '[partition]\nleft_hand = "LeftFingerBase"\n' + WALK)
+    db = load_manifest(path, root=cmu_dir)
+    assert db.skeleton.names[db.partition.left_hand] == "LeftFingerBase"
+    bad = _manifest(tmp_path, HEAD + '[partition]\nleft_hand = "Paw"\n' + WALK)
+    with pytest.raises(ManifestError, match=r"partition.*Paw"):
+        load_manifest(bad, root=cmu_dir)
+
+
 def test_manifest_paths_are_relative_to_manifest_or_root(tmp_path, cmu_dir, monkeypatch):
     missing = tmp_path / "nothing.toml"
     with pytest.raises(ManifestError, match="not found"):
