@@ -46,6 +46,8 @@ ENCODINGS = ("json", "binary")
 PACES = ("realtime", "asap")
 # Close codes after which reconnecting can help (the server did not reject us).
 RESUMABLE_CLOSE_CODES = frozenset({None, 1000, 1001, 1006, 1012, 1013, 1014})
+# Closing mid-stream: frames still queued towards us delay the server's close frame; don't wait.
+CLOSE_TIMEOUT_S = 1.0
 
 
 @dataclass
@@ -347,11 +349,14 @@ class AsyncSpliceStream(_StreamBase):
     async def _connect(self) -> None:
         core = self._core
         try:
-            self._ws = await async_connect(self._url, open_timeout=core.options.timeout_s, max_size=1 << 24)
+            self._ws = await async_connect(
+                self._url, open_timeout=core.options.timeout_s, close_timeout=CLOSE_TIMEOUT_S, max_size=1 << 24
+            )
         except (OSError, TimeoutError, InvalidHandshake) as e:
             raise _handshake_error(e, self._url) from None
         seen = core.headers_seen
-        await self._ws.send(core.start_message())
+        with contextlib.suppress(ConnectionClosed):
+            await self._ws.send(core.start_message())
         core.connected_once = True
         while core.headers_seen == seen:
             try:
@@ -485,11 +490,16 @@ class SpliceStream(_StreamBase):
     def _connect(self) -> None:
         core = self._core
         try:
-            self._ws = sync_connect(self._url, open_timeout=core.options.timeout_s, max_size=1 << 24)
+            # __enter__ marks the connection as managed by us (websockets >= 17.1 warns otherwise).
+            self._ws = sync_connect(
+                self._url, open_timeout=core.options.timeout_s, close_timeout=CLOSE_TIMEOUT_S, max_size=1 << 24
+            ).__enter__()
         except (OSError, TimeoutError, InvalidHandshake) as e:
             raise _handshake_error(e, self._url) from None
         seen = core.headers_seen
-        self._ws.send(core.start_message())
+        # A server that rejects us (auth, full) closes at once: its error message is read below.
+        with contextlib.suppress(ConnectionClosed):
+            self._ws.send(core.start_message())
         core.connected_once = True
         while core.headers_seen == seen:
             try:
