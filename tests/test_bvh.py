@@ -478,6 +478,17 @@ def test_garbage_after_a_valid_header_raises_bvh_error(tmp_path):
     assert info.value.line is not None
 
 
+def test_number_python_reads_but_numpy_does_not(tmp_path):
+    lines = _valid_lines()
+    row = _motion_row_line(lines, 1)
+    lines[row - 1] = " ".join(["1_0", *lines[row - 1].split()[1:]])
+    path = tmp_path / "underscore.bvh"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(BVHError, match="unreadable motion data") as info:
+        load_bvh(path)
+    assert info.value.line is not None
+
+
 def test_missing_file_raises_bvh_error(tmp_path):
     with pytest.raises(BVHError, match="cannot read"):
         load_bvh(tmp_path / "nope.bvh")

@@ -242,7 +242,9 @@ def snap_fps(frame_time_s: float) -> float:
     return fps
 
 
-def _diagnose_body(body: bytes, first_line: int, frames: int, width: int, path: str) -> BVHError:
+def _diagnose_body(
+    body: bytes, first_line: int, frames: int, width: int, path: str, parser_error: str | None = None
+) -> BVHError:
     """Find the first bad line of a motion body the fast parser refused (error path only)."""
     rows = 0
     line = first_line
@@ -265,7 +267,10 @@ def _diagnose_body(body: bytes, first_line: int, frames: int, width: int, path: 
                     return BVHError(f"expected a finite number in column {col + 1}", line, path)
             rows += 1
         line += 1
-    return BVHError(f"file ends after {rows} of {frames} frames (Frames: {frames})", last_content_line, path)
+    if rows < frames:
+        return BVHError(f"file ends after {rows} of {frames} frames (Frames: {frames})", last_content_line, path)
+    # every line looked fine to Python's float() but not to numpy's parser (e.g. "1_0")
+    return BVHError(f"unreadable motion data: {parser_error}", first_line, path)
 
 
 def _read_motion(f, body_bytes: int, first_line: int, frames: int, width: int, path: str) -> np.ndarray:
@@ -274,8 +279,8 @@ def _read_motion(f, body_bytes: int, first_line: int, frames: int, width: int, p
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data" is handled below
             values = np.loadtxt(io.BytesIO(body), dtype=float, comments=None, ndmin=2)
-    except ValueError:
-        raise _diagnose_body(body, first_line, frames, width, path) from None
+    except ValueError as e:
+        raise _diagnose_body(body, first_line, frames, width, path, str(e)) from None
     if values.shape != (frames, width) or not np.isfinite(values).all():
         raise _diagnose_body(body, first_line, frames, width, path)
     return values
