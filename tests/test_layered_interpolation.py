@@ -286,3 +286,23 @@ def test_action_layer(walk, partition, cmu_trunk_motions):
     assert np.allclose(li.trunk_deviation(eased, base), cmu_trunk_motions[0] * ease[:, None, None], atol=1e-10)
     with pytest.raises(RequestError):
         li.action_layer(base, action, activity=np.ones(3))
+
+
+def test_activity_gating_lets_a_lone_action_count_fully(walk, partition, cmu_trunk_motions):
+    base = walk.local_rot[:1, partition.trunk]
+    d_left = cmu_trunk_motions[0]
+    frames = len(d_left)
+    left = li.from_deviation(base, d_left)
+    right = np.broadcast_to(base, left.shape)
+    w = np.full((6, 3), 0.4)
+    weights = li.TrunkWeights(w, 1 - w, "constrained")
+    idle = li.layer_trunk(base, left, right, weights, np.ones(frames), np.zeros(frames))
+    assert np.max(li.trunk_error_deg(idle, left)) < 1e-6
+    ramp = np.linspace(0.0, 1.0, frames)
+    eased = li.layer_trunk(base, left, right, weights, np.ones(frames), ramp)
+    expected = (0.4 + 0.6 * (1 - ramp))[:, None, None] * d_left
+    assert np.allclose(li.trunk_deviation(eased, base), expected, atol=1e-10)
+    both_active = li.layer_trunk(base, left, right, weights, np.ones(frames), np.ones(frames))
+    assert np.allclose(both_active, li.layer_trunk(base, left, right, weights))
+    with pytest.raises(RequestError):
+        li.layer_trunk(base, left, right, weights, np.ones(frames), np.full(frames, 2.0))

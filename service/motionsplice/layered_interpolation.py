@@ -44,13 +44,22 @@ API (stable; the splicer composes it):
 - ``sample_trunks(sample, partition, base=None) -> (base, left, right, both)``, each (F, T, 4).
 - ``fit_trunk_weights(samples, partition, base=None, mode=DEFAULT_MODE) -> TrunkWeights``
   (no samples -> the influence fallback). The splicer should pass ``mode=RECOMMENDED_MODE``.
-- ``layer_trunk(base_rot, left_rot, right_rot, weights) -> (F, T, 4)``: local rotations of the
+- ``layer_trunk(base_rot, left_rot, right_rot, weights, left_activity=None, right_activity=None)
+  -> (F, T, 4)``: local rotations of the
   trunk joints ``partition.trunk`` (in that order). base_rot may be (T, 4) or (F, T, 4). In the
   splicer: base = the locomotion's trunk, left/right = each layer's trunk (``action_layer``).
+  Activities (F,) in [0, 1] (each hand's ease weight) gate the weights so a lone action counts
+  fully: w' = w + (1 - w)(1 - a_other) (the same rule splicer._layered applies by hand).
 - ``action_layer(base_rot, action_trunk, neutral=None, activity=None) -> (F, T, 4)``: builds a
   layer's trunk from an action: base * exp(activity * rotvec(neutral^-1 * action_trunk)), i.e.
   the action's trunk motion relative to its own rest pose, on the locomotion's trunk, eased.
   A hand without an action: pass ``base_rot`` itself as that layer.
+  Two ways to build a layer, the splicer's choice: (A, the paper's) the action's own trunk with
+  the spatial alignment applied (``spatial_alignment.apply_alignment``: LowerBack <- qr * LowerBack)
+  used directly as the layer; or (B) ``action_layer``, which keeps the gait's own trunk motion and
+  adds only what the action adds. In (B) qr cancels out of the trunk (it multiplies the action's
+  rest and its frames alike), so the alignment then matters only if the splicer uses it for the
+  arms' attachment.
 - ``transplant_trunk(base_rot, left_rot, right_rot, variant) -> (F, T, 4)``.
 - ``trunk_error_deg(predicted, truth) -> (F, T)``: geodesic angle per frame and joint.
 
@@ -279,8 +288,31 @@ def _check_trunks(base_rot, left_rot, right_rot) -> tuple[np.ndarray, np.ndarray
     return base, left, right
 
 
-def layer_deviations(d_left: np.ndarray, d_right: np.ndarray, weights: TrunkWeights) -> np.ndarray:
-    """Eq. 1 in DOF space: w_left * dL + w_right * dR (influence weights computed per frame)."""
+def _activity(activity: np.ndarray | None, frames: int, what: str) -> np.ndarray | None:
+    if activity is None:
+        return None
+    a = np.asarray(activity, dtype=float).reshape(-1)
+    if a.shape == (1,):
+        a = np.full(frames, a[0])
+    if a.shape != (frames,) or np.any(a < 0) or np.any(a > 1):
+        raise RequestError(f"{what} must be (F={frames},) values in [0, 1], got shape {a.shape}")
+    return a[:, None, None]
+
+
+def layer_deviations(
+    d_left: np.ndarray,
+    d_right: np.ndarray,
+    weights: TrunkWeights,
+    left_activity: np.ndarray | None = None,
+    right_activity: np.ndarray | None = None,
+) -> np.ndarray:
+    """Eq. 1 in DOF space: w_left * dL + w_right * dR (influence weights computed per frame).
+
+    left_activity / right_activity (F,) in [0, 1], optional: how engaged each hand's action is
+    (its ease weight). The fitted weights hold where both act; as the other hand goes idle a
+    layer's weight moves to 1 (w' = w + (1 - w)(1 - a_other)), so a lone action counts fully
+    instead of being scaled by its two-hand weight. None: both fully active.
+    """
     if weights.mode == "influence":
         mag_left, mag_right = np.abs(d_left), np.abs(d_right)
         total = mag_left + mag_right
@@ -290,13 +322,33 @@ def layer_deviations(d_left: np.ndarray, d_right: np.ndarray, weights: TrunkWeig
         raise RequestError(f"trunk weights of mode {weights.mode!r} carry no weight arrays")
     if weights.w_left.shape != d_left.shape[-2:]:
         raise RequestError(f"trunk weights are {weights.w_left.shape}, the layers' DOFs {d_left.shape[-2:]}")
-    return weights.w_left * d_left + weights.w_right * d_right
+    w_left, w_right = weights.w_left, weights.w_right
+    frames = d_left.shape[0] if d_left.ndim == 3 else 1
+    a_left = _activity(left_activity, frames, "left_activity")
+    a_right = _activity(right_activity, frames, "right_activity")
+    if a_right is not None:
+        w_left = w_left + (1.0 - w_left) * (1.0 - a_right)
+    if a_left is not None:
+        w_right = w_right + (1.0 - w_right) * (1.0 - a_left)
+    return w_left * d_left + w_right * d_right
 
 
-def layer_trunk(base_rot: np.ndarray, left_rot: np.ndarray, right_rot: np.ndarray, weights: TrunkWeights) -> np.ndarray:
-    """(F, T, 4) trunk local rotations combining both layers by eq. 1 on deviations from base."""
+def layer_trunk(
+    base_rot: np.ndarray,
+    left_rot: np.ndarray,
+    right_rot: np.ndarray,
+    weights: TrunkWeights,
+    left_activity: np.ndarray | None = None,
+    right_activity: np.ndarray | None = None,
+) -> np.ndarray:
+    """(F, T, 4) trunk local rotations combining both layers by eq. 1 on deviations from base.
+
+    Optional per-frame activities gate the weights as in `layer_deviations`.
+    """
     base, left, right = _check_trunks(base_rot, left_rot, right_rot)
-    d_body = layer_deviations(trunk_deviation(left, base), trunk_deviation(right, base), weights)
+    d_body = layer_deviations(
+        trunk_deviation(left, base), trunk_deviation(right, base), weights, left_activity, right_activity
+    )
     return from_deviation(base, d_body)
 
 
