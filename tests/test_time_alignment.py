@@ -188,3 +188,15 @@ def test_precompute_mean_steps_on_builtin_database():
         for hand in ("left", "right"):
             walk, run = table[("walk", hand)], table[("run", hand)]
             assert run.d_hand_m / run.t_hand_s > walk.d_hand_m / walk.t_hand_s
+
+
+def test_character_frame_trajectory_matches_clip_character_frame(clips, partition):
+    from motionsplice import quat
+    from motionsplice.clip import character_frame
+
+    for name in ("16_21", "16_35"):
+        clip = clips[name]
+        origin, heading = character_frame(clip, partition)
+        hand = clip.global_positions()[:, partition.hand("left")]
+        expected = quat.rotate(quat.conj(heading), hand - origin)
+        assert np.allclose(ta.hand_trajectory(clip, partition, "left"), expected, atol=1e-12)

@@ -51,7 +51,7 @@ import numpy as np
 
 from . import quat
 from .body_partition import BodyPartition
-from .clip import Clip, character_frame
+from .clip import Clip, heading_angles
 from .errors import RequestError
 from .footsteps import FootContacts, hand_path_between_contacts, hand_relative_to_root, path_length
 
@@ -118,12 +118,18 @@ def hand_trajectory(clip: Clip, partition: BodyPartition, hand: str, frame: str 
         return hand_relative_to_root(clip, partition, hand)
     if frame != "character":
         raise RequestError(f"unknown hand frame {frame!r}; expected one of {HAND_FRAMES}")
-    pos, rot = clip.global_transforms()
-    origin = pos[:, partition.pelvis] * np.array([1.0, 0.0, 1.0])
+    pos = clip.global_positions()  # one FK pass serves the hand, the hips and the origin
+    origin = clip.root_pos * np.array([1.0, 0.0, 1.0])
     if partition.left_hip >= 0 and partition.right_hip >= 0:
-        heading = character_frame(clip, partition)[1]
+        # clip.heading_angles' rule (forward = hip axis x up) on the positions we already have
+        forward = np.cross(pos[:, partition.left_hip] - pos[:, partition.right_hip], np.array([0.0, 1.0, 0.0]))
+        degenerate = np.hypot(forward[:, 0], forward[:, 2]) < 1e-6
+        angle = np.arctan2(forward[:, 0], forward[:, 2])
+        if np.any(degenerate):
+            angle = np.where(degenerate, heading_angles(clip, partition), angle)
+        heading = quat.from_yaw(angle)
     else:  # a partition without hip joints: the root's own yaw stands in for the hips' heading
-        heading = quat.yaw(rot[:, partition.pelvis])
+        heading = quat.yaw(clip.local_rot[:, 0])
     return quat.rotate(quat.conj(heading), pos[:, partition.hand(hand)] - origin)
 
 
