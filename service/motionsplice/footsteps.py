@@ -90,7 +90,7 @@ class ContactThresholds:
 
     height_on: float = 0.06
     height_off: float = 0.10
-    speed_on: float = 0.7
+    speed_on: float = 0.9
     speed_off: float = 1.2
     floor_percentile: float = 20.0
     min_contact_s: float = 0.06
