@@ -149,6 +149,34 @@ def stage_timings(db, repeats: int, frames: int = 240) -> dict:
     }
 
 
+def splicer_timings(db, repeats: int) -> dict:
+    """The composed pipeline's own per-stage timing (report["timing_ms"]), medians over requests."""
+    try:
+        from motionsplice.splicer import HandTask, Splicer, SpliceRequest
+    except ImportError as err:  # the splicer is another module; the bench still runs without it
+        return {"available": False, "error": str(err)}
+    splicer = Splicer(db)
+    requests = {
+        "walk_reach_left_drink_right": SpliceRequest(
+            locomotion="walk",
+            left=HandTask("reach", np.array([0.5, 1.2, 2.0])),
+            right=HandTask("drink"),
+            on_unreachable="clamp",
+        ),
+        "run_punch_right": SpliceRequest(
+            locomotion="run", right=HandTask("punch", np.array([-0.4, 1.4, 3.0])), on_unreachable="clamp"
+        ),
+    }
+    out: dict = {"available": True}
+    for name, request in requests.items():
+        rows = [splicer.splice(request).report["timing_ms"] for _ in range(repeats)]
+        median = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+        stages = ("time_alignment", "layered", "blending")
+        total = sum(median[k] for k in stages)
+        out[name] = {"median_ms": median, "share_of_three_stages": {k: median[k] / total for k in stages}}
+    return out
+
+
 def spatial_summary(db) -> dict:
     table = sa.precompute_alignments(db)
     before = np.array([a.rms_before_m for a in table.values()])
@@ -239,6 +267,7 @@ def main(argv: list[str] | None = None) -> dict:
         "database": {"name": db.name, "build_s": build_s, "two_handed": len(db.two_handed)},
         "layered": cross_validate(db.two_handed, db.partition, args.folds),
         "timing": stage_timings(db, args.repeats),
+        "splicer_timing": splicer_timings(db, max(3, args.repeats // 2)),
         "spatial_alignment": spatial_summary(db),
         "time_alignment": time_summary(db),
     }
@@ -263,6 +292,9 @@ def main(argv: list[str] | None = None) -> dict:
     print(
         "share (ours):", {k: round(v, 3) for k, v in tim["share_of_three_stages"].items()}, "paper:", tim["paper_share"]
     )
+    for name, row in result["splicer_timing"].items():
+        if isinstance(row, dict):
+            print(f"splicer {name}: median ms {row['median_ms']}, share {row['share_of_three_stages']}")
     sp = result["spatial_alignment"]
     print(
         f"spatial alignment, built-in: {sp['builtin_pairs_improved']}/{sp['builtin_pairs']} pairs improved, "
