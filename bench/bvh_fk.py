@@ -6,7 +6,9 @@ joints for all frames:
   pybvh:        read_bvh_file(path, world_up="+y").joint_positions()
 (world_up is given so pybvh skips its up-axis auto-detection; that makes pybvh faster, not
 slower.) Runs alternate between the two libraries so machine noise hits both alike; we
-report the median per clip and the ratio pybvh / motionsplice (> 1 means we are faster).
+report the median per clip and the ratio pybvh / motionsplice (> 1 means we are faster),
+for wall-clock time and for CPU time of this process (time.process_time: on a shared, busy
+machine it excludes the time we wait for a core, so it is the steadier of the two).
 The FK results are also compared (max abs difference in metres) so speed is not bought with
 wrong answers.
 
@@ -47,10 +49,11 @@ def theirs(path: Path) -> np.ndarray:
         return pybvh.read_bvh_file(path, world_up="+y").joint_positions()
 
 
-def timed(fn, path: Path) -> tuple[float, np.ndarray]:
-    start = time.perf_counter()
+def timed(fn, path: Path) -> tuple[float, float, np.ndarray]:
+    """(wall seconds, CPU seconds, result)."""
+    wall, cpu = time.perf_counter(), time.process_time()
     result = fn(path)
-    return time.perf_counter() - start, result
+    return time.perf_counter() - wall, time.process_time() - cpu, result
 
 
 def main() -> None:
@@ -60,19 +63,25 @@ def main() -> None:
     runs = max(5, args.runs)
     folder = cmu_dir()
     rows = []
-    print(f"{'clip':8} {'frames':>6} {'ours ms':>9} {'pybvh ms':>9} {'ratio':>6} {'max |dpos| m':>13}")
+    print(
+        f"{'clip':8} {'frames':>6} {'ours ms':>9} {'pybvh ms':>9} {'ratio':>6} "
+        f"{'ours cpu':>9} {'pybvh cpu':>9} {'ratio':>6} {'max |dpos| m':>13}"
+    )
     for name in CLIPS:
         path = folder / f"{name}.bvh"
         ours(path), theirs(path)  # warm-up: page cache, imports, scipy/numpy first calls
-        t_ours, t_theirs = [], []
+        t_ours, t_theirs, c_ours, c_theirs = [], [], [], []
         for _ in range(runs):
-            t, p_ours = timed(ours, path)
+            t, c, p_ours = timed(ours, path)
             t_ours.append(t)
-            t, p_theirs = timed(theirs, path)
+            c_ours.append(c)
+            t, c, p_theirs = timed(theirs, path)
             t_theirs.append(t)
+            c_theirs.append(c)
         # pybvh works in file units: scale its positions to metres to compare
         max_diff = float(np.abs(p_ours - p_theirs * CMU_UNIT_M).max())
         med_ours, med_theirs = statistics.median(t_ours), statistics.median(t_theirs)
+        cpu_ours, cpu_theirs = statistics.median(c_ours), statistics.median(c_theirs)
         row = {
             "clip": name,
             "frames": int(p_ours.shape[0]),
@@ -80,16 +89,23 @@ def main() -> None:
             "ours_median_ms": med_ours * 1e3,
             "pybvh_median_ms": med_theirs * 1e3,
             "ratio_pybvh_over_ours": med_theirs / med_ours,
+            "ours_cpu_median_ms": cpu_ours * 1e3,
+            "pybvh_cpu_median_ms": cpu_theirs * 1e3,
+            "cpu_ratio_pybvh_over_ours": cpu_theirs / cpu_ours,
             "max_abs_position_diff_m": max_diff,
         }
         rows.append(row)
         print(
             f"{name:8} {row['frames']:6d} {row['ours_median_ms']:9.2f} {row['pybvh_median_ms']:9.2f} "
-            f"{row['ratio_pybvh_over_ours']:6.2f} {max_diff:13.2e}"
+            f"{row['ratio_pybvh_over_ours']:6.2f} {row['ours_cpu_median_ms']:9.2f} "
+            f"{row['pybvh_cpu_median_ms']:9.2f} {row['cpu_ratio_pybvh_over_ours']:6.2f} {max_diff:13.2e}"
         )
     total_ours = sum(r["ours_median_ms"] for r in rows)
     total_theirs = sum(r["pybvh_median_ms"] for r in rows)
     ratios = [r["ratio_pybvh_over_ours"] for r in rows]
+    cpu_ours_total = sum(r["ours_cpu_median_ms"] for r in rows)
+    cpu_theirs_total = sum(r["pybvh_cpu_median_ms"] for r in rows)
+    cpu_ratios = [r["cpu_ratio_pybvh_over_ours"] for r in rows]
     summary = {
         "runs_per_clip": runs,
         "total_ours_ms": total_ours,
@@ -97,11 +113,22 @@ def main() -> None:
         "ratio_total": total_theirs / total_ours,
         "ratio_min": min(ratios),
         "ratio_median": statistics.median(ratios),
+        "total_ours_cpu_ms": cpu_ours_total,
+        "total_pybvh_cpu_ms": cpu_theirs_total,
+        "cpu_ratio_total": cpu_theirs_total / cpu_ours_total,
+        "cpu_ratio_min": min(cpu_ratios),
+        "cpu_ratio_median": statistics.median(cpu_ratios),
         "goal_ratio": 2.0,
+        "load_average_1min_at_end": os.getloadavg()[0],
     }
     print(
-        f"total    {'':6} {total_ours:9.2f} {total_theirs:9.2f} {summary['ratio_total']:6.2f}"
-        f"   (per-clip ratio min {summary['ratio_min']:.2f}, median {summary['ratio_median']:.2f}; goal >= 2)"
+        f"total    {'':6} {total_ours:9.2f} {total_theirs:9.2f} {summary['ratio_total']:6.2f} "
+        f"{cpu_ours_total:9.2f} {cpu_theirs_total:9.2f} {summary['cpu_ratio_total']:6.2f}"
+    )
+    print(
+        f"per-clip ratio (wall) min {summary['ratio_min']:.2f} median {summary['ratio_median']:.2f}; "
+        f"(cpu) min {summary['cpu_ratio_min']:.2f} median {summary['cpu_ratio_median']:.2f}; goal >= 2; "
+        f"load average {summary['load_average_1min_at_end']:.1f} on {os.cpu_count()} cpus"
     )
     out = {
         "benchmark": "bvh_fk",
