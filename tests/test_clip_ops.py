@@ -185,13 +185,13 @@ def test_loop_to_is_seamless_and_keeps_travelling(clips60, partition, name):
     looped = loop_to(cycle, 6.0, partition)
     assert looped.num_frames == round(6.0 * cycle.fps) + 1
     pos = looped.global_positions()
-    # no pop at the seams: the joints' second difference (a jump shows as a spike) at each
-    # seam stays well below the largest one inside the captured cycle. Without the seam blend
-    # the raw cycles give 0.8-2x the inside maximum here.
+    # no pop and no kink at the seams: the joints' second difference (a jump in position or
+    # velocity shows as a spike) at each seam stays well below the largest one inside the
+    # captured cycle. Measured: 0.05-0.2x with the seam blend, 0.8-2x on the raw cycles.
     accel = np.linalg.norm(pos[2:] - 2 * pos[1:-1] + pos[:-2], axis=-1).max(axis=1)  # [i] = frame i + 1
     seams = np.arange(period, looped.num_frames - 1, period)
     inside = np.delete(accel, np.concatenate([seams - 2, seams - 1, seams]))
-    assert accel[seams - 1].max() <= 0.75 * inside.max()
+    assert accel[seams - 1].max() <= 0.4 * inside.max()
     # the root travels on: each repetition moves as far as the cycle does
     cyc_travel = np.linalg.norm(cycle.root_pos[-1, [0, 2]] - cycle.root_pos[0, [0, 2]])
     reps = (looped.num_frames - 1) // period

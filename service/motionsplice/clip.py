@@ -370,48 +370,60 @@ def trim_cycle(clip: Clip, contacts, partition=None) -> Clip:
     return clip.slice(first, last + 1)
 
 
-def _seam_weights(count: int, blend: int) -> np.ndarray:
-    """Smooth ramp 0.5 at the seam (index 0) down to 0 at index blend."""
-    d = np.arange(count) / max(blend, 1)
-    w = np.clip(1.0 - d, 0.0, 1.0)
-    return 0.5 * w * w * (3.0 - 2.0 * w)
+def _seam_ramps(count: int, blend: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic Hermite ramps by distance d (frames) from the seam, zero with zero slope at d >= blend.
+
+    value[d] goes 1 -> 0 (h00), slope[d] is blend * h10: 0 at the seam with unit slope per frame.
+    """
+    u = np.clip(np.arange(count) / max(blend, 1), 0.0, 1.0)
+    return 2 * u**3 - 3 * u**2 + 1, blend * (u**3 - 2 * u**2 + u)
+
+
+def _rotvec_delta(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation vector of a * conj(b) (the rotation taking b to a, in world axes)."""
+    return quat.to_rotvec(quat.canonical(quat.mul(a, quat.conj(quat.align_hemisphere(b, a)))))
 
 
 def close_cycle(clip: Clip, partition=None, blend_frames: int | None = None) -> Clip:
-    """A closed cycle corrected so its last frame exactly equals its first moved by the cycle's step.
+    """A closed cycle corrected so it loops with continuous pose and velocity.
 
-    The mismatch at the seam is split in half and ramped out over blend_frames at each end
-    (default 0.1 s), so looping it has neither a pop nor a visible correction.
+    Its last frame becomes exactly its first moved by the cycle's step, and the joints' angular
+    velocities (and the root's velocity) match across the seam: the value and slope mismatch
+    is split in half between the two ends and faded out with cubic Hermite ramps over
+    blend_frames at each end (default 0.15 s), so looping has neither a pop nor a kink.
     """
     from .errors import RequestError
 
     frames = clip.num_frames
-    if frames < 3:
-        raise RequestError(f"a cycle needs at least 3 frames, got {frames}")
+    if frames < 4:
+        raise RequestError(f"a cycle needs at least 4 frames, got {frames}")
     part = _partition_for(clip, partition)
-    blend = round(0.1 * clip.fps) if blend_frames is None else int(blend_frames)
+    blend = round(0.15 * clip.fps) if blend_frames is None else int(blend_frames)
     blend = max(1, min(blend, (frames - 1) // 2))
     step_yaw, pivot, shift = _cycle_step(clip, part)
     step_q = quat.from_yaw(step_yaw)
-    # Where the first frame lands after one step: the last frame should be exactly this.
-    root_next = quat.rotate(step_q, clip.root_pos[0] - pivot) + pivot + shift
-    rot_next = clip.local_rot[0].copy()
-    rot_next[0] = quat.mul(step_q, rot_next[0])
-    rot_err = quat.mul(clip.local_rot[-1], quat.conj(quat.align_hemisphere(rot_next, clip.local_rot[-1])))
-    err_vec = quat.to_rotvec(quat.canonical(rot_err))  # (J, 3)
-    pos_err = clip.root_pos[-1] - root_next  # world, at the end
-    w = _seam_weights(frames, blend)  # w[d]: weight d frames away from the seam
-    rot = clip.local_rot.copy()
-    root = clip.root_pos.copy()
-    # end side: pull back by w * err; start side: push forward by w * err (brought to the start's frame)
-    w_end = w[::-1][:, None]  # index f -> distance frames-1-f
-    rot = quat.mul(quat.from_rotvec(-w_end[..., None] * err_vec), rot)
-    root = root - w_end * pos_err
-    err_vec_start = err_vec.copy()
-    err_vec_start[0] = quat.rotate(quat.conj(step_q), err_vec[0])  # root's error is in world axes
-    w_start = w[:, None]
-    rot = quat.mul(quat.from_rotvec(w_start[..., None] * err_vec_start), rot)
-    root = root + w_start * quat.rotate(quat.conj(step_q), pos_err)
+    # The next repetition's first two frames: the last frame (and velocity) should match them.
+    next_root = quat.rotate(step_q, clip.root_pos[:2] - pivot) + pivot + shift
+    next_rot = clip.local_rot[:2].copy()
+    next_rot[:, 0] = quat.mul(step_q, next_rot[:, 0])
+    rot_jump = _rotvec_delta(clip.local_rot[-1], next_rot[0])  # (J, 3)
+    rot_kink = _rotvec_delta(clip.local_rot[-1], clip.local_rot[-2]) - _rotvec_delta(next_rot[1], next_rot[0])
+    pos_jump = clip.root_pos[-1] - next_root[0]
+    pos_kink = (clip.root_pos[-1] - clip.root_pos[-2]) - (next_root[1] - next_root[0])
+    value, slope = _seam_ramps(frames, blend)
+    # Offsets c(d) by distance from the seam: end side c = -jump/2 value + kink/2 slope,
+    # start side c = +jump/2 value + kink/2 slope (slopes per frame, forward in time).
+    end_v, end_s = value[::-1][:, None, None], slope[::-1][:, None, None]
+    start_v, start_s = value[:, None, None], slope[:, None, None]
+    rot_end = -0.5 * rot_jump * end_v + 0.5 * rot_kink * end_s
+    rot_start = 0.5 * rot_jump * start_v + 0.5 * rot_kink * start_s
+    # the start side lives in the cycle's own frame: bring the root's world-axis offsets back
+    unstep = quat.conj(step_q)
+    rot_start[:, 0] = quat.rotate(unstep, rot_start[:, 0])
+    rot = quat.mul(quat.from_rotvec(rot_start), quat.mul(quat.from_rotvec(rot_end), clip.local_rot))
+    root_end = -0.5 * pos_jump * end_v[:, 0] + 0.5 * pos_kink * end_s[:, 0]
+    root_start = quat.rotate(unstep, 0.5 * pos_jump * start_v[:, 0] + 0.5 * pos_kink * start_s[:, 0])
+    root = clip.root_pos + root_end + root_start
     return replace(clip, root_pos=root, local_rot=quat.normalize(rot))
 
 
