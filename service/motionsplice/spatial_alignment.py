@@ -326,7 +326,9 @@ def aligned_base_orientation(qp: np.ndarray, qr: np.ndarray) -> np.ndarray:
 def apply_alignment(local_rot: np.ndarray, alignment: UpperBodyAlignment | np.ndarray, base: int) -> np.ndarray:
     """Action local rotations (F, J, 4) with the base joint's rotation left-multiplied by qr.
 
-    Only the base joint (``base_joint(partition)``) changes; returns a new array.
+    Only the base joint (``base_joint(partition)``) changes; returns a new array. With an
+    alignment of mode "per_frame" its mean ``qr`` is applied (the per-frame rotations are indexed
+    by normalised pair time, which has no meaning on the splice's timeline: diagnostics only).
     """
     qr = alignment.qr if isinstance(alignment, UpperBodyAlignment) else np.asarray(alignment, dtype=float)
     out = np.array(local_rot, dtype=float, copy=True)
