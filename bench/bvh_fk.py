@@ -18,6 +18,7 @@ Run: .venv/bin/python bench/bvh_fk.py [--runs 15]   -> prints a table, writes be
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import platform
@@ -47,6 +48,28 @@ def theirs(path: Path) -> np.ndarray:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return pybvh.read_bvh_file(path, world_up="+y").joint_positions()
+
+
+def cpu_median_ms(fn, runs: int) -> float:
+    times = []
+    for _ in range(runs):
+        start = time.process_time()
+        fn()
+        times.append(time.process_time() - start)
+    return statistics.median(times) * 1e3
+
+
+def breakdown(path: Path, runs: int) -> dict[str, float]:
+    """Where our time goes (CPU ms): load_bvh, FK, and numpy.loadtxt of the motion block
+    alone, which pybvh calls too, so it is a floor both libraries share."""
+    data = path.read_bytes()
+    body = data[data.index(b"\n", data.index(b"Frame Time")) + 1 :]
+    clip = load_bvh(path, scale=CMU_UNIT_M)
+    return {
+        "ours_load_cpu_ms": cpu_median_ms(lambda: load_bvh(path, scale=CMU_UNIT_M), runs),
+        "ours_fk_cpu_ms": cpu_median_ms(clip.global_positions, runs),
+        "loadtxt_alone_cpu_ms": cpu_median_ms(lambda: np.loadtxt(io.BytesIO(body), ndmin=2), runs),
+    }
 
 
 def timed(fn, path: Path) -> tuple[float, float, np.ndarray]:
@@ -93,12 +116,19 @@ def main() -> None:
             "pybvh_cpu_median_ms": cpu_theirs * 1e3,
             "cpu_ratio_pybvh_over_ours": cpu_theirs / cpu_ours,
             "max_abs_position_diff_m": max_diff,
+            "breakdown": breakdown(path, runs),
         }
         rows.append(row)
         print(
             f"{name:8} {row['frames']:6d} {row['ours_median_ms']:9.2f} {row['pybvh_median_ms']:9.2f} "
             f"{row['ratio_pybvh_over_ours']:6.2f} {row['ours_cpu_median_ms']:9.2f} "
             f"{row['pybvh_cpu_median_ms']:9.2f} {row['cpu_ratio_pybvh_over_ours']:6.2f} {max_diff:13.2e}"
+        )
+    print("breakdown (cpu ms, median): clip, our load_bvh, our FK, numpy.loadtxt of the body alone")
+    for r in rows:
+        b = r["breakdown"]
+        print(
+            f"  {r['clip']:8} {b['ours_load_cpu_ms']:7.2f} {b['ours_fk_cpu_ms']:7.2f} {b['loadtxt_alone_cpu_ms']:7.2f}"
         )
     total_ours = sum(r["ours_median_ms"] for r in rows)
     total_theirs = sum(r["pybvh_median_ms"] for r in rows)

@@ -72,11 +72,6 @@ class Clip:
         return replace(self, **changes)
 
     # -- forward kinematics: a loop over joints, vectorised over frames --------------------
-    def _offsets(self) -> np.ndarray:
-        if self.local_translation is None:
-            return np.broadcast_to(self.skeleton.offsets, (self.num_frames, *self.skeleton.offsets.shape))
-        return self.local_translation
-
     def global_transforms(self) -> tuple[np.ndarray, np.ndarray]:
         """World (positions (F, J, 3), rotations (F, J, 4)) of every joint (fresh arrays)."""
         offsets = self.skeleton.offsets if self.local_translation is None else self.local_translation
