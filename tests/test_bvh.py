@@ -101,6 +101,21 @@ def test_fk_agrees_with_pybvh(cmu_dir, cmu_clips):
             assert np.abs(pos - nodes[:, tip]).max() < 1e-9, name
 
 
+def test_written_files_read_the_same_in_pybvh(cmu_clips, tmp_path):
+    """Our writer's output is standard BVH: another parser poses it identically."""
+    pybvh = pytest.importorskip("pybvh")
+    for name in ("16_21", "131_01"):
+        clip = cmu_clips[name]
+        path = tmp_path / f"{name}.bvh"
+        save_bvh(clip, path, scale=0.01)  # centimetres, as most tools expect
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ref = pybvh.read_bvh_file(path, world_up="+y")
+        assert ref.joint_names == list(clip.skeleton.names)
+        assert ref.fps == pytest.approx(clip.fps)
+        assert np.abs(ref.joint_positions() * 0.01 - clip.global_positions()).max() < 1e-9, name
+
+
 def test_global_rotations_are_consistent_with_positions(cmu_clips):
     """World rotation of a parent carries each child's offset to the child's world position."""
     clip = cmu_clips["143_23"]
