@@ -40,7 +40,7 @@ EYE = {
     # lunge to the side at 2.65 s and back at 3.9 s, walking steps at 4.95 and 6.2 s) -> 6
     # contacts. Left foot: three clear lifts (0.9, 4.35, 5.5 s) -> 4 contacts. Not steps: at
     # 1.8 s the left foot slides sideways on the floor (height unchanged) and at 6.5 s it
-    # shuffles 20 cm for less than 0.1 s barely lifting (min_gap_s treats that as a shuffle).
+    # shuffles 20 cm sideways in under 0.1 s, barely lifting (shorter than min_gap_s: a shuffle).
     "131_01": {"left": 4, "right": 6, "swing": {"left": [0.9, 4.35, 5.5], "right": [1.4, 2.65, 3.9, 4.95, 6.2]},
                "planted": {"left": [0.5, 3.0, 4.9, 7.5], "right": [0.5, 2.2, 3.3, 4.4, 5.6, 7.5]}},
 }  # fmt: skip

@@ -94,7 +94,7 @@ class ContactThresholds:
     speed_off: float = 1.2
     floor_percentile: float = 20.0
     min_contact_s: float = 0.06
-    min_gap_s: float = 0.10  # a foot in the air for less than this is a shuffle, not a step
+    min_gap_s: float = 0.12  # a foot in the air this briefly shuffles (a swing takes 0.3 s or more)
 
 
 def leg_length(clip: Clip, partition: BodyPartition, side: str = "left") -> float:
