@@ -35,6 +35,7 @@ that plain blending already hits is not iterated on noise).
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -252,6 +253,32 @@ def context_from_clip(
     return BlendContext(root_pos=np.array(root_pos), root_rot=np.array(root_rot), trunk_rot=trunk)
 
 
+def _mul_f(a, b) -> tuple[float, float, float, float]:
+    """Hamilton product of two (x, y, z, w) float tuples (quat.mul without numpy overhead)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def _rotate_f(q, v) -> tuple[float, float, float]:
+    """Vector v rotated by unit quaternion q, both float tuples (quat.rotate without numpy)."""
+    x, y, z, w = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + (y * tz - z * ty),
+        vy + w * ty + (z * tx - x * tz),
+        vz + w * tz + (x * ty - y * tx),
+    )
+
+
 class ApexEvaluator:
     """weights (K,) -> hand position (3,) at the apex frame; FK along the needed chains only."""
 
@@ -273,6 +300,8 @@ class ApexEvaluator:
         where = {int(j): i for i, j in enumerate(self._joints)}
         self._parent_slot = np.array([where.get(int(sk.parents[j]), -1) for j in self._joints])
         self._offsets = sk.offsets[self._joints]
+        self._offset_list = [tuple(o) for o in self._offsets.tolist()]
+        self._parent_list = [int(p) for p in self._parent_slot]
         self._hand_slot = where[hand_joint]
         self._hip_slots = (where.get(self._hips[0], -1), where.get(self._hips[1], -1))
         apex = stack.apex_frame
@@ -317,20 +346,24 @@ class ApexEvaluator:
         else:
             root_pos = self._ctx_root_pos
             root_rot = self._ctx_root_rot
-        n = len(self._joints)
-        g_rot = np.empty((n, 4))
-        g_pos = np.empty((n, 3))
-        g_rot[0] = root_rot
-        g_pos[0] = root_pos
-        for s in range(1, n):
-            p = self._parent_slot[s]
-            g_pos[s] = g_pos[p] + quat.rotate(g_rot[p], self._offsets[s])
-            g_rot[s] = quat.mul(g_rot[p], rot[s])
+        # a dozen single joints: plain float arithmetic beats numpy's per-call overhead ~20x
+        local = rot.tolist()
+        g_rot = [tuple(float(x) for x in root_rot)]
+        g_pos = [tuple(float(x) for x in root_pos)]
+        for s in range(1, len(local)):
+            p = self._parent_list[s]
+            rotated = _rotate_f(g_rot[p], self._offset_list[s])
+            g_pos.append((g_pos[p][0] + rotated[0], g_pos[p][1] + rotated[1], g_pos[p][2] + rotated[2]))
+            g_rot.append(_mul_f(g_rot[p], local[s]))
         hand = g_pos[self._hand_slot]
         if self.context is not None:
-            return hand
-        origin, heading = character_frame(root_pos, g_pos[self._hip_slots[0]], g_pos[self._hip_slots[1]])
-        return to_character_frame(hand, origin, heading)
+            return np.array(hand)
+        # the blended body's character frame (as action_space.character_frame): forward = left x up
+        left, right = g_pos[self._hip_slots[0]], g_pos[self._hip_slots[1]]
+        yaw = math.atan2(-(left[2] - right[2]), left[0] - right[0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dz = hand[0] - g_pos[0][0], hand[2] - g_pos[0][2]
+        return np.array([dx * c - dz * s, hand[1], dx * s + dz * c])
 
 
 def make_apex_evaluator(
@@ -539,12 +572,18 @@ def _enclosing_pseudo_tetrahedron(tetrahedra: np.ndarray, pseudo: np.ndarray, p:
     return best if min_weight[best] > -np.inf else current
 
 
+def _barycentric_jacobian(corners: np.ndarray) -> np.ndarray:
+    """d(barycentric weights)/d(point), (4, 3), for a tetrahedron's corners (4, 3)."""
+    tail = np.linalg.inv((corners[1:] - corners[0]).T)  # rows: d w1..w3 / d p
+    return np.vstack([-tail.sum(axis=0), tail])
+
+
 def _solve_query(
     space: ActionSpace,
     evaluator: Callable,
     target: np.ndarray,
     method: str,
-    secant: bool,
+    model: str | None,
     tolerance: float,
     max_iterations: int,
     min_error_m: float,
@@ -555,15 +594,20 @@ def _solve_query(
 ) -> IPBResult:
     """Iterate on the query point q whose barycentric weights are blended (shared by shift/secant).
 
-    Step dq = J^-1 (P_G - P'_G) with J = I (query shift) or a Broyden secant model of q -> P'_G;
-    |dq| is capped at max_step_ratio * |P_G - P'_G| (a trust region: the map is close to the
-    identity); with backtrack, a step that raises the error is halved and retried (each retry is
-    an evaluation, counted as an iteration).
+    Step dq = J^-1 (P_G - P'_G) with J = I (model None: query shift) or a Broyden secant model:
+    "query" keeps J of q -> P'_G itself; "weights" keeps B ~ dP'_G/dw (3 x K, starting at the
+    vertices, i.e. linear blending) and uses J = B dw/dq of the current tetrahedron, so what it
+    has learnt carries over when the query crosses into another tetrahedron (measured on the
+    built-in reach spaces: no better than "query", so not the default). |dq| is capped at
+    max_step_ratio * |P_G - P'_G| (a trust region: the map is close to the identity); with
+    backtrack, a step that raises the error is halved and retried (each retry is an evaluation,
+    counted as an iteration).
     """
     started = time.perf_counter()
     target, count = _prepare(space, evaluator, target)
     track = _Tracker(target, tolerance, min_error_m)
     jac = np.eye(3)
+    blend_jac = space.vertices.T.copy()  # (3, K): d P'_G / d w, linear blending to start with
     verts, local, q = _query_weights(space, target, extrapolation)
     w = _full_weights(count, verts, local)
     point = np.asarray(evaluator(w))
@@ -572,8 +616,10 @@ def _solve_query(
     shrink = 1.0
     while calls <= max_iterations and not track.done():
         residual = target - point
+        if model == "weights":
+            jac = blend_jac[:, verts] @ _barycentric_jacobian(space.vertices[verts])
         try:
-            step = np.linalg.solve(jac, residual) if secant else residual
+            step = residual if model is None else np.linalg.solve(jac, residual)
         except np.linalg.LinAlgError:
             jac = np.eye(3)
             step = residual
@@ -587,16 +633,21 @@ def _solve_query(
         new_point = np.asarray(evaluator(w_new))
         calls += 1
         new_err = track.record(new_point, w_new, verts_new)
-        if secant:
+        if model == "query":
             dq = q_new - q
             norm2 = float(dq @ dq)
             if norm2 > 1e-16:
                 jac = jac + np.outer(new_point - point - jac @ dq, dq) / norm2
+        elif model == "weights":
+            dw = w_new - w
+            norm2 = float(dw @ dw)
+            if norm2 > 1e-20:
+                blend_jac += np.outer(new_point - point - blend_jac @ dw, dw) / norm2
         if backtrack and new_err > err:
             shrink *= 0.5  # stay at q, try a shorter step with the updated model
             continue
         shrink = 1.0
-        q, point, err = q_new, new_point, new_err
+        q, point, err, w, verts = q_new, new_point, new_err, w_new, verts_new
     return track.result(method, calls, started)
 
 
@@ -614,7 +665,7 @@ def ipb_query_shift(
 ) -> IPBResult:
     """All four vertices move by the error: q <- q + damping (P_G - P'_G), re-finding its tetrahedron."""
     return _solve_query(
-        space, evaluator, target, "shift", False, tolerance, max_iterations, min_error_m,
+        space, evaluator, target, "shift", None, tolerance, max_iterations, min_error_m,
         damping, extrapolation, max_step_ratio, backtrack,
     )  # fmt: skip
 
@@ -630,6 +681,7 @@ def ipb_secant(
     extrapolation: float = 0.0,
     max_step_ratio: float = 3.0,
     backtrack: bool = True,
+    model: str = "query",
 ) -> IPBResult:
     """Query shift with a Broyden ("good") secant model J of q -> P'_G, starting from J = I.
 
@@ -637,7 +689,7 @@ def ipb_secant(
     evaluation J += (dP - J dq) dq^T / |dq|^2 with the step actually taken (clamped queries).
     """
     return _solve_query(
-        space, evaluator, target, "secant", True, tolerance, max_iterations, min_error_m,
+        space, evaluator, target, "secant", model, tolerance, max_iterations, min_error_m,
         damping, extrapolation, max_step_ratio, backtrack,
     )  # fmt: skip
 
