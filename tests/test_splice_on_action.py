@@ -140,9 +140,7 @@ def test_easing_a_real_walk_arm_into_a_real_drink_does_not_pop(cmu_clips):
     arm = [walk.skeleton.index(n) for n in ("RightShoulder", "RightArm", "RightForeArm", "RightHand")]
     t = walk.times_s
     action_s = 1.5
-    s = schedule_action(
-        walk.root_pos, FPS, apex_offset_s=0.7, duration_s=action_s, target=None, start_time_s=0.6
-    )
+    s = schedule_action(walk.root_pos, FPS, apex_offset_s=0.7, duration_s=action_s, target=None, start_time_s=0.6)
     # the action's own clip (1.5 s of the drink starting where the hand begins to rise)
     local = action_local_times(t, s, time_scale=1.0)
     action_rot = drink.sample(local + 1.0).local_rot[:, arm]

@@ -43,9 +43,7 @@ def scale_clip(clip: Clip, factor: float) -> Clip:
     if callable(scaled):  # clip.py's own operation when it has one
         return scaled(factor)
     lt = None if clip.local_translation is None else clip.local_translation * factor
-    return clip.with_(
-        skeleton=clip.skeleton.scaled(factor), root_pos=clip.root_pos * factor, local_translation=lt
-    )
+    return clip.with_(skeleton=clip.skeleton.scaled(factor), root_pos=clip.root_pos * factor, local_translation=lt)
 
 
 def scale_database(db: MotionDatabase, factor: float) -> MotionDatabase:

@@ -29,7 +29,7 @@ from .errors import RequestError
 
 DEFAULT_EASE_S = 0.3  # long enough to hide the swing->action change, short enough not to lag
 DEFAULT_GESTURE_START_S = 0.5
-STATIONARY_PATH_M = 0.05  # a root that travels less than this over the clip is "standing still"
+STATIONARY_EXTENT_M = 0.15  # a root that never gets this far from its start is "standing still"
 
 
 @dataclass(frozen=True)
@@ -62,12 +62,16 @@ class ActionSchedule:
         return {k: float(v) if isinstance(v, float | np.floating) else v for k, v in asdict(self).items()}
 
 
-def is_stationary(root_pos: np.ndarray, threshold_m: float = STATIONARY_PATH_M) -> bool:
-    """True when the root's ground projection barely moves (idle): t_P is then undefined."""
+def is_stationary(root_pos: np.ndarray, threshold_m: float = STATIONARY_EXTENT_M) -> bool:
+    """True when the root's ground projection stays within threshold_m of where it started (idle).
+
+    Then the distance to a target barely changes and t_P is undefined. The extent, not the path
+    length, is measured: an idle's sway adds up to a long path without going anywhere.
+    """
     ground = np.asarray(root_pos, dtype=float)[:, [0, 2]]
     if len(ground) < 2:
         return True
-    return float(np.sum(np.linalg.norm(np.diff(ground, axis=0), axis=1))) < threshold_m
+    return float(np.max(np.linalg.norm(ground - ground[0], axis=1))) < threshold_m
 
 
 def contact_time(root_pos: np.ndarray, fps: float, target: np.ndarray) -> ContactTime:

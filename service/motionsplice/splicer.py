@@ -128,6 +128,7 @@ class _ActionModel:
     stack: ExampleStack
     space: ActionSpace | None  # None: too few / coplanar examples, so the action takes no target
     medoid: int  # example used for a gesture without target (apex nearest the apexes' centre)
+    hand_path_m: float  # d_U: mean path of the hand over the examples (time alignment, Sec. 3.3)
 
 
 @dataclass
@@ -234,7 +235,7 @@ class Splicer:
                     b = base.actions[(hand, action_id)]
                     stack = replace(b.stack, skeleton=db.skeleton, root_pos=b.stack.root_pos * factor)
                     space = None if b.space is None else b.space.scaled(factor)
-                    actions[(hand, action_id)] = _ActionModel(stack, space, b.medoid)
+                    actions[(hand, action_id)] = _ActionModel(stack, space, b.medoid, b.hand_path_m * factor)
                     continue
                 stack = time_normalize(action.examples)
                 try:
@@ -246,12 +247,16 @@ class Splicer:
                 medoid = 0
                 if apexes is not None:
                     medoid = int(np.argmin(np.linalg.norm(apexes - apexes.mean(axis=0), axis=1)))
-                actions[(hand, action_id)] = _ActionModel(stack, space, medoid)
+                path = float(np.mean([action_hand_path_m(ex.clip, self.partition, hand) for ex in action.examples]))
+                actions[(hand, action_id)] = _ActionModel(stack, space, medoid, path)
         if base is not None:
             aligned = {k: None if v is None else v.scaled(factor) for k, v in base.aligned_spaces.items()}
         else:
             aligned = {key: self._aligned_space(db, key) for key in self.alignments}
         equations = {k: ConvexHull(v.vertices).equations for k, v in aligned.items() if v is not None}
+        for space in [*aligned.values(), *(m.space for m in actions.values())]:
+            if space is not None:  # scipy builds a Delaunay's point-location tables on first use: now
+                space.find_tetrahedron(space.vertices.mean(axis=0))
         return _View(factor, db, actions, aligned, equations)
 
     def _aligned_space(self, db: MotionDatabase, key: tuple[str, str, str]) -> ActionSpace | None:
@@ -274,7 +279,9 @@ class Splicer:
             return None
 
     def _view(self, height_m: float) -> _View:
-        factor = round(height_scale(self.base_height_m, height_m), 6)
+        # heights resolve to 0.1 mm, so near-equal requests share one cached view
+        height = round(float(height_m), 4)
+        factor = 1.0 if abs(height - self.base_height_m) < 5e-5 else height_scale(self.base_height_m, height)
         with self._lock:
             view = self._views.get(factor)
             if view is not None:
@@ -416,15 +423,8 @@ class Splicer:
         base_trunk = base.local_rot[:, trunk]
         plans = [self._plan(view, req, hand) for hand in HANDS if getattr(req, hand) is not None]
 
-        # round 1: each hand alone at its provisional contact time (a passing t_P needs no time
-        # scale), plain pseudo-blending on the aligned hull: enough to measure the time scale
-        t0 = time.perf_counter()
-        for plan in plans:
-            plan.provisional_contact_s = self._schedule(base, plan, 1.0).contact_time_s
-            self._solve(base, plan, others=None)
-        timing["blending"] += time.perf_counter() - t0
-
-        # time alignment (Sec. 3.3): the first hand's blended action sets the scale for both
+        # time alignment (Sec. 3.3): the first hand's action at the locomotion's hand speed sets
+        # the time scale of both; then each action is scheduled (Sec. 4.2)
         t0 = time.perf_counter()
         alignment = self._time_alignment(view, req.locomotion, plans)
         for plan in plans:
@@ -434,16 +434,24 @@ class Splicer:
                 if shift:
                     plan.schedule = self._schedule(base, plan, alignment.scale, contact_shift_s=shift)
             plan.provisional_contact_s = plan.schedule.contact_time_s
-            self._place_action(times, plan, alignment.scale)
         timing["time_alignment"] += time.perf_counter() - t0
 
-        # round 2: each hand in the context it really has at contact (locomotion pelvis, layered
-        # trunk with the other hand's layer): reachability, then IPB (Secs. 3.5, 4.1, 4.3)
+        # blending: gestures first (fixed example), then each target hand in the context it really
+        # has at contact (locomotion pelvis, layered trunk with the other hand's layer):
+        # reachability, then IPB (Secs. 3.5, 4.1, 4.3). With two targets the first is solved
+        # again once the second's layer is known, if that layer acts at the first's contact.
         t0 = time.perf_counter()
-        for plan in plans:
-            others = [p for p in plans if p is not plan]
-            self._solve(base, plan, others=others, request=req)
+        placed: list[_HandPlan] = []
+        for plan in sorted(plans, key=lambda p: p.target is not None):
+            self._solve(base, plan, others=placed, request=req)
             self._place_action(times, plan, alignment.scale)
+            placed.append(plan)
+        targeted = [p for p in plans if p.target is not None]
+        if len(targeted) == 2:
+            first, second = targeted
+            if second.ease[self._frame_at(base, first.provisional_contact_s)] > 0:
+                self._solve(base, first, others=[p for p in plans if p is not first], request=req)
+                self._place_action(times, first, alignment.scale)
         timing["blending"] += time.perf_counter() - t0
 
         # composition: arms eased onto the locomotion, trunk layered, lower body untouched
@@ -579,14 +587,13 @@ class Splicer:
         self,
         base: Clip,
         plan: _HandPlan,
-        others: list[_HandPlan] | None,
-        request: SpliceRequest | None = None,
+        others: list[_HandPlan],
+        request: SpliceRequest,
     ) -> None:
         """Blend weights for the hand, or the medoid example for a gesture without target.
 
-        others=None: provisional plain pseudo-blend on the aligned hull (examples' own bodies).
-        Otherwise the hand's real context at contact: the locomotion's pelvis there and the
-        layered trunk with the other hands' layers. The hull is re-measured in that context
+        The hand's real context at contact: the locomotion's pelvis there and the layered trunk
+        with the other hands' layers (those already placed). The hull is re-measured in that context
         (vertex k = where example k's hand really lands), which is the paper's parameterisation
         of each hand's hull by the body it is attached to — for the second hand it includes
         the trunk displacement Pq the first hand's task causes (Sec. 4.1, Fig. 5). The target
@@ -600,12 +607,6 @@ class Splicer:
             return
         frame = self._frame_at(base, plan.provisional_contact_s)
         origin, heading = self._character_frame_at(base, frame)
-        if others is None:
-            evaluator = make_apex_evaluator(stack, self.partition, plan.hand)
-            target = to_character_frame(plan.target, origin, heading)
-            result = solve_blend(plan.space, evaluator, target, method="pseudo")
-            plan.weights = result.weights
-            return
         inv_heading = quat.conj(heading)
         root_pos = quat.rotate(inv_heading, base.root_pos[frame] - origin)
         root_rot = quat.mul(inv_heading, base.local_rot[frame, 0])
@@ -695,14 +696,18 @@ class Splicer:
         return ease_rotations(base_trunk, act, plan.ease[frame : frame + 1])[0]
 
     def _time_alignment(self, view: _View, locomotion: str, plans: list[_HandPlan]) -> TimeAlignment:
-        """Sec. 3.3: the first hand's blended action at the locomotion's hand speed."""
+        """Sec. 3.3: the first hand's action performed at the locomotion's hand speed.
+
+        d_U is the action's mean hand path over its examples and its duration the time-normalised
+        examples' (the stack's), so the scale depends on (locomotion, action) only — not on the
+        target — and both hands' schedules are known before any blending.
+        """
         if not plans:
             return time_scale(0.0, 0.0, 0.0, 1.0)
         first = plans[0]
         d_hand, t_hand = self._swing(view, locomotion, first.hand)
-        blended = self._blended(first)
-        d_action = action_hand_path_m(blended, self.partition, first.hand)
-        return time_scale(d_hand, t_hand, d_action, blended.duration_s)
+        stack = first.model.stack
+        return time_scale(d_hand, t_hand, first.model.hand_path_m, (stack.num_frames - 1) / stack.fps)
 
     def _contact_shift_s(self, view: _View, base: Clip, req: SpliceRequest, plan: _HandPlan) -> float:
         """Seconds to move a passing contact so the target lies inside the hand's reach."""

@@ -1,0 +1,385 @@
+"""The whole splicer on the built-in database and on the real CMU capture (manifest database)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from motionsplice.action_space import from_character_frame
+from motionsplice.builtin_database import build_builtin_database
+from motionsplice.bvh import load_bvh
+from motionsplice.database import load_manifest
+from motionsplice.errors import RequestError, UnreachableTargetError
+from motionsplice.retargeting import common_reachable
+from motionsplice.splice_on_action import joint_angular_speed
+from motionsplice.splicer import HandTask, Splicer, SpliceRequest
+
+REPO = Path(__file__).resolve().parents[1]
+CONTACT_TOL_M = 0.02
+REPORT_HAND_KEYS = {
+    "action",
+    "target",
+    "reachable",
+    "contact_time_s",
+    "start_time_s",
+    "time_scale",
+    "ipb",
+    "contact_error_m",
+}
+
+
+@pytest.fixture(scope="module")
+def builtin() -> Splicer:
+    return Splicer(build_builtin_database())
+
+
+@pytest.fixture(scope="module")
+def cmu(cmu_dir) -> Splicer:
+    return Splicer(load_manifest(REPO / "tests" / "data" / "cmu_manifest.toml", root=cmu_dir))
+
+
+def _plain(splicer: Splicer, locomotion: str, **kw):
+    return splicer.splice(SpliceRequest(locomotion, **kw)).clip
+
+
+def _shoulder_height(splicer: Splicer, locomotion: str = "walk", height_m: float = 1.75) -> float:
+    clip = _plain(splicer, locomotion, height_m=height_m)
+    return float(clip.global_positions()[:, splicer.partition.left_shoulder, 1].mean())
+
+
+def _hand_at_contact(splicer: Splicer, result, hand: str) -> np.ndarray:
+    frame = round(result.report["hands"][hand]["contact_time_s"] * result.clip.fps)
+    return result.clip.global_positions()[frame, splicer.partition.hand(hand)]
+
+
+def _assert_report_complete(report: dict, hands: set[str]) -> None:
+    assert {"fps", "frame_count", "hands", "timing_ms"} <= set(report)
+    assert set(report["hands"]) == hands
+    for info in report["hands"].values():
+        assert set(info) >= REPORT_HAND_KEYS
+        assert {"iterations", "initial_error_m", "final_error_m", "converged"} <= set(info["ipb"])
+    assert {"time_alignment", "layered", "blending", "total"} <= set(report["timing_ms"])
+    assert all(v >= 0 for v in report["timing_ms"].values())
+    json.dumps(report)  # JSON-ready
+
+
+def _assert_lower_body_identical(splicer: Splicer, result, base) -> None:
+    lower = np.asarray(splicer.partition.lower)
+    assert np.array_equal(result.clip.root_pos, base.root_pos)
+    assert np.array_equal(result.clip.local_rot[:, lower], base.local_rot[:, lower])
+
+
+# -- the built-in database -------------------------------------------------------------------------
+
+
+def test_walk_and_left_reach_beside_the_path_hits_the_target(builtin):
+    """Target 0.6 m left of the path at shoulder height, 2 m ahead (beside the character at t_P)."""
+    target = np.array([0.6, _shoulder_height(builtin), 2.0])
+    result = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target)))
+    report = result.report
+    _assert_report_complete(report, {"left"})
+    left = report["hands"]["left"]
+    assert left["reachable"] is True
+    assert left["contact_error_m"] < CONTACT_TOL_M
+    # the contact error is the finished clip's hand-to-target distance, not a solver's number
+    assert np.linalg.norm(_hand_at_contact(builtin, result, "left") - target) == pytest.approx(
+        left["contact_error_m"], abs=1e-9
+    )
+    speed = builtin.db.locomotion["walk"].speed_mps
+    assert left["contact_time_s"] == pytest.approx(2.0 / speed, abs=0.45)  # when it passes the target
+    assert left["start_time_s"] == pytest.approx(left["contact_time_s"] - left["schedule"]["apex_offset_s"])
+    assert report["frame_count"] == result.clip.num_frames == 241 and report["fps"] == 60.0
+    _assert_lower_body_identical(builtin, result, _plain(builtin, "walk"))
+
+
+def test_easing_keeps_joint_speeds_within_the_inputs(builtin):
+    """No pop: the spliced joints' per-frame angular speeds stay near the locomotion's and action's.
+
+    Upper body only: the lower body is the locomotion's, bit for bit (tested above).
+    """
+    target = np.array([0.6, _shoulder_height(builtin), 2.0])
+    result = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target), right=HandTask("drink")))
+    base = _plain(builtin, "walk")
+    part = builtin.partition
+    upper = np.concatenate([part.trunk, part.left_arm, part.right_arm])
+    scale = result.report["hands"]["left"]["time_scale"]
+    inputs = [joint_angular_speed(base.local_rot[:, upper], 60.0).max()]
+    for hand, action in (("left", "reach"), ("right", "drink")):
+        for ex in builtin.db.actions[hand][action].examples:
+            inputs.append(joint_angular_speed(ex.clip.local_rot[:, upper], ex.clip.fps).max() / scale)
+    got = joint_angular_speed(result.clip.local_rot[:, upper], 60.0).max()
+    assert got <= 1.25 * max(inputs)
+    # ...while a hard switch to the action's first pose at its start would jump beyond that
+    start = round(result.report["hands"]["left"]["start_time_s"] * 60) - 1
+    hard = base.local_rot[:, upper].copy()
+    arm = np.isin(upper, part.left_arm)
+    hard[start:, arm] = builtin.db.actions["left"]["reach"].examples[0].clip.local_rot[0, upper[arm]]
+    assert joint_angular_speed(hard, 60.0).max() > got
+
+
+def test_both_hands_left_reach_and_right_drink_or_punch(builtin):
+    shoulder = _shoulder_height(builtin)
+    target = np.array([0.6, shoulder, 2.0])
+    drink = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target), right=HandTask("drink")))
+    _assert_report_complete(drink.report, {"left", "right"})
+    left, right = drink.report["hands"]["left"], drink.report["hands"]["right"]
+    assert left["contact_error_m"] < CONTACT_TOL_M
+    assert right["target"] is None and right["contact_error_m"] is None and right["reachable"] is True
+    assert right["start_time_s"] == pytest.approx(0.5, abs=1 / 60)  # gesture default start
+    assert left["time_scale"] == right["time_scale"]  # one tempo for both hands (Sec. 3.3)
+    # the right arm really performs the drink: the hand rises to the head near its apex
+    head = drink.clip.global_positions()[:, builtin.partition.head]
+    hand = drink.clip.global_positions()[:, builtin.partition.right_hand]
+    apex = round(right["contact_time_s"] * 60)
+    base = _plain(builtin, "walk")
+    base_hand = base.global_positions()[:, builtin.partition.right_hand]
+    assert np.linalg.norm(hand[apex] - head[apex]) < 0.5 * np.linalg.norm(base_hand[apex] - head[apex])
+    _assert_lower_body_identical(builtin, drink, base)
+    # two targets, one per hand
+    right_target = np.array([-0.6, shoulder - 0.15, 3.0])
+    both = builtin.splice(
+        SpliceRequest("walk", 4.0, left=HandTask("reach", target), right=HandTask("reach", right_target))
+    )
+    for hand_name, goal in (("left", target), ("right", right_target)):
+        info = both.report["hands"][hand_name]
+        assert info["contact_error_m"] < CONTACT_TOL_M
+        assert np.linalg.norm(_hand_at_contact(builtin, both, hand_name) - goal) < CONTACT_TOL_M
+    assert both.report["hands"]["right"]["contact_time_s"] > both.report["hands"]["left"]["contact_time_s"]
+    punch = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target), right=HandTask("punch")))
+    assert punch.report["hands"]["left"]["contact_error_m"] < CONTACT_TOL_M
+    assert punch.report["hands"]["right"]["action"] == "punch"
+
+
+def test_running_plays_actions_faster_than_walking(builtin):
+    shoulder = _shoulder_height(builtin)
+    scales = {}
+    for loco in ("walk", "run"):
+        target = np.array([0.6, shoulder, 2.0 if loco == "walk" else 4.0])
+        result = builtin.splice(SpliceRequest(loco, 4.0, left=HandTask("reach", target)))
+        info = result.report["hands"]["left"]
+        assert info["contact_error_m"] < CONTACT_TOL_M
+        scales[loco] = info["time_scale"]
+    assert scales["run"] < scales["walk"]
+
+
+def test_idle_reach_uses_the_earliest_contact_or_the_requested_one(builtin):
+    shoulder = _shoulder_height(builtin, "idle")
+    target = np.array([0.45, shoulder, 0.3])
+    result = builtin.splice(SpliceRequest("idle", 3.0, left=HandTask("reach", target)))
+    info = result.report["hands"]["left"]
+    assert info["schedule"]["rule"] == "earliest"
+    assert info["start_time_s"] == pytest.approx(builtin.ease_s, abs=1 / 60)
+    assert info["time_scale"] == 1.0  # standing: no steps, captured timing (time_alignment's rule)
+    assert info["contact_error_m"] < CONTACT_TOL_M
+    later = builtin.splice(SpliceRequest("idle", 3.0, left=HandTask("reach", target, contact_time_s=2.0)))
+    info = later.report["hands"]["left"]
+    assert (info["schedule"]["rule"], info["contact_time_s"]) == ("requested", 2.0)
+    assert info["contact_error_m"] < CONTACT_TOL_M
+
+
+def test_unreachable_target_errors_or_is_clamped(builtin):
+    far = np.array([0.6, 3.5, 2.0])  # far above the head
+    with pytest.raises(UnreachableTargetError) as err:
+        builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", far)))
+    assert err.value.hand == "left" and err.value.distance_m > 1.0
+    clamped = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", far), on_unreachable="clamp"))
+    info = clamped.report["hands"]["left"]
+    assert info["reachable"] is False
+    aimed = np.array(info["clamped_target"])
+    assert info["aimed_target"] == info["clamped_target"]
+    assert np.linalg.norm(aimed - far) == pytest.approx(err.value.distance_m, abs=0.05)
+    assert info["contact_error_m"] < CONTACT_TOL_M
+    assert np.linalg.norm(_hand_at_contact(builtin, clamped, "left") - aimed) < CONTACT_TOL_M
+
+
+@pytest.mark.parametrize("height_m", [1.5, 1.95])
+def test_retargeted_characters_hit_a_target_both_can_reach(builtin, height_m):
+    short = builtin.action_space("left", "reach", 1.5, locomotion="idle")
+    tall = builtin.action_space("left", "reach", 1.95, locomotion="idle")
+    common = common_reachable(short, tall)
+    assert 0 < common.volume_m3 < min(_volume(short), _volume(tall))
+    # idle at the origin facing +Z: the character frame is (nearly) the world frame
+    base = _plain(builtin, "idle", duration_s=3.0, height_m=height_m)
+    origin, heading = base.slice(0, 1).character_frame(builtin.partition)
+    target = from_character_frame(common.vertices.mean(axis=0), origin[0], heading[0])
+    result = builtin.splice(SpliceRequest("idle", 3.0, height_m=height_m, left=HandTask("reach", target)))
+    assert result.clip.skeleton.height() == pytest.approx(height_m, rel=1e-9)
+    assert result.report["hands"]["left"]["contact_error_m"] < CONTACT_TOL_M
+
+
+def _volume(space) -> float:
+    from scipy.spatial import ConvexHull
+
+    return ConvexHull(space.vertices).volume
+
+
+def test_resplice_keeps_the_prefix_and_does_not_pop(builtin):
+    shoulder = _shoulder_height(builtin)
+    request = SpliceRequest("walk", 4.0, left=HandTask("reach", np.array([0.6, shoulder, 2.6])))
+    first = builtin.splice(request)
+    new_target = np.array([0.55, shoulder + 0.2, 2.9])
+    from_frame = 60
+    second = builtin.resplice(request, first, from_frame, "left", new_target)
+    assert np.array_equal(second.clip.local_rot[:from_frame], first.clip.local_rot[:from_frame])
+    assert np.array_equal(second.clip.root_pos[:from_frame], first.clip.root_pos[:from_frame])
+    info = second.report["hands"]["left"]
+    assert info["target"] == new_target.tolist()
+    assert info["contact_error_m"] < CONTACT_TOL_M
+    assert info["contact_time_s"] * 60 > from_frame + second.report["resplice"]["crossfade_frames"]
+    # continuity across the switch: no upper-body joint (the lower body is the locomotion's in
+    # both) jumps more per frame than the two motions do there plus the spread-out pose gap
+    part = builtin.partition
+    upper = np.concatenate([part.trunk, part.left_arm, part.right_arm])
+    window = slice(from_frame - 1, from_frame + 15)
+    fresh = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", new_target)))
+
+    def speed(rot):
+        return joint_angular_speed(rot[window][:, upper], 60.0).max()
+
+    jumps, old, new = speed(second.clip.local_rot), speed(first.clip.local_rot), speed(fresh.clip.local_rot)
+    gap = np.max(_angle(first.clip.local_rot[from_frame, upper], fresh.clip.local_rot[from_frame, upper]))
+    assert gap > np.radians(1.0)  # the new target really changes the pose at the switch
+    assert jumps <= max(old, new) + gap * 60 * 1.5 / second.report["resplice"]["crossfade_frames"]
+    hard = np.concatenate([first.clip.local_rot[:from_frame], fresh.clip.local_rot[from_frame:]])
+    assert speed(hard) > jumps  # switching without the crossfade would pop
+
+
+def _angle(a, b):
+    return 2 * np.arccos(np.clip(np.abs(np.sum(a * b, axis=-1)), 0, 1))
+
+
+def test_splices_are_deterministic(builtin):
+    target = np.array([0.6, _shoulder_height(builtin), 2.0])
+    request = SpliceRequest("walk", 3.0, left=HandTask("reach", target), right=HandTask("knock"))
+    a = builtin.splice(request)
+    builtin.splice(SpliceRequest("run", 2.0, height_m=1.6, right=HandTask("drink")))  # other work between
+    b = builtin.splice(request)
+    assert np.array_equal(a.clip.local_rot, b.clip.local_rot)
+    assert np.array_equal(a.clip.root_pos, b.clip.root_pos)
+    strip = [{k: v for k, v in r.report.items() if k != "timing_ms"} for r in (a, b)]
+    assert strip[0] == strip[1]
+
+
+def test_start_position_and_heading_place_the_motion(builtin):
+    result = builtin.splice(SpliceRequest("walk", 2.0, start_position=(1.0, 0.0, -2.0), start_heading_deg=90.0))
+    root = result.clip.root_pos
+    assert root[0, [0, 2]] == pytest.approx([1.0, -2.0], abs=1e-9)
+    travel = root[-1] - root[0]
+    assert travel[0] > 1.5 and abs(travel[2]) < 0.1 * travel[0]  # heading 90 deg walks along +X
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"locomotion": "moonwalk"}, "valid: ['idle', 'run', 'walk']"),
+        ({"duration_s": float("nan")}, "duration_s"),
+        ({"duration_s": 0.0}, "duration_s"),
+        ({"duration_s": 61.0}, "duration_s"),
+        ({"height_m": 3.0}, "height_m"),
+        ({"start_position": (0.0, float("inf"), 0.0)}, "start_position"),
+        ({"on_unreachable": "ignore"}, "on_unreachable"),
+        ({"left": HandTask("fly")}, "valid: ['drink', 'knock', 'punch', 'reach']"),
+        ({"left": HandTask("reach", np.array([0.1, float("nan"), 0.2]))}, "finite"),
+        ({"left": HandTask("reach", np.array([0.1, 0.2]))}, "3 numbers"),
+        ({"right": HandTask("reach", np.array([0.1, 1.0, 0.2]), contact_time_s=9.0)}, "contact_time_s"),
+    ],
+)
+def test_bad_requests_raise_clear_request_errors(builtin, change, message):
+    base = {"locomotion": "walk", "duration_s": 2.0}
+    with pytest.raises(RequestError) as err:
+        builtin.splice(SpliceRequest(**{**base, **change}))
+    assert message in str(err.value)
+    assert not isinstance(err.value, UnreachableTargetError)
+
+
+def test_bad_resplice_requests(builtin):
+    request = SpliceRequest("walk", 2.0, left=HandTask("reach", np.array([0.6, 1.3, 1.5])))
+    previous = builtin.splice(request)
+    with pytest.raises(RequestError, match="hand"):
+        builtin.resplice(request, previous, 10, "middle", [0.6, 1.3, 1.5])
+    with pytest.raises(RequestError, match="no right hand task"):
+        builtin.resplice(request, previous, 10, "right", [0.6, 1.3, 1.5])
+    with pytest.raises(RequestError, match="from_frame"):
+        builtin.resplice(request, previous, 500, "left", [0.6, 1.3, 1.5])
+
+
+# -- the real CMU capture --------------------------------------------------------------------------
+
+
+def test_cmu_walk_punch_and_drink_on_real_capture(cmu):
+    """Real clips: the left punch sent to a point of its reachable region at 2 s, right drink."""
+    probe = cmu.splice(
+        SpliceRequest(
+            "walk",
+            4.0,
+            left=HandTask("punch", np.array([0.0, 5.0, 0.0]), contact_time_s=2.0),
+            right=HandTask("drink"),
+            on_unreachable="clamp",
+        )
+    )
+    info = probe.report["hands"]["left"]
+    assert info["reachable"] is False and info["contact_error_m"] < CONTACT_TOL_M  # clamped target hit
+    target = np.array(info["hull_centroid"])  # centre of where the punches land at 2 s on this walk
+    result = cmu.splice(
+        SpliceRequest("walk", 4.0, left=HandTask("punch", target, contact_time_s=2.0), right=HandTask("drink"))
+    )
+    _assert_report_complete(result.report, {"left", "right"})
+    left = result.report["hands"]["left"]
+    assert left["reachable"] is True
+    assert left["contact_error_m"] < CONTACT_TOL_M
+    _assert_lower_body_identical(cmu, result, _plain(cmu, "walk"))
+
+
+def test_cmu_run_is_faster_than_walk_and_targets_outside_error(cmu):
+    walk = cmu.splice(SpliceRequest("walk", 3.0, right=HandTask("drink")))
+    run = cmu.splice(SpliceRequest("run", 3.0, right=HandTask("drink")))
+    assert run.report["hands"]["right"]["time_scale"] < walk.report["hands"]["right"]["time_scale"]
+    with pytest.raises(UnreachableTargetError):
+        cmu.splice(SpliceRequest("walk", 3.0, left=HandTask("punch", np.array([3.0, 0.2, 1.0]), contact_time_s=1.0)))
+    with pytest.raises(RequestError, match="too few"):  # one drink example: no hull, so no target
+        cmu.splice(SpliceRequest("walk", 3.0, right=HandTask("drink", np.array([0.0, 1.5, 1.0]))))
+    with pytest.raises(RequestError, match="does not loop"):
+        cmu.splice(SpliceRequest("start_walk_stop", 30.0))
+
+
+# -- the command line ------------------------------------------------------------------------------
+
+
+def test_cli_splice_writes_bvh_and_prints_the_report(tmp_path):
+    out = tmp_path / "walk_reach.bvh"
+    env = {**os.environ, "PYTHONPATH": str(REPO / "service")}
+    cmd = [sys.executable, "-m", "motionsplice.cli", "splice", "--locomotion", "walk", "--duration", "3"]
+    cmd += ["--left", "reach:0.6,1.36,2.0", "--right", "drink", "--units", "cm", "-o", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["hands"]["left"]["contact_error_m"] < CONTACT_TOL_M
+    assert report["bvh"]["units"] == "cm"
+    clip = load_bvh(out, scale=0.01)  # centimetres back to metres
+    assert clip.num_frames == report["frame_count"] and clip.fps == pytest.approx(60.0)
+    frame = round(report["hands"]["left"]["contact_time_s"] * 60)
+    hand = clip.global_positions()[frame, clip.skeleton.index("LeftHand")]
+    assert np.linalg.norm(hand - [0.6, 1.36, 2.0]) < CONTACT_TOL_M + 1e-3  # 6-decimal BVH rounding
+
+
+def test_cli_splice_on_a_manifest_and_its_errors(cmu_dir, tmp_path, capsys):
+    from motionsplice.cli import main, parse_hand_spec
+
+    manifest = str(REPO / "tests" / "data" / "cmu_manifest.toml")
+    args = ["splice", "--data", manifest, "--root", str(cmu_dir), "--locomotion", "run", "--duration", "2"]
+    out = tmp_path / "run.bvh"
+    assert main([*args, "--right", "drink", "--height", "1.6", "-o", str(out)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["hands"]["right"]["action"] == "drink" and report["height_m"] == 1.6
+    assert load_bvh(out, scale=1.0).skeleton.height() == pytest.approx(1.6, abs=1e-5)
+    assert main([*args[:-4], "--locomotion", "fly"]) == 1
+    assert "unknown locomotion 'fly'" in capsys.readouterr().err
+    assert main([*args, "--left", "punch:1,2"]) == 1
+    assert "3 numbers" in capsys.readouterr().err
+    task = parse_hand_spec("reach:0.5,1.2,2.0@1.25", "left")
+    assert (task.action, task.target.tolist(), task.contact_time_s) == ("reach", [0.5, 1.2, 2.0], 1.25)
