@@ -17,7 +17,8 @@ a multi-start SLSQP optimum over the 12 nearest examples' weights: what any blen
 
 Reported per target and as mean/median: iterations (blend evaluations after the first),
 convergence (|P_G - P'_G| / initial < 1 %, or < 0.1 mm), initial/final error, evaluations,
-time (median of the run; shared machine: compare ratios). Plot: percentage displacement vs
+time (median of the run; shared machine: compare ratios). Also what the bounded two-bone
+touch-up (<= 10 deg per joint) does to the default solver's residual. Plot: percentage displacement vs
 iteration for every target and the mean, with the 1 % line.
 
 Run: .venv/bin/python bench/ipb.py [--targets 20] [--seed 11]   -> bench/out/ipb.json, ipb.png
@@ -134,10 +135,40 @@ def run_space(space: ActionSpace, evaluator, targets: np.ndarray, with_best: boo
                 "time_ms": r.time_ms,
                 "history_m": [float(h) for h in r.history_m],
             }
+            if method == pb.DEFAULT_METHOD:
+                row["_weights"] = [float(x) for x in r.weights]
         if with_best and not any(per_method[m][i].converged for m in ("secant", "inverse")):
             row["best_blend_m"] = best_blend_error(space, evaluator, target)
         rows.append(row)
     return {"summary": summary, "targets": rows}
+
+
+def touch_up_summary(space, stack, partition, hand: str, rows: list, max_angle_deg: float = 10.0) -> dict:
+    """What the bounded two-bone touch-up does after the default solver, per target of a set."""
+    from motionsplice.action_space import clip_character_frame, from_character_frame
+
+    before, after, limited = [], [], []
+    for row in rows:
+        weights = np.asarray(row["_weights"])
+        blended = pb.blend_clip(stack, weights)
+        origin, heading = clip_character_frame(blended.clip, blended.apex_frame, partition)
+        world = from_character_frame(np.asarray(row["target"]), origin, heading)
+        _, info = pb.touch_up_arm(blended.clip, blended.apex_frame, partition, hand, world, max_angle_deg=max_angle_deg)
+        before.append(info.residual_before_m)
+        after.append(info.residual_after_m)
+        limited.append(info.limited)
+        row["touch_up"] = info.to_dict()
+    before, after = np.array(before), np.array(after)
+    return {
+        "max_angle_deg": max_angle_deg,
+        "mean_before_m": float(before.mean()),
+        "mean_after_m": float(after.mean()),
+        "max_before_m": float(before.max()),
+        "max_after_m": float(after.max()),
+        "under_1mm_before": int(np.sum(before < 1e-3)),
+        "under_1mm_after": int(np.sum(after < 1e-3)),
+        "limited": int(np.sum(limited)),
+    }
 
 
 def evaluator_cost_us(evaluator, count: int, repeats: int = 200) -> float:
@@ -181,7 +212,11 @@ def bench_database(db, label: str, count: int, seed: int, min_examples: int, spa
                 "sets": {},
             }
             for name, targets in target_sets.items():
-                entry["sets"][name] = run_space(space, evaluator, targets, with_best=(name != "reachable"))
+                data = run_space(space, evaluator, targets, with_best=(name != "reachable"))
+                data["touch_up"] = touch_up_summary(space, stack, db.partition, hand, data["targets"])
+                for row in data["targets"]:
+                    del row["_weights"]
+                entry["sets"][name] = data
             spaces_out[key] = entry
 
 
@@ -268,7 +303,7 @@ def main() -> None:
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
         "wall_s": time.perf_counter() - started,
     }
-    args.out.write_text(json.dumps(result, indent=1))
+    args.out.write_text(json.dumps(result, separators=(",", ":")))
     plot(spaces, PLOT)
 
     print(
@@ -286,6 +321,13 @@ def main() -> None:
                     f"{s['mean_final_error_m'] * 1e3:9.3f}/{s['median_final_error_m'] * 1e3:.3f} "
                     f"{s['median_time_ms']:7.2f}"
                 )
+            tu = data["touch_up"]
+            print(
+                f"{'':24s} {set_name:9s} touch-up (<= {tu['max_angle_deg']:.0f} deg/joint) after {pb.DEFAULT_METHOD}: "
+                f"residual mean {tu['mean_before_m'] * 1e3:.2f} -> {tu['mean_after_m'] * 1e3:.2f} mm, max "
+                f"{tu['max_before_m'] * 1e3:.1f} -> {tu['max_after_m'] * 1e3:.1f} mm, under 1 mm "
+                f"{tu['under_1mm_before']} -> {tu['under_1mm_after']}, bound hit {tu['limited']}"
+            )
             best = [r["best_blend_m"] for r in data["targets"] if "best_blend_m" in r]
             if best:
                 print(
