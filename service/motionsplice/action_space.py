@@ -2,7 +2,8 @@
 
 API (stable; the splicer and the server use it):
 
-- ``character_frame(root_pos, left_hip, right_hip) -> (origin (3,), heading (4,))``: origin at the
+- ``character_frame(root_pos, left_hip, right_hip) -> (origin (3,), heading (4,))`` (the same
+  definition as ``clip.character_frame``, for single poses without a clip's FK): origin at the
   root's ground projection (y = 0), heading the yaw-only rotation whose +Z is the body's forward
   (perpendicular to the hip line, +X is the body's left). ``clip_character_frame(clip, frame,
   partition)`` does it for one frame of a clip; ``to_character_frame`` / ``from_character_frame``
@@ -12,9 +13,11 @@ API (stable; the splicer and the server use it):
 - ``ActionSpace.from_examples(examples, partition, hand)`` / ``ActionSpace.from_action(action,
   partition)``: vertex i is example i (same order as ``action.examples``), so the weights the
   blending solvers return index the examples directly.
-- ``ActionSpace.from_vertices(hand, vertices)``: the same from precomputed points.
+- ``ActionSpace.from_vertices(hand, vertices)`` (= ``ActionSpace(hand, vertices, sources=None)``):
+  the same from precomputed points, e.g. the examples' hands measured in a splice context.
 - ``space.contains(points) -> bool | (N,) bool``, ``space.find_tetrahedron(p) -> int`` (simplex
-  index, -1 outside), ``space.tetrahedron_vertices(t) -> (4,) vertex indices``,
+  index, -1 outside), ``space.nearest_tetrahedron(p)`` (the enclosing one, else the one at the
+  nearest hull point), ``space.tetrahedron_vertices(t) -> (4,) vertex indices``,
   ``space.barycentric(p, t) -> (4,)`` weights of those vertices (sum 1; negative outside),
   ``space.nearest_reachable(p) -> (point (3,), distance_m)`` (p itself when inside, else the
   closest point of the hull surface), ``space.transformed(rotation_quat, pivot)`` (rigidly rotated

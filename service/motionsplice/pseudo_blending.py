@@ -27,9 +27,23 @@ API (stable; the splicer composes these):
    ``max_angle_deg`` per joint), eased in and out over ``window_frames`` around the frame.
    The splicer applies it after blending, in world space.
 
+Also public: ``blend_rotations(q (K, ..., 4), w)`` and ``blend_pose(stack, w, frame)`` (the
+weighted quaternion mean used everywhere), ``two_bone_ik(shoulder, elbow, hand, target, pole=)``
+(world delta rotations), ``METHODS``, ``DEFAULT_METHOD``, ``BlendingError``.
+
 Convergence everywhere: the paper's displacement ratio |P_G - P'_G| / |P_G - P'_G at iteration 0|
 below ``tolerance`` (0.01), or an absolute error below ``min_error_m`` (0.1 mm, so a target
-that plain blending already hits is not iterated on noise).
+that plain blending already hits is not iterated on noise). ``iterations`` counts blend
+evaluations after the first (the plain pseudo-blend is iteration 0); every solver returns the
+best weights it evaluated, so ``final_error_m <= initial_error_m``. A target the examples
+cannot reach by any convex blend (inside the hull but, e.g., closer to the shoulder than any
+example reaches) ends unconverged with the least error found: check ``converged`` /
+``final_error_m`` rather than only ``ActionSpace.contains``.
+
+Measured (bench/ipb.py, built-in reach spaces, 20 seeded targets per set): secant converges on
+20/20 blend-reachable targets per hand in ~5 iterations (median 3) and on every hull target
+that any blend can reach; the paper's eq. 4 on 6-11/20 (it stalls once P_G leaves the deformed
+tetrahedron); query shift 19/20; inverse blending 15-18/20 with ~55 evaluations.
 """
 
 from __future__ import annotations
