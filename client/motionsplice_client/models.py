@@ -101,6 +101,21 @@ class Skeleton:
     def parents(self) -> list[int]:
         return [j.parent for j in self.joints]
 
+    def hand_index(self, hand: str) -> int:
+        """The hand joint the service measures contact on: in the ``{hand}_arm`` layer, the
+        first joint that branches (wrist into fingers and thumb); else the named hand joint."""
+        if hand not in HANDS:
+            raise InvalidInputError(f"hand must be 'left' or 'right', got {hand!r}")
+        arm = [i for i, j in enumerate(self.joints) if j.layer == f"{hand}_arm"]
+        children = {i: 0 for i in arm}
+        for j in self.joints:
+            if j.parent in children:
+                children[j.parent] += 1
+        for i in arm[2:]:  # after shoulder and upper arm
+            if children[i] > 1:
+                return i
+        return self.index("LeftHand" if hand == "left" else "RightHand")
+
     def index(self, name: str) -> int:
         for i, j in enumerate(self.joints):
             if j.name == name:
@@ -220,6 +235,7 @@ class ActionSpace:
 class HandReport:
     action: str | None
     target: list[float] | None
+    aimed_target: list[float] | None  # the target actually aimed at (clamped if unreachable)
     reachable: bool | None
     contact_time_s: float | None
     start_time_s: float | None
@@ -233,6 +249,7 @@ class HandReport:
         return cls(
             action=d.get("action"),
             target=d.get("target"),
+            aimed_target=d.get("aimed_target", d.get("target")),
             reachable=d.get("reachable"),
             contact_time_s=d.get("contact_time_s"),
             start_time_s=d.get("start_time_s"),
