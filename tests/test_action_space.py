@@ -185,6 +185,14 @@ def test_nearest_reachable_matches_qp(real_space):
     assert distance == 0.0 and np.array_equal(point, inside)
 
 
+def test_nearest_tetrahedron_outside_holds_the_nearest_point(real_space):
+    far = real_space.bounds[1] + np.array([0.3, 0.2, 0.1])
+    assert real_space.find_tetrahedron(far) == -1
+    tetra = real_space.nearest_tetrahedron(far)
+    near, _ = real_space.nearest_reachable(far)
+    assert real_space.barycentric(near, tetra).min() > -1e-7
+
+
 def test_closest_points_on_triangles_matches_dense_sampling():
     rng = np.random.default_rng(3)
     a, b, c = (rng.normal(size=(50, 3)) for _ in range(3))

@@ -171,6 +171,35 @@ def test_blend_of_two_is_between_them(reach):
     np.testing.assert_allclose(quat.angle_between(pose, a) * 2, quat.angle_between(a, b), atol=1e-9)  # slerp midpoint
 
 
+def test_time_normalize_honours_frame_count_and_apex_fraction(reach):
+    _, examples, _, _ = reach
+    stack = pb.time_normalize(examples[:5], frame_count=61, apex_fraction=0.25)
+    assert stack.num_frames == 61 and stack.apex_frame == 15
+    for k, e in enumerate(examples[:5]):
+        same = np.abs(np.sum(stack.local_rot[k, 15] * e.clip.local_rot[e.apex_frame], axis=-1))
+        np.testing.assert_allclose(same, 1.0, atol=1e-12)
+
+
+def test_blended_clip_is_continuous_and_unit(reach):
+    _, examples, _, stack = reach
+    w = np.random.default_rng(8).dirichlet(np.ones(len(examples)))
+    clip = pb.blend_clip(stack, w).clip
+    np.testing.assert_allclose(np.linalg.norm(clip.local_rot, axis=-1), 1.0, atol=1e-9)
+    assert np.all(np.sum(clip.local_rot[1:] * clip.local_rot[:-1], axis=-1) > 0.99)  # no sign flips, no jumps
+
+
+def test_context_from_clip_reproduces_the_vertices(reach, partition):
+    hand, examples, space, stack = reach
+    context = pb.context_from_clip(examples[3].clip, examples[3].apex_frame, partition)
+    evaluator = pb.make_apex_evaluator(stack, partition, hand, context)
+    for k in (3, 9):  # every example stands on the same root, so each lands on its own vertex
+        w = np.zeros(len(examples))
+        w[k] = 1.0
+        np.testing.assert_allclose(evaluator(w), space.vertices[k], atol=1e-9)
+    world = pb.context_from_clip(examples[3].clip, examples[3].apex_frame, partition, in_character_frame=False)
+    np.testing.assert_allclose(world.root_pos, examples[3].clip.root_pos[examples[3].apex_frame])
+
+
 def test_bad_inputs_raise_blending_errors(reach, base, partition):
     hand, examples, space, stack = reach
     with pytest.raises(pb.BlendingError, match="one entry per example"):

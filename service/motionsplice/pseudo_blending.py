@@ -134,7 +134,8 @@ def time_normalize(
     """Resample examples so start, apex and end align (piecewise-linear time warp).
 
     frame_count defaults to the median example length, apex_fraction (apex / (frames - 1)) to the
-    median of the examples'. All examples must share the skeleton's topology and frame rate.
+    median of the examples'. All examples must share the skeleton's topology and frame rate;
+    the stack keeps the first example's skeleton (its offsets) for all of them.
     Per-joint translations (``local_translation``) are not blended: the stack uses rest offsets.
     """
     if len(examples) == 0:
