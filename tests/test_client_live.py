@@ -215,14 +215,13 @@ def test_splice_get_and_download_bvh(client, reference, tmp_path):
     assert rest.id and rest.frame_count == len(rest.frames) == round(2.0 * rest.fps) + 1
     assert rest.hands["left"].action == "reach"
     assert rest.frames[0].positions.shape == (len(client.skeleton().joints), 3)
-    again = client.get_splice(rest.id)
+    again = client.get_splice(rest.id, include_frames=True)
     assert again.id == rest.id and again.frame_count == rest.frame_count and again.hands.keys() == rest.hands.keys()
+    assert_same_frames(again.frames, rest.frames)
     path = client.download_bvh(rest.id, tmp_path / "splice.bvh")
-    clip = load_bvh(path, height_m=None, scale=None)
-    # Whatever unit the server writes, joint positions match the JSON frames up to that scale.
+    clip = load_bvh(path, scale=1.0)  # the service writes metres
     world = np.stack([f.positions for f in rest.frames])
-    scale = np.ptp(world[:, :, 1]) / max(np.ptp(clip.global_positions()[:, :, 1]), 1e-9)
-    np.testing.assert_allclose(clip.global_positions() * scale, world, atol=2e-3)
+    np.testing.assert_allclose(clip.global_positions(), world, atol=1e-4)
 
 
 def test_rest_errors_are_mapped_from_server_codes(client):
@@ -351,6 +350,21 @@ def test_mid_stream_update_resplices_the_rest(client, reference, encoding):
     assert diff > 1e-3, "frames after the update should follow the new target"
     assert stream.end["updates_applied"] == 1
     assert stream.report.hands["left"].target == pytest.approx(list(MOVED_TARGET))
+
+
+def test_an_update_the_server_cannot_apply_is_reported_and_the_stream_goes_on(client):
+    plain = client.splice(SpliceRequest("walk", 2.0, left=HandTask("reach", (0.45, 1.3, 1.3))))
+    assert plain.hands["left"].reachable
+    stream = client.stream(
+        SpliceRequest("walk", 2.0, left=HandTask("reach", (0.45, 1.3, 1.3))), encoding="json", pace="realtime"
+    )
+    for f in stream:
+        if f.seq == 5:
+            stream.update_target("left", (50.0, 10.0, 50.0))
+    assert stream.updates == [] and len(stream.rejected_updates) == 1
+    rejected = stream.rejected_updates[0]
+    assert not rejected.applied and rejected.error["code"] == "target_unreachable"
+    assert stream.end["reason"] == "complete" and stream.last_seq == plain.frame_count - 1
 
 
 def test_stop_ends_a_realtime_stream_early(client):

@@ -189,12 +189,13 @@ class SpliceClient(_Common):
         response = self._send("POST", "/v1/splices", json=request_json(request), params=params)
         return SpliceReport.from_json(response.json())
 
-    def get_splice(self, splice_id: str) -> SpliceReport:
-        """``GET /v1/splices/{id}``: a previous splice's report."""
-        return SpliceReport.from_json(self._get_json(f"/v1/splices/{splice_id}"))
+    def get_splice(self, splice_id: str, include_frames: bool = False) -> SpliceReport:
+        """``GET /v1/splices/{id}``: a previous splice's report (and frames if asked)."""
+        include = "frames" if include_frames else None
+        return SpliceReport.from_json(self._get_json(f"/v1/splices/{splice_id}", include=include))
 
     def download_bvh(self, splice_id: str, path: str | os.PathLike) -> Path:
-        """``GET /v1/splices/{id}.bvh`` written to ``path``; returns the path."""
+        """``GET /v1/splices/{id}.bvh`` (metres, Y up) written to ``path``; returns the path."""
         response = self._send("GET", f"/v1/splices/{splice_id}.bvh")
         out = Path(path)
         out.write_bytes(response.content)
@@ -277,8 +278,9 @@ class AsyncSpliceClient(_Common):
         response = await self._send("POST", "/v1/splices", json=request_json(request), params=params)
         return SpliceReport.from_json(response.json())
 
-    async def get_splice(self, splice_id: str) -> SpliceReport:
-        return SpliceReport.from_json(await self._get_json(f"/v1/splices/{splice_id}"))
+    async def get_splice(self, splice_id: str, include_frames: bool = False) -> SpliceReport:
+        include = "frames" if include_frames else None
+        return SpliceReport.from_json(await self._get_json(f"/v1/splices/{splice_id}", include=include))
 
     async def download_bvh(self, splice_id: str, path: str | os.PathLike) -> Path:
         response = await self._send("GET", f"/v1/splices/{splice_id}.bvh")
