@@ -249,6 +249,20 @@ def test_resplice_keeps_the_prefix_and_does_not_pop(builtin):
     assert speed(hard) > jumps  # switching without the crossfade would pop
 
 
+def test_resplice_to_a_target_already_passed_reaches_it_after_the_crossfade(builtin):
+    shoulder = _shoulder_height(builtin)
+    request = SpliceRequest("walk", 4.0, right=HandTask("drink"))
+    first = builtin.splice(request)
+    from_frame = 150  # at 2.5 s the walker passes z = 3.3 m: too soon to reach there before the crossfade
+    target = np.array([0.6, shoulder, 3.3])
+    second = builtin.resplice(request, first, from_frame, "left", target)  # left had no task: a reach
+    info = second.report["hands"]["left"]
+    assert info["action"] == "reach" and second.report["resplice"]["contact_moved"] is True
+    assert info["contact_time_s"] * 60 >= from_frame + second.report["resplice"]["crossfade_frames"] - 1e-9
+    assert info["contact_error_m"] < CONTACT_TOL_M
+    assert np.array_equal(second.clip.local_rot[:from_frame], first.clip.local_rot[:from_frame])
+
+
 def _angle(a, b):
     return 2 * np.arccos(np.clip(np.abs(np.sum(a * b, axis=-1)), 0, 1))
 
@@ -302,8 +316,8 @@ def test_bad_resplice_requests(builtin):
     previous = builtin.splice(request)
     with pytest.raises(RequestError, match="hand"):
         builtin.resplice(request, previous, 10, "middle", [0.6, 1.3, 1.5])
-    with pytest.raises(RequestError, match="no right hand task"):
-        builtin.resplice(request, previous, 10, "right", [0.6, 1.3, 1.5])
+    with pytest.raises(RequestError, match="target"):
+        builtin.resplice(request, previous, 10, "right", [0.6, float("nan"), 1.5])
     with pytest.raises(RequestError, match="from_frame"):
         builtin.resplice(request, previous, 500, "left", [0.6, 1.3, 1.5])
 

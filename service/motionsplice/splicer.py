@@ -500,8 +500,10 @@ class Splicer:
         self._check_hand(hand)
         req = self.validate(request)
         task = getattr(req, hand)
-        if task is None:
-            raise RequestError(f"the request has no {hand} hand task to update")
+        if task is None:  # a hand without a task gets a reach (what a target update asks for)
+            if "reach" not in self.db.actions.get(hand, {}):
+                raise RequestError(f"the request has no {hand} hand task and the database no {hand} reach")
+            task = HandTask("reach")
         frames = previous.clip.num_frames
         from_frame = int(from_frame)
         if not 0 <= from_frame < frames:
@@ -513,6 +515,13 @@ class Splicer:
             raise RequestError("previous result does not match the request (frame counts differ)")
         fps = fresh.clip.fps
         fade = max(round(RESPLICE_CROSSFADE_S * fps), 1)
+        earliest_s = min((from_frame + fade) / fps, req.duration_s)
+        moved = False
+        if new_task.target is not None and fresh.report["hands"][hand]["contact_time_s"] < earliest_s - 1e-9:
+            # the character has already passed the new target: reach it as soon as the cross-fade allows
+            new_req = replace(req, **{hand: replace(new_task, contact_time_s=earliest_s)})
+            fresh = self.splice(new_req)
+            moved = True
         ramp = np.zeros(frames)
         ramp[from_frame:] = np.clip((np.arange(frames - from_frame) + 1) / fade, 0.0, 1.0)
         ramp = ramp * ramp * (3.0 - 2.0 * ramp)
@@ -525,7 +534,7 @@ class Splicer:
         clip = fresh.clip.with_(local_rot=local_rot, root_pos=root_pos)
         report = fresh.report
         self._remeasure_contacts(clip, report)
-        report["resplice"] = {"from_frame": from_frame, "hand": hand, "crossfade_frames": fade}
+        report["resplice"] = {"from_frame": from_frame, "hand": hand, "crossfade_frames": fade, "contact_moved": moved}
         return SpliceResult(clip=clip, report=report, request=new_req)
 
     # -- stages --------------------------------------------------------------------------------

@@ -1,0 +1,162 @@
+"""Splicer compute time per request, per stage, on the built-in database (and the CMU manifest).
+
+Cases (4 s, 60 fps unless said):
+  walk_both       walk, left reach beside the path + right reach further on (two IPB solves)
+  walk_reach_drink walk, left reach + right drink (one IPB solve, one gesture)
+  run_reach       run, left reach
+  idle_reach      idle, left reach (earliest-contact rule)
+  walk_1.95m      walk_both on a 1.95 m character (scaled database view, cached after first use)
+  resplice        walk_both re-spliced toward a new left target from frame 60
+  cmu_walk_drink  CMU walk (16_21) with the right drink, if the CMU clips are present
+
+Each case runs once to warm caches (placed locomotion, height views), then `--runs` times;
+we report the median wall time and CPU time (time.process_time: steadier on a shared busy
+machine), the median per-stage split from the report's timing_ms (time_alignment, layered,
+blending; "other" = placement, composition, touch-up bookkeeping, report), and the share of
+each of the three paper stages (the paper: 12% / 52% / 36%). Goal: walk_both well under 100 ms.
+
+Run: .venv/bin/python bench/splicer.py [--runs 15]   -> table, bench/out/splicer.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+from motionsplice.builtin_database import build_builtin_database
+from motionsplice.splicer import HandTask, Splicer, SpliceRequest
+
+ROOT = Path(__file__).resolve().parents[1]
+GOAL_MS = 100.0
+
+
+def _cmu_dir() -> Path:
+    override = os.environ.get("MOTIONSPLICE_CMU_DIR")
+    return Path(override) if override else ROOT.parent / "shared" / "mocap" / "cmu"
+
+
+def _cases(splicer: Splicer) -> dict:
+    walk = splicer.splice(SpliceRequest("walk", 1.0)).clip
+    shoulder = float(walk.global_positions()[:, splicer.partition.left_shoulder, 1].mean())
+    left = np.array([0.6, shoulder, 2.0])
+    right = np.array([-0.6, shoulder - 0.15, 3.0])
+    both = SpliceRequest("walk", 4.0, left=HandTask("reach", left), right=HandTask("reach", right))
+    return {
+        "walk_both": lambda: splicer.splice(both),
+        "walk_reach_drink": lambda: splicer.splice(
+            SpliceRequest("walk", 4.0, left=HandTask("reach", left), right=HandTask("drink"))
+        ),
+        "run_reach": lambda: splicer.splice(
+            SpliceRequest("run", 4.0, left=HandTask("reach", np.array([0.6, shoulder, 4.0])))
+        ),
+        "idle_reach": lambda: splicer.splice(
+            SpliceRequest("idle", 4.0, left=HandTask("reach", np.array([0.45, shoulder, 0.3])))
+        ),
+        "walk_1.95m": lambda: splicer.splice(
+            SpliceRequest(
+                "walk",
+                4.0,
+                height_m=1.95,
+                left=HandTask("reach", left * [1, 1.95 / 1.75, 1]),
+                right=HandTask("reach", right * [1, 1.95 / 1.75, 1]),
+            )
+        ),
+        "resplice": _resplice_case(splicer, both, shoulder),
+    }
+
+
+def _resplice_case(splicer: Splicer, request: SpliceRequest, shoulder: float):
+    previous = splicer.splice(request)
+    target = np.array([0.55, shoulder + 0.15, 2.4])
+    return lambda: splicer.resplice(request, previous, 60, "left", target)
+
+
+def _measure(fn, runs: int) -> dict:
+    result = fn()  # warm-up (caches)
+    wall, cpu, stages = [], [], {}
+    for _ in range(runs):
+        w0, c0 = time.perf_counter(), time.process_time()
+        result = fn()
+        wall.append((time.perf_counter() - w0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+        for k, v in result.report["timing_ms"].items():
+            stages.setdefault(k, []).append(v)
+    median = {k: statistics.median(v) for k, v in stages.items()}
+    paper = {k: median.get(k, 0.0) for k in ("time_alignment", "layered", "blending")}
+    paper_total = sum(paper.values()) or 1.0
+    errors = {h: info["contact_error_m"] for h, info in result.report["hands"].items()}
+    return {
+        "wall_ms_median": statistics.median(wall),
+        "cpu_ms_median": statistics.median(cpu),
+        "wall_ms_min": min(wall),
+        "stage_ms_median": median,
+        "other_ms_median": median["total"] - paper_total,
+        "paper_stage_share": {k: v / paper_total for k, v in paper.items()},
+        "contact_error_m": errors,
+        "ipb_iterations": {h: info["ipb"]["iterations"] for h, info in result.report["hands"].items()},
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=15)
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    db = build_builtin_database()
+    t1 = time.perf_counter()
+    splicer = Splicer(db)
+    t2 = time.perf_counter()
+    out = {
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load": os.getloadavg()},
+        "runs": args.runs,
+        "goal_ms": GOAL_MS,
+        "builtin_build_s": t1 - t0,
+        "splicer_init_s": t2 - t1,
+        "cases": {},
+    }
+    for name, fn in _cases(splicer).items():
+        out["cases"][name] = _measure(fn, args.runs)
+    cmu = _cmu_dir()
+    if (cmu / "16_21.bvh").is_file():
+        from motionsplice.database import load_manifest
+
+        c0 = time.perf_counter()
+        cmu_splicer = Splicer(load_manifest(ROOT / "tests" / "data" / "cmu_manifest.toml", root=cmu))
+        out["cmu_load_and_init_s"] = time.perf_counter() - c0
+        out["cases"]["cmu_walk_drink"] = _measure(
+            lambda: cmu_splicer.splice(SpliceRequest("walk", 4.0, right=HandTask("drink"))), args.runs
+        )
+    else:
+        out["cmu_skipped"] = f"CMU clips not found in {cmu}"
+    print(f"built-in build {out['builtin_build_s']:.2f} s, Splicer init {out['splicer_init_s']:.2f} s")
+    print(
+        f"{'case':18} {'wall ms':>8} {'cpu ms':>8} {'t_align':>8} {'layered':>8} {'blend':>8} {'other':>8}  errors (m)"
+    )
+    for name, r in out["cases"].items():
+        st = r["stage_ms_median"]
+        errs = ", ".join(f"{h}={e:.4f}" if e is not None else f"{h}=-" for h, e in r["contact_error_m"].items())
+        print(
+            f"{name:18} {r['wall_ms_median']:8.1f} {r['cpu_ms_median']:8.1f} {st['time_alignment']:8.2f} "
+            f"{st['layered']:8.2f} {st['blending']:8.2f} {r['other_ms_median']:8.2f}  {errs}"
+        )
+    both = out["cases"]["walk_both"]
+    out["walk_both_cpu_over_goal"] = both["cpu_ms_median"] / GOAL_MS
+    print(
+        f"walk_both: median CPU {both['cpu_ms_median']:.1f} ms = {out['walk_both_cpu_over_goal']:.2f} x the "
+        f"{GOAL_MS:.0f} ms goal (wall {both['wall_ms_median']:.1f} ms, load {out['machine']['load'][0]:.1f}); "
+        f"paper-stage shares " + ", ".join(f"{k} {v:.0%}" for k, v in both["paper_stage_share"].items())
+    )
+    path = ROOT / "bench" / "out" / "splicer.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
