@@ -27,17 +27,35 @@ stage.appendChild(renderer.domElement);
 const scene = new THREE.Scene();
 scene.background = new THREE.Color(0x1d2026);
 const camera = new THREE.PerspectiveCamera(45, 1, 0.05, 200);
-camera.position.set(4.5, 2.4, -1.5);
+// Beside and behind the character's left (+X) shoulder, looking along its path.
+camera.position.set(3.0, 2.0, -2.4);
 const orbit = new OrbitControls(camera, renderer.domElement);
-orbit.target.set(0, 1, 1.5);
+orbit.target.set(0, 0.95, 1.2);
 orbit.update();
 scene.add(new THREE.HemisphereLight(0xffffff, 0x333344, 2.0));
 const sun = new THREE.DirectionalLight(0xffffff, 1.5);
 sun.position.set(3, 6, 2);
 scene.add(sun);
-const grid = new THREE.GridHelper(40, 40, 0x556070, 0x343a44);
-scene.add(grid);
+scene.add(groundGrid(30, 0x4a5260, 0x7a8699));
 scene.add(new THREE.AxesHelper(0.5)); // +X red (character's left at heading 0), +Y green, +Z blue
+
+// A ground grid of 1 m segments rather than GridHelper's long lines: some software GL
+// rasterisers (headless Chromium's SwiftShader) drop a whole line that crosses the near plane.
+function groundGrid(halfSize, color, axisColor) {
+  const points = [], colors = [];
+  const minor = new THREE.Color(color), major = new THREE.Color(axisColor);
+  for (let i = -halfSize; i <= halfSize; i += 1) {
+    const c = i === 0 ? major : minor;
+    for (let k = -halfSize; k < halfSize; k += 1) {
+      points.push(i, 0, k, i, 0, k + 1, k, 0, i, k + 1, 0, i);
+      for (let n = 0; n < 4; n += 1) colors.push(c.r, c.g, c.b);
+    }
+  }
+  const g = new THREE.BufferGeometry();
+  g.setAttribute("position", new THREE.Float32BufferAttribute(points, 3));
+  g.setAttribute("color", new THREE.Float32BufferAttribute(colors, 3));
+  return new THREE.LineSegments(g, new THREE.LineBasicMaterial({ vertexColors: true }));
+}
 
 const figure = new THREE.Group();
 scene.add(figure);
@@ -82,7 +100,21 @@ function buildFigure(header) {
   figure.add(boneLines);
 }
 
+// The camera follows the character over the ground (the user can still orbit around it).
+let followed = null;
+function follow(pos) {
+  const hips = pos[0];
+  if (followed) {
+    const dx = hips[0] - followed[0], dz = hips[2] - followed[2];
+    camera.position.x += dx; camera.position.z += dz;
+    orbit.target.x += dx; orbit.target.z += dz;
+    orbit.update();
+  }
+  followed = hips;
+}
+
 function showPose(pos) {
+  follow(pos);
   pos.forEach((p, j) => jointMeshes[j]?.position.set(p[0], p[1], p[2]));
   const attr = boneLines.geometry.getAttribute("position");
   let k = 0;
@@ -107,6 +139,10 @@ for (const hand of ["left", "right"]) {
   );
   m.userData.hand = hand;
   m.visible = false;
+  // A larger invisible proxy makes the marker easy to grab while the camera follows the walker.
+  const grab = new THREE.Mesh(new THREE.SphereGeometry(0.2, 12, 8), new THREE.MeshBasicMaterial({ visible: false }));
+  grab.userData.hand = hand;
+  m.add(grab);
   scene.add(m);
   markers[hand] = m;
 }
@@ -140,9 +176,9 @@ function setPointer(event) {
 
 renderer.domElement.addEventListener("pointerdown", (event) => {
   setPointer(event);
-  const hits = raycaster.intersectObjects(Object.values(markers).filter((m) => m.visible));
+  const hits = raycaster.intersectObjects(Object.values(markers).filter((m) => m.visible), true);
   if (!hits.length) return;
-  dragging = hits[0].object;
+  dragging = markers[hits[0].object.userData.hand];
   orbit.enabled = false;
   // Drag in the plane facing the camera through the marker.
   dragPlane.setFromNormalAndCoplanarPoint(camera.getWorldDirection(new THREE.Vector3()).negate(), dragging.position);
@@ -186,6 +222,11 @@ window.__viewer.markerScreenPosition = (hand) => {
   return { x: rect.left + ((v.x + 1) / 2) * rect.width, y: rect.top + ((1 - v.y) / 2) * rect.height };
 };
 window.__viewer.markerPosition = (hand) => markers[hand].position.toArray();
+window.__viewer.markerOnCanvas = (hand) => {
+  const p = window.__viewer.markerScreenPosition(hand);
+  const r = renderer.domElement.getBoundingClientRect();
+  return p.x > r.left + 20 && p.x < r.right - 20 && p.y > r.top + 20 && p.y < r.bottom - 60;
+};
 
 // -- hulls (character frame -> world, following the figure) --------------------------------
 const hullGroup = new THREE.Group();
@@ -296,6 +337,7 @@ function startStream() {
       if (hullGroup.visible) loadHulls();
     } else if (msg.type === "frame") {
       state.framesReceived += 1;
+      state.t = msg.t;
       showPose(msg.pos);
       if (state.framesReceived % 6 === 0) {
         setStatus(`frame ${msg.seq + 1} / ${state.header.frame_count}  t=${msg.t.toFixed(2)} s\nupdates sent ${state.updatesSent}, acked ${state.acks.length}`);

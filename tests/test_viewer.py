@@ -1,0 +1,137 @@
+"""The viewer page in a real headless Chromium (Debian's), driven by Playwright, against a live server."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+playwright_sync = pytest.importorskip("playwright.sync_api")
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+OUT = Path(__file__).resolve().parents[1] / "bench" / "out"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",  # software WebGL: no GPU here
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",  # the machine has no network: don't try
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).exists():
+        if os.environ.get("CI"):
+            pytest.fail("Debian chromium is required for the viewer tests (make test installs it)")
+        pytest.skip("chromium not installed (make test installs it)")
+    with playwright_sync.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser):
+    context = browser.new_context(viewport={"width": 1100, "height": 700})
+    pg = context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.errors = errors
+    yield pg
+    context.close()
+
+
+def _canvas_pixels(page) -> np.ndarray:
+    from io import BytesIO
+
+    from matplotlib.image import imread
+
+    png = page.locator("#stage canvas").screenshot()
+    return imread(BytesIO(png), format="png")[..., :3]
+
+
+def test_viewer_streams_draws_and_follows_a_dragged_target(live_server, page):
+    page.goto(f"{live_server.base_url}/viewer?autostart=0")
+    page.wait_for_function("window.__viewer && window.__viewer.ready === true", timeout=30_000)
+    # A walk with a left reach far enough ahead that there is time to drag before contact.
+    page.fill("#duration", "12")
+    page.select_option("#locomotion", "walk")
+    page.select_option("#left-action", "reach")
+    page.fill("#left-target", "0.5, 1.2, 9.0")
+    page.select_option("#right-action", "")
+    page.dispatch_event("#left-target", "change")
+    page.wait_for_timeout(300)
+    blank = _canvas_pixels(page)  # grid and target marker, no figure yet
+
+    page.click("#start")
+    page.wait_for_function("window.__viewer.state.framesReceived > 20", timeout=30_000)
+    header = page.evaluate("window.__viewer.state.header")
+    assert header["frame_count"] == 12 * 60 + 1 and len(header["skeleton"]["joints"]) == 31
+
+    drawn = _canvas_pixels(page)
+    changed = np.abs(drawn - blank).max(axis=-1) > 0.1
+    # The figure (31 joints and bones) covers a visible patch of the canvas.
+    assert changed.sum() > 300, f"only {changed.sum()} pixels changed"
+
+    page.wait_for_function("window.__viewer.markerOnCanvas('left')", timeout=30_000)
+    before = page.evaluate("window.__viewer.markerPosition('left')")
+    start = page.evaluate("window.__viewer.markerScreenPosition('left')")
+    page.mouse.move(start["x"], start["y"])
+    page.mouse.down()
+    for k in range(1, 6):  # drag the marker up on screen by 10 px (about 10 cm out there) in steps
+        page.mouse.move(start["x"], start["y"] - 2 * k)
+        page.wait_for_timeout(30)
+    page.mouse.up()
+    after = page.evaluate("window.__viewer.markerPosition('left')")
+    moved_m = np.linalg.norm(np.subtract(after, before))
+    assert 0.02 < moved_m < 0.4, f"the drag moved the marker by {moved_m:.3f} m"
+    page.wait_for_function("window.__viewer.state.acks.length >= 1", timeout=10_000)
+    state = page.evaluate("window.__viewer.state")
+    assert state["updatesSent"] >= 1
+    assert state["acks"][-1]["hand"] == "left"
+
+    # Keep a picture of the moment of contact (README, bench/out/viewer.png).
+    splice = httpx.post(f"{live_server.base_url}/v1/splices", json=page.evaluate("window.__viewer.state.request"))
+    assert splice.status_code == 200, splice.text
+    contact_s = splice.json()["report"]["hands"]["left"]["contact_time_s"]
+    page.wait_for_function(f"window.__viewer.state.t >= {contact_s - 0.05}", timeout=30_000)
+    OUT.mkdir(exist_ok=True)
+    page.screenshot(path=str(OUT / "viewer.png"))
+
+    page.wait_for_function("window.__viewer.state.ended === true", timeout=30_000)
+    report = page.evaluate("window.__viewer.state.lastReport")
+    left = report["hands"]["left"]
+    # The stream was re-spliced toward where the marker was dropped, and the hand got there.
+    np.testing.assert_allclose(left["target"], after, atol=1e-6)
+    assert left["reachable"]
+    assert left["contact_error_m"] < 0.03
+    assert not page.errors, page.errors
+
+
+def test_viewer_shows_hulls_on_request(live_server, page):
+    page.goto(f"{live_server.base_url}/viewer?autostart=0")
+    page.wait_for_function("window.__viewer && window.__viewer.ready === true", timeout=30_000)
+    page.click("#start")
+    page.wait_for_function("window.__viewer.state.framesReceived > 5", timeout=30_000)
+    without = _canvas_pixels(page)
+    page.check("#show-hulls")
+    page.wait_for_timeout(800)
+    with_hulls = _canvas_pixels(page)
+    assert (np.abs(with_hulls - without).max(axis=-1) > 0.1).sum() > 300
+    assert not page.errors, page.errors
+
+
+def test_viewer_redirects_and_serves_three_locally(live_server):
+    r = httpx.get(f"{live_server.base_url}/viewer", follow_redirects=False)
+    assert r.status_code == 307 and r.headers["location"].endswith("viewer/")
+    js = httpx.get(f"{live_server.base_url}/viewer/vendor/three/build/three.module.js")
+    assert js.status_code == 200 and "REVISION" in js.text
+    assert httpx.get(f"{live_server.base_url}/viewer/..%2F..%2Fpyproject.toml").status_code == 404
