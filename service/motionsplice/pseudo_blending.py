@@ -41,7 +41,8 @@ example reaches) ends unconverged with the least error found: check ``converged`
 ``final_error_m`` rather than only ``ActionSpace.contains``.
 
 Measured (bench/ipb.py, built-in reach spaces, 20 seeded targets per set): secant converges on
-20/20 blend-reachable targets per hand in ~5 iterations (median 3) and on every hull target
+20/20 blend-reachable targets per hand in 4.3 iterations on average (median 3; the paper: ~7)
+and on every hull target
 that any blend can reach; the paper's eq. 4 on 6-11/20 (it stalls once P_G leaves the deformed
 tetrahedron); query shift 19/20; inverse blending 15-18/20 with ~55 evaluations.
 """
@@ -694,7 +695,7 @@ def ipb_secant(
     min_error_m: float = DEFAULT_MIN_ERROR_M,
     damping: float = 1.0,
     extrapolation: float = 0.0,
-    max_step_ratio: float = 3.0,
+    max_step_ratio: float = 10.0,
     backtrack: bool = True,
     model: str = "query",
 ) -> IPBResult:
@@ -702,6 +703,8 @@ def ipb_secant(
 
     Step: q <- q + J^-1 (P_G - P'_G), capped and backtracked (see _solve_query); after each
     evaluation J += (dP - J dq) dq^T / |dq|^2 with the step actually taken (clamped queries).
+    The cap is generous (10x the residual): where blending contracts space the query must move
+    several times the residual (measured: cap 10 vs 3 saves ~0.5 iteration on the built-in).
     """
     return _solve_query(
         space, evaluator, target, "secant", model, tolerance, max_iterations, min_error_m,
