@@ -203,9 +203,12 @@ def test_retargeted_characters_hit_a_target_both_can_reach(builtin, height_m):
     tall = builtin.action_space("left", "reach", 1.95, locomotion="idle")
     common = common_reachable(short, tall)
     assert 0 < common.volume_m3 < min(_volume(short), _volume(tall))
+    # hulls scale with the character, about the character-frame origin on the ground
+    base = builtin.action_space("left", "reach", 1.75, locomotion="idle")
+    np.testing.assert_allclose(tall.vertices, base.vertices * (1.95 / 1.75), atol=1e-12)
     # idle at the origin facing +Z: the character frame is (nearly) the world frame
-    base = _plain(builtin, "idle", duration_s=3.0, height_m=height_m)
-    origin, heading = base.slice(0, 1).character_frame(builtin.partition)
+    idle = _plain(builtin, "idle", duration_s=3.0, height_m=height_m)
+    origin, heading = idle.slice(0, 1).character_frame(builtin.partition)
     target = from_character_frame(common.vertices.mean(axis=0), origin[0], heading[0])
     result = builtin.splice(SpliceRequest("idle", 3.0, height_m=height_m, left=HandTask("reach", target)))
     assert result.clip.skeleton.height() == pytest.approx(height_m, rel=1e-9)

@@ -1,34 +1,44 @@
 """The splicer: the paper's pipeline composed into one call (docs/architecture.md, "The splicer").
 
 ``Splicer(db)`` precomputes, once: the spatial alignment of every action to every locomotion
-(Sec. 3.2), the action space (goal hull, Sec. 4.1) and time-normalised example stack of every
-(hand, action), and the layered trunk weights (Sec. 3.4). ``splice(request)`` then:
+(Sec. 3.2); per (hand, action) the time-normalised example stack, the goal hull (Sec. 4.1) and
+the mean hand path d_U; per (locomotion, hand, action) the hull of the *aligned* examples (where
+the hand really goes once the upper body is turned by qr); the layered trunk weights (Sec. 3.4).
+``splice(request)`` then:
 
 1. validates the request (``RequestError`` naming the valid choices);
-2. takes the database view for the character's height (Sec. 5.1; built once per height);
-3. loops the locomotion to the duration and places it at the start position/heading;
-4. per hand: the contact time from the target (Sec. 4.2); the target in the character frame
-   at that time; reachability (``UnreachableTargetError`` or clamp to the nearest reachable
-   point); blending weights by IPB (Sec. 3.5; the solver is pseudo_blending's default) in the
-   context the hand really has — the locomotion's pelvis at contact and the layered trunk with
-   the other hand's layer; the second hand's hull rotated by the trunk displacement the first
-   hand's task causes (Sec. 4.1, Fig. 5);
-5. the time scale of the first hand's blended action from the locomotion's hand speed
-   (Sec. 3.3), applied to both hands; each action scheduled ``t_s = t_P - t_U``;
-6. composition: each arm eased from the locomotion's swing into its spatially aligned,
-   time-aligned action and back; the trunk by the layered model from both layers; the root and
-   lower body copied from the locomotion, bit for bit;
-7. a bounded two-bone IK touch-up so contact is exact where blending falls short;
-8. the report (docs/architecture.md), with ``contact_error_m`` measured on the finished
-   world-space motion.
+2. takes the database view for the character's height (Sec. 5.1; built once per height, 0.1 mm);
+3. loops the locomotion to the duration and places it at the start position, heading along its
+   direction of travel (frame 0's hip heading twists with the gait);
+4. time alignment (Sec. 3.3): the first hand's action at the locomotion's hand speed gives the
+   time scale s of both hands (it depends on locomotion and action only, not on the target);
+5. scheduling (Sec. 4.2, `splice_on_action`): t_P when the root passes the target, moved by at
+   most 0.4 s to a moment the target lies well inside the aligned hull; earliest completion
+   when standing; 0.5 s (or a requested start) for a gesture; t_s = t_P - t_U;
+6. blending: gestures play their medoid example; each target hand is solved in the context it
+   really has at contact — the locomotion's pelvis there and the layered trunk with the other
+   hand's layer. The hull is re-measured in that context (vertex k = where example k's hand
+   lands), which includes the trunk displacement Pq the first hand's task causes for the second
+   (Sec. 4.1, Fig. 5): reachability is tested there (``UnreachableTargetError``, or clamp to the
+   nearest reachable point), then IPB (pseudo_blending's default solver) toward the target;
+7. composition: each arm eased (smoothstep windows) from the locomotion's swing into its
+   spatially aligned, time-aligned action and back; the trunk by eq. 1 from both layers' deviations
+   (fitted weights where both hands act; a lone acting layer counts fully); the root and lower
+   body copied from the locomotion, bit for bit;
+8. a bounded two-bone IK touch-up (at most TOUCH_UP_MAX_DEG per joint) so contact is exact where
+   blending falls short;
+9. the report (docs/architecture.md), with ``contact_error_m`` measured on the finished
+   world-space motion; ``timing_ms`` per stage from perf_counter.
 
 Splices are deterministic: the same request on the same database gives bit-identical output.
 
 Report extras beyond the contract (all JSON-ready): per hand ``aimed_target`` (the point the hand
 was sent to: the target, or its clamped version), ``clamped_target`` (None unless clamped),
-``schedule`` (rule, shift, ease windows), ``touch_up``; top level ``locomotion``, ``height_m``,
-``duration_s``, ``time_alignment``. Gestures without a target report ``target``/``contact_error_m``
-as None and an ``ipb`` of zero iterations.
+``hull_centroid`` (world centre of the context hull at contact: a point this hand can reach then),
+``schedule`` (rule, shifts, ease windows), ``touch_up``; top level ``locomotion``, ``height_m``,
+``duration_s``, ``time_alignment``; after ``resplice`` also ``resplice``. Gestures without a target
+report ``target``, ``aimed_target`` and ``contact_error_m`` as None and an ``ipb`` of zero iterations
+(method "none").
 """
 
 from __future__ import annotations
@@ -53,7 +63,6 @@ from .pseudo_blending import (
     BlendContext,
     ExampleStack,
     IPBResult,
-    blend_pose,
     blend_rotations,
     make_apex_evaluator,
     solve_blend,
@@ -865,4 +874,4 @@ def _finite_vector(value, name: str) -> tuple[float, float, float]:
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
-__all__ = ["HandTask", "SpliceRequest", "SpliceResult", "Splicer", "blend_pose"]
+__all__ = ["HandTask", "SpliceRequest", "SpliceResult", "Splicer"]
