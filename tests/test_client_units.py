@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import struct
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -432,3 +434,28 @@ def test_resume_start_message_replays_acknowledged_updates():
     }
     with pytest.raises(InvalidInputError):
         StreamOptions(encoding="msgpack")
+
+
+def test_an_unacknowledged_update_past_the_end_is_not_replayed():
+    core = _StreamCore({"locomotion": "walk"}, StreamOptions(resume=True))
+    core.connected_once = True
+    core.on_message(json.dumps({"type": "header", "fps": 60, "frame_count": 3, "skeleton": {"joints": []}}))
+    for seq in range(3):
+        core.on_message(json.dumps({"type": "frame", "seq": seq, "t": seq / 60, "root": [0, 0, 0], "rot": []}))
+    core.pending.append(("left", [0.1, 1.0, 0.5]))
+    assert json.loads(core.start_message())["resume"] == {"from_seq": 3, "updates": []}
+    assert core.rejected_updates[0].error["code"] == "too_late"
+
+
+def test_the_rest_client_and_frame_decoding_work_without_numpy():
+    code = (
+        "import sys; sys.modules['numpy'] = None\n"
+        "import motionsplice_client as m\n"
+        "f = m.Frame(4, 0.5, (1.0, 2.0, 3.0), ((0.0, 0.0, 0.0, 1.0),))\n"
+        "g = m.decode_binary_frame(m.encode_binary_frame(f), 1, positions=False)\n"
+        "assert g.seq == 4 and g.root_pos == (1.0, 2.0, 3.0) and g.local_rot == ((0.0, 0.0, 0.0, 1.0),), g\n"
+        "m.SpliceClient('http://127.0.0.1:9').close()\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

@@ -33,16 +33,16 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def slerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:
     """Spherical interpolation a -> b per row; u outside [0, 1] extrapolates along the arc."""
-    dot = np.sum(a * b, axis=-1, keepdims=True)
-    b = np.where(dot < 0.0, -b, b)  # shortest arc
-    dot = np.clip(np.abs(dot), -1.0, 1.0)
+    dot = np.sum(a * b, axis=-1)
+    sign = np.where(dot < 0.0, -1.0, 1.0)  # shortest arc
+    dot = np.minimum(dot * sign, 1.0)
     theta = np.arccos(dot)
     sin_theta = np.sin(theta)
     small = sin_theta < 1e-6  # nearly equal: lerp is exact enough and avoids 0/0
-    safe = np.where(small, 1.0, sin_theta)
-    wa = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / safe)
-    wb = np.where(small, u, np.sin(u * theta) / safe)
-    return normalize(wa * a + wb * b)
+    inv = 1.0 / np.where(small, 1.0, sin_theta)
+    wa = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) * inv)
+    wb = np.where(small, u, np.sin(u * theta) * inv) * sign
+    return normalize(wa[..., None] * a + wb[..., None] * b)
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:

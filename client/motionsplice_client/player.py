@@ -19,6 +19,7 @@ from __future__ import annotations
 import bisect
 from collections import deque
 from dataclasses import dataclass
+from itertools import islice
 
 import numpy as np
 
@@ -129,7 +130,7 @@ class PosePlayer:
         if self._offset is None:
             self._offset = self._offset_goal = raw_offset
         else:
-            recent = list(self._raw_offsets)[-self._anchor_window :]
+            recent = list(islice(reversed(self._raw_offsets), self._anchor_window))
             earliest = min(recent)
             if earliest > self._offset_goal:
                 # Every recent frame arrived later than the anchor predicts: the path got
@@ -140,8 +141,11 @@ class PosePlayer:
                 # floor is earlier than the anchor: the first frame was late. Come earlier,
                 # gradually (catch_up_rate), so the playhead never pops.
                 self._offset_goal = earliest
-        lateness = np.asarray(self._raw_offsets) - self._offset_goal
-        jitter = float(np.percentile(lateness, 95)) if len(lateness) > 1 else 0.0
+        jitter = 0.0
+        if len(self._raw_offsets) > 1:
+            offsets = np.fromiter(self._raw_offsets, float, len(self._raw_offsets))
+            k = int(0.95 * (len(offsets) - 1))  # 95th percentile (lower order statistic)
+            jitter = float(np.partition(offsets, k)[k]) - self._offset_goal
         target = self.frame_interval_s + max(jitter, 0.0)
         self._delay_target_s = min(max(target, self.min_delay_s), self.max_delay_s)
 

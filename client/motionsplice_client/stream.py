@@ -109,10 +109,15 @@ class _StreamCore:
         resume = None
         if self.connected_once:
             from_seq = self.last_seq + 1
+            frame_count = int(self.header["frame_count"]) if self.header else None
             # Unacknowledged updates: we cannot know where the server applied them; apply
             # them where we resume, and treat them as acknowledged there from now on.
             for hand, target in self.pending:
-                self.updates.append(TargetUpdate(from_seq, hand, target))
+                if frame_count is not None and from_seq >= frame_count:
+                    too_late = {"code": "too_late", "message": "the stream ended before the update"}
+                    self.rejected_updates.append(TargetUpdate(from_seq, hand, target, None, False, too_late))
+                else:
+                    self.updates.append(TargetUpdate(from_seq, hand, target))
             self.pending.clear()
             resume = {
                 "from_seq": from_seq,
