@@ -4,7 +4,9 @@ Each app gets its own registry: several apps in one process (tests) never collid
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+import os
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, multiprocess
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
 LATENCY_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
@@ -12,6 +14,15 @@ LATENCY_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.
 
 def make_registry() -> CollectorRegistry:
     return CollectorRegistry(auto_describe=True)
+
+
+def multiprocess_dir() -> str | None:
+    """Set (by `serve --workers N`, or the deployment) when several worker processes share metrics.
+
+    prometheus-client then keeps every value in per-process files in this folder, and a
+    scrape of any worker aggregates all of them.
+    """
+    return os.environ.get("PROMETHEUS_MULTIPROC_DIR") or None
 
 
 class Metrics:
@@ -33,7 +44,12 @@ class Metrics:
             buckets=LATENCY_BUCKETS_S,
             registry=r,
         )
-        self.active_streams = Gauge("motionsplice_ws_active_streams", "Websocket streams currently open", registry=r)
+        self.active_streams = Gauge(
+            "motionsplice_ws_active_streams",
+            "Websocket streams currently open",
+            registry=r,
+            multiprocess_mode="livesum",  # summed over the live worker processes
+        )
         self.streams = Counter(
             "motionsplice_ws_streams_total", "Websocket streams ended, by close code", ["close_code"], registry=r
         )
@@ -63,4 +79,9 @@ class Metrics:
         )
 
     def render(self) -> bytes:
+        if multiprocess_dir():
+            # Aggregate across worker processes: a fresh registry reading every worker's files.
+            registry = CollectorRegistry()
+            multiprocess.MultiProcessCollector(registry)
+            return generate_latest(registry)
         return generate_latest(self.registry)
