@@ -168,7 +168,21 @@ def test_blend_of_two_is_between_them(reach):
     pose = pb.blend_pose(stack, w, stack.apex_frame)[1]
     a, b = stack.local_rot[0, stack.apex_frame], stack.local_rot[1, stack.apex_frame]
     np.testing.assert_allclose(quat.angle_between(pose, a), quat.angle_between(pose, b), atol=1e-9)
-    np.testing.assert_allclose(quat.angle_between(pose, a) * 2, quat.angle_between(a, b), atol=1e-9)  # slerp midpoint
+    # equal weights: the geodesic midpoint (arccos resolves ~1e-8 rad near identical joints)
+    np.testing.assert_allclose(quat.angle_between(pose, a) * 2, quat.angle_between(a, b), atol=1e-6)
+
+
+def test_blend_is_continuous_where_a_weight_reaches_zero(reach, partition):
+    hand, examples, _, stack = reach
+    evaluator = pb.make_apex_evaluator(stack, partition, hand)
+
+    def weights(eps: float) -> np.ndarray:
+        w = np.zeros(len(examples))
+        w[[0, 1, 2]] = 0.7 - eps, 0.3, eps
+        return w
+
+    # two active examples (a tetrahedron's edge) must give the limit of three
+    np.testing.assert_allclose(evaluator(weights(1e-9)), evaluator(weights(0.0)), atol=1e-6)
 
 
 def test_time_normalize_honours_frame_count_and_apex_fraction(reach):

@@ -196,16 +196,15 @@ def _check_weights(weights: np.ndarray, count: int) -> np.ndarray:
 def blend_rotations(rotations: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Weighted mean of (K, ..., 4) quaternions along K; only examples with non-zero weight count.
 
-    One example: copied exactly; two: slerp; more: Markley's eigenvector mean (quat.weighted_average).
+    One example: copied exactly; more: Markley's eigenvector mean (quat.weighted_average) of the
+    active ones only (the 4 of a tetrahedron, not all K). No slerp shortcut for two: Markley's
+    mean of two is not slerp at the same fraction, and switching between them where a weight
+    reaches zero (a tetrahedron's edge) would make the blend jump.
     """
     active = np.nonzero(np.abs(weights) > 1e-12)[0]
     if len(active) == 1:
         return rotations[active[0]].copy()
-    q = rotations[active]
-    w = weights[active]
-    if len(active) == 2 and np.all(w >= 0):
-        return quat.slerp(q[0], q[1], w[1] / (w[0] + w[1]))
-    return quat.weighted_average(q, w)
+    return quat.weighted_average(rotations[active], weights[active])
 
 
 def blend_pose(stack: ExampleStack, weights: np.ndarray, frame: int) -> tuple[np.ndarray, np.ndarray]:
