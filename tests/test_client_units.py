@@ -459,3 +459,20 @@ def test_the_rest_client_and_frame_decoding_work_without_numpy():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_resume_decisions_follow_the_close_code():
+    from motionsplice_client.stream import _worth_retrying
+
+    core = _StreamCore({"locomotion": "walk"}, StreamOptions(resume=True, max_resumes=2))
+    core.error = ("client_too_slow", "the client accepted no message for 5 s")
+    assert core.can_resume(1013) and core.can_resume(None) and core.can_resume(1001)
+    assert not core.can_resume(1008) and not core.can_resume(1011) and not core.can_resume(1003)
+    core.resumes = 2
+    assert not core.can_resume(None)  # budget spent
+    assert _worth_retrying(stream_error_from_close(1013, "", "server_full", "full"))
+    assert _worth_retrying(stream_error_from_close(None, "connection dropped"))
+    assert not _worth_retrying(stream_error_from_close(1008, "", "invalid_resume", "bad"))
+    assert not _worth_retrying(api_error_from_response(401, {"error": {"code": "unauthorized", "message": ""}}))
+    assert _worth_retrying(api_error_from_response(503, {"error": {"code": "not_ready", "message": ""}}))
+    assert not _StreamCore({}, StreamOptions(resume=False)).can_resume(None)

@@ -219,18 +219,20 @@ class _StreamCore:
         return stream_error_from_close(close_code, reason)
 
     def can_resume(self, close_code: int | None) -> bool:
+        """Reconnect? Only for drops and try-again closes, never after a rejection."""
         return (
             self.options.resume
-            and self.error is None
             and not self.stopping
             and close_code in RESUMABLE_CLOSE_CODES
             and self.resumes < self.options.max_resumes
         )
 
 
-def _worth_retrying(core: _StreamCore, exc: SpliceClientError) -> bool:
+def _worth_retrying(exc: SpliceClientError) -> bool:
     """During a reconnection: retry transport failures and busy servers, not rejections."""
-    if core.error is not None or isinstance(exc, AuthError | StreamRejectedError | StreamProtocolError):
+    if isinstance(exc, AuthError | StreamRejectedError | StreamProtocolError):
+        return False
+    if exc.close_code is not None and exc.close_code not in RESUMABLE_CLOSE_CODES:
         return False
     return exc.status is None or exc.status >= 500 or exc.status == 429
 
@@ -360,6 +362,7 @@ class AsyncSpliceStream(_StreamBase):
         except (OSError, TimeoutError, InvalidHandshake) as e:
             raise _handshake_error(e, self._url) from None
         seen = core.headers_seen
+        core.error = None  # errors belong to one connection
         with contextlib.suppress(ConnectionClosed):
             await self._ws.send(core.start_message())
         core.connected_once = True
@@ -381,7 +384,7 @@ class AsyncSpliceStream(_StreamBase):
                 await self._connect()
                 return
             except SpliceClientError as e:
-                if not _worth_retrying(core, e):
+                if not _worth_retrying(e):
                     raise
                 last_exc = e
         raise ConnectionLostError(
@@ -400,9 +403,8 @@ class AsyncSpliceStream(_StreamBase):
             code, reason = _close_code(e)
             raise _Closed(code, reason) from None
         frame = core.on_message(msg)
-        if core.error is not None:
-            code, reason = await self._wait_close()
-            raise core.closed_error(code, reason)
+        if core.error is not None:  # an error message: the close code follows
+            raise _Closed(*await self._wait_close())
         return frame
 
     async def _wait_close(self) -> tuple[int | None, str]:
@@ -502,6 +504,7 @@ class SpliceStream(_StreamBase):
         except (OSError, TimeoutError, InvalidHandshake) as e:
             raise _handshake_error(e, self._url) from None
         seen = core.headers_seen
+        core.error = None  # errors belong to one connection
         # A server that rejects us (auth, full) closes at once: its error message is read below.
         with contextlib.suppress(ConnectionClosed):
             self._ws.send(core.start_message())
@@ -524,7 +527,7 @@ class SpliceStream(_StreamBase):
                 self._connect()
                 return
             except SpliceClientError as e:
-                if not _worth_retrying(core, e):
+                if not _worth_retrying(e):
                     raise
                 last_exc = e
         raise ConnectionLostError(
@@ -542,9 +545,8 @@ class SpliceStream(_StreamBase):
             code, reason = _close_code(e)
             raise _Closed(code, reason) from None
         frame = core.on_message(msg)
-        if core.error is not None:
-            code, reason = self._wait_close()
-            raise core.closed_error(code, reason)
+        if core.error is not None:  # an error message: the close code follows
+            raise _Closed(*self._wait_close())
         return frame
 
     def _wait_close(self) -> tuple[int | None, str]:
