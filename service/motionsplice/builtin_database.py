@@ -75,7 +75,7 @@ KNEE_MAX_FLEX_RAD = np.deg2rad(150.0)
 COMFORT_FRACTION = 0.86  # comfortable reach: this share of the straight arm's length
 REACH_FRACTION = 0.97  # reach apexes keep the elbow a little bent
 PUNCH_FRACTION = 0.995  # punches end at (almost) full extension
-TRUNK_STIFFNESS = np.array([0.035, 0.025, 0.06])  # flexion, twist, lateral bend (m^2 / rad^2)
+TRUNK_STIFFNESS = np.array([0.08, 0.06, 0.12])  # flexion, twist, lateral bend (m^2 / rad^2)
 TWO_HANDED_SAMPLES = 64
 
 # Neutral hanging arm: wrist relative to the shoulder joint, chest frame (left side; mirror X).
@@ -342,12 +342,15 @@ def _shoulders_for_targets(rig: _Rig, trunk_r: np.ndarray, targets: np.ndarray) 
     return out
 
 
-def _make_reachable(rig: _Rig, targets: np.ndarray, fraction: np.ndarray, configs: list[np.ndarray]) -> np.ndarray:
-    """Pull apex targets (S, 2, 3) in until the arms reach them in every configuration.
+def _make_reachable(
+    rig: _Rig, targets: np.ndarray, fraction: np.ndarray, configs: list[np.ndarray], extend=None, passes: int = 3
+) -> np.ndarray:
+    """Move apex targets (S, 2, 3) along their direction until the arms reach them in every configuration.
 
     configs: (S, 2) activity arrays (which hands act); a target must be reachable with the
     trunk each configuration produces (the trunk of `both` helps each hand less). fraction:
-    (S, 2) share of the straight arm's length allowed at the apex.
+    (S, 2) share of the straight arm's length allowed at the apex; where `extend` (S, 2) is
+    set the target is also pushed out to exactly that share (a punch ends at full extension).
     """
     sk = rig.skeleton
     samples = targets.shape[0]
@@ -357,8 +360,9 @@ def _make_reachable(rig: _Rig, targets: np.ndarray, fraction: np.ndarray, config
     d_max = (fraction * _arm_length(rig))[..., None]
     a, b = rig.upper_arm, rig.forearm
     d_min = 1.1 * np.sqrt(a**2 + b**2 - 2 * a * b * np.cos(np.pi - ELBOW_MAX_FLEX_RAD))
+    d_min = np.where(np.zeros((samples, 2, 1), bool) if extend is None else extend[..., None], d_max, d_min)
     targets = targets.copy()
-    for _ in range(2):
+    for _ in range(passes):
         for weights in configs:
             trunk_r = solve_trunk(
                 sk, root_pos, root_rot, targets, weights, _shoulder_joints(rig), comfort, TRUNK_STIFFNESS
@@ -369,6 +373,19 @@ def _make_reachable(rig: _Rig, targets: np.ndarray, fraction: np.ndarray, config
             clamped = shoulders + v / d * np.clip(d, d_min, d_max)
             targets = np.where((weights > 0)[..., None], clamped, targets)
     return targets
+
+
+def _bulge(rig: _Rig, hand: str, start: np.ndarray, target: np.ndarray, forward_m: float) -> np.ndarray:
+    """Offset (3,) of a hand path's middle from the straight line: a little forward, and away
+    from the shoulder where the line would pass close to it (the elbow cannot fold that far)."""
+    shoulder = rig.chest_rest + _rest_shoulder_chest(rig, hand)
+    bulge = np.array([0.0, 0.0, forward_m])
+    middle = 0.5 * (start + target) + bulge - shoulder
+    dist = np.linalg.norm(middle)
+    clearance = 0.32
+    if dist < clearance:
+        bulge = bulge + (clearance - dist) * middle / max(dist, 1e-9)
+    return bulge
 
 
 # -- timing ---------------------------------------------------------------------------------------
@@ -483,7 +500,7 @@ def _reach_spec(rig: _Rig, hand: str, number: int, target: np.ndarray) -> _Examp
     start = _neutral_wrist_world(rig, hand)
     go = 0.55 + 0.55 * float(np.linalg.norm(target - start))
     s, apex = _there_and_back(0.15, go, 0.3, go, 0.15)
-    bulge = np.array([0.0, 0.0, 0.08])  # hands travel a little in front of the straight line
+    bulge = _bulge(rig, hand, start, target, 0.08)  # hands travel a little in front of the straight line
     path = start + s[:, None] * (target - start) + np.sin(np.pi * s)[:, None] * bulge
     return _ExampleSpec(
         label=f"builtin:reach:{hand}:{number:02d}",
@@ -558,7 +575,7 @@ def _drink_spec(rig: _Rig, hand: str, number: int, target: np.ndarray) -> _Examp
     start = _neutral_wrist_world(rig, hand)
     go = 0.9 + 0.05 * number
     s, apex = _there_and_back(0.15, go, 1.2, go, 0.15)
-    bulge = np.array([0.0, 0.0, 0.1])
+    bulge = _bulge(rig, hand, start, target, 0.1)
     path = start + s[:, None] * (target - start) + np.sin(np.pi * s)[:, None] * bulge
     tilt = min_jerk(np.clip((s - 0.8) / 0.2, 0, 1))  # head tips back and the bottle up near the mouth
     head = np.zeros((s.size, 3))
@@ -605,7 +622,12 @@ def _action_designs(rig: _Rig) -> dict[tuple[str, str], list[_ExampleSpec]]:
         weights[row : row + n, k] = 1.0
         fraction[row : row + n, k] = frac
         row += n
-    targets = _make_reachable(rig, targets, fraction, [weights])
+    extend = np.zeros((count, 2), dtype=bool)
+    row = 0
+    for hand, kind, n in keys:
+        extend[row : row + n, HANDS.index(hand)] = kind == "punch"
+        row += n
+    targets = _make_reachable(rig, targets, fraction, [weights], extend=extend, passes=5)
     makers = {"reach": _reach_spec, "punch": _punch_spec, "drink": _drink_spec}
     designs, row = {}, 0
     for hand, kind, n in keys:
@@ -647,7 +669,7 @@ def _two_handed_rows(rig: _Rig) -> tuple[list[_Rows], int]:
         az = rng.uniform(-25.0, 110.0, count)
         el = rng.uniform(-45.0, 70.0, count)
         az = np.where(el < -20, np.minimum(az, 92.0), az)
-        targets[:, k] = _target_from_spherical(rig, hand, az, el, rng.uniform(0.38, 0.68, count))
+        targets[:, k] = _target_from_spherical(rig, hand, az, el, rng.uniform(0.5, 0.72, count))
     configs = {
         "left": np.tile([1.0, 0.0], (count, 1)),
         "right": np.tile([0.0, 1.0], (count, 1)),
@@ -658,9 +680,9 @@ def _two_handed_rows(rig: _Rig) -> tuple[list[_Rows], int]:
     s = np.concatenate([np.zeros(lead), _ramp(go), np.ones(hold)])  # rest, reach, hold (no return)
     frames = s.size
     starts = np.stack([_neutral_wrist_world(rig, h) for h in HANDS])
-    bulge = np.array([0.0, 0.0, 0.08])
+    bulge = np.array([[_bulge(rig, h, starts[k], t[k], 0.08) for k, h in enumerate(HANDS)] for t in targets])
     paths = starts + s[None, :, None, None] * (targets[:, None] - starts)
-    paths = paths + np.sin(np.pi * s)[None, :, None, None] * bulge
+    paths = paths + np.sin(np.pi * s)[None, :, None, None] * bulge[:, None]
     flat = paths.reshape(count * frames, 2, 3)
     activity = np.tile(s, count)[:, None] * np.ones(2)
     rows = []
@@ -709,14 +731,14 @@ class _Gait:
 
 
 WALK = _Gait(
-    frames=64, speed=1.3, duty=0.61, flat_share=0.5, heel_rise_deg=30.0, lift_m=0.06, lift_peak=0.8,
-    ankle_lead_m=0.2, step_half_width=0.085, bob_m=0.016, bob_high_at_midstance=True, sway_m=0.018,
+    frames=64, speed=1.3, duty=0.59, flat_share=0.55, heel_rise_deg=30.0, lift_m=0.1, lift_peak=0.6,
+    ankle_lead_m=0.26, step_half_width=0.085, bob_m=0.016, bob_high_at_midstance=True, sway_m=0.018,
     pelvis_yaw_deg=5.0, pelvis_list_deg=3.5, lean_deg=3.0, thorax_twist_deg=9.0, arm_swing_deg=16.0,
     arm_forward_deg=4.0, elbow_deg=10.0, elbow_swing_deg=14.0, toe_up_deg=12.0, leg_extension=0.995,
 )  # fmt: skip
 RUN = _Gait(
     frames=42, speed=3.0, duty=0.36, flat_share=0.55, heel_rise_deg=25.0, lift_m=0.2, lift_peak=0.6,
-    ankle_lead_m=0.22, step_half_width=0.05, bob_m=0.03, bob_high_at_midstance=False, sway_m=0.01,
+    ankle_lead_m=0.28, step_half_width=0.05, bob_m=0.03, bob_high_at_midstance=False, sway_m=0.01,
     pelvis_yaw_deg=8.0, pelvis_list_deg=4.0, lean_deg=9.0, thorax_twist_deg=14.0, arm_swing_deg=30.0,
     arm_forward_deg=12.0, elbow_deg=70.0, elbow_swing_deg=20.0, toe_up_deg=10.0, leg_extension=0.99,
 )  # fmt: skip
@@ -753,7 +775,8 @@ class _GaitModel:
 
     # pelvis -------------------------------------------------------------------------------
     def _mid_left(self) -> float:
-        return self.g.duty / 2.0
+        """Mid-stance of the left foot: the phase at which its ankle passes under the pelvis."""
+        return self.g.ankle_lead_m / self.stride
 
     def pelvis_rotation(self, phase):
         g = self.g
@@ -839,11 +862,16 @@ class _GaitModel:
         a_prev, th_prev, _ = self._roll(off_phase - eps, index, np.full(u.shape, g.duty - eps), foot)
         per_w = swing_s / (eps * self.cycle_s)  # d/dw = (d/dt) * swing_s
         v0 = (a0 - a_prev) * per_w
-        dth0 = (th0 - th_prev) * per_w
+        dth0 = np.minimum((th0 - th_prev) * per_w, th0)  # a late, quick roll must not overshoot
         a1 = self.footprint_ankle(index + 1, foot)
         ankle = hermite(a0, v0, a1, 0.0, w[:, None])
         ankle[:, 0] = SIDE[HANDS[foot]] * g.step_half_width
         ankle[:, 1] += g.lift_m * np.sin(np.pi * w**g.lift_peak) ** 2
+        # keep the swinging ankle within the leg's reach (the landing footprint always is)
+        hip = self.hip(phase, foot)
+        to_ankle = ankle - hip
+        dist = np.linalg.norm(to_ankle, axis=-1, keepdims=True)
+        ankle = hip + to_ankle * np.minimum(1.0, self.leg_max / dist)
         pitch = hermite(th0, dth0, 0.0, 0.0, w) - np.deg2rad(g.toe_up_deg) * 4.0 * np.sin(np.pi * w) ** 2 * w
         rot = quat.mul(np.broadcast_to(self.yaw[foot], (w.size, 4)), axis_angle([1.0, 0.0, 0.0], pitch))
         w_toe = np.minimum(1.6 * w, 1.0)  # the toes straighten early in the swing

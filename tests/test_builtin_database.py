@@ -1,0 +1,412 @@
+"""The built-in database generator: structure, determinism, and the motion's physical sanity.
+
+Everything here runs the real generator and checks the clips it produces by forward
+kinematics (what a consumer of the database sees), not the generator's internal arrays.
+Build speed is measured in bench/builtin_build.py; here only a sanity bound.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from motionsplice import quat
+from motionsplice.builtin_database import action_targets, build_builtin_database
+from motionsplice.bvh import CMU_UNIT_M, load_bvh, save_bvh
+from motionsplice.database import MotionDatabase
+from motionsplice.errors import RequestError
+from scipy.spatial import ConvexHull, Delaunay
+
+HANDS = ("left", "right")
+SIDE = {"left": 1.0, "right": -1.0}
+ELBOW_LIMIT_DEG = 150.0
+SHOULDER_CONE_DEG = 125.0  # upper arm within this angle of the out-and-forward axis
+
+
+@pytest.fixture(scope="module")
+def built() -> tuple[MotionDatabase, float]:
+    start = time.perf_counter()
+    db = build_builtin_database()
+    return db, time.perf_counter() - start
+
+
+@pytest.fixture(scope="module")
+def db(built) -> MotionDatabase:
+    return built[0]
+
+
+def _arm_joints(db: MotionDatabase, hand: str) -> tuple[int, int, int]:
+    prefix = "Left" if hand == "left" else "Right"
+    sk = db.skeleton
+    return sk.index(f"{prefix}Arm"), sk.index(f"{prefix}ForeArm"), sk.index(f"{prefix}Hand")
+
+
+def _all_clips(db: MotionDatabase):
+    for loco in db.locomotion.values():
+        yield f"locomotion {loco.id}", loco.clip
+    for hand in HANDS:
+        for action in db.actions[hand].values():
+            for i, ex in enumerate(action.examples):
+                yield f"{hand} {action.id} #{i}", ex.clip
+    for i, s in enumerate(db.two_handed):
+        for label, clip in (("left", s.left), ("right", s.right), ("both", s.both)):
+            yield f"two-handed #{i} {label}", clip
+
+
+# -- structure ----------------------------------------------------------------------------
+
+
+def test_two_builds_are_bitwise_equal(db):
+    again = build_builtin_database()
+    pairs = list(zip(_all_clips(db), _all_clips(again), strict=True))
+    assert len(pairs) > 200
+    for (label, a), (_, b) in pairs:
+        assert np.array_equal(a.root_pos, b.root_pos), label
+        assert np.array_equal(a.local_rot, b.local_rot), label
+    for key in db.locomotion:
+        for side in HANDS:
+            assert np.array_equal(db.locomotion[key].contacts.side(side), again.locomotion[key].contacts.side(side))
+    for hand in HANDS:
+        for key, action in db.actions[hand].items():
+            assert [e.apex_frame for e in action.examples] == [e.apex_frame for e in again.actions[hand][key].examples]
+    assert np.array_equal(db.skeleton.offsets, again.skeleton.offsets)
+
+
+def test_build_time_sanity_bound(built):
+    # the real number (median of 5 builds) is bench/builtin_build.py's; this only catches a blow-up
+    assert built[1] < 10.0
+
+
+def test_skeleton_is_cmu_topology_with_own_proportions(db, cmu_dir):
+    cmu = load_bvh(cmu_dir / "16_21.bvh", scale=CMU_UNIT_M).skeleton
+    sk = db.skeleton
+    assert sk.names == cmu.names and sk.num_joints == 31
+    assert np.array_equal(sk.parents, cmu.parents)
+    assert sorted(sk.end_sites) == sorted(cmu.end_sites)
+    assert sk.channels == cmu.channels  # root 6 X/Y/Zposition Z/Y/Xrotation, others ZYX
+    assert sk.height() == pytest.approx(1.75, abs=1e-9)
+    assert not np.allclose(sk.offsets, cmu.offsets * (1.75 / cmu.height()), atol=0.01)
+    rest = sk.rest_positions()
+    left_hand, right_hand = rest[sk.index("LeftHand")], rest[sk.index("RightHand")]
+    assert left_hand[0] > 0.6 and right_hand[0] < -0.6  # T-pose, left = +X
+    assert abs(left_hand[1] - right_hand[1]) < 1e-9 and abs(left_hand[2]) < 0.05
+    toe_tip = rest[sk.index("LeftToeBase")] + sk.end_sites[sk.index("LeftToeBase")]
+    assert toe_tip[2] > rest[sk.index("LeftFoot")][2] + 0.1  # feet point at +Z
+
+
+def test_database_ids_and_shapes(db):
+    assert db.name == "builtin" and db.fps == 60.0
+    assert set(db.locomotion) == {"idle", "walk", "run"}
+    for hand in HANDS:
+        assert set(db.actions[hand]) == {"reach", "punch", "knock", "drink"}
+        for key, action in db.actions[hand].items():
+            assert action.id == key and action.kind == key and action.hand == hand
+            assert len(action.examples) >= (40 if key == "reach" else 3)
+            for ex in action.examples:
+                assert ex.clip.fps == 60.0 and ex.clip.skeleton is db.skeleton
+                assert 0 < ex.apex_frame < ex.clip.num_frames - 1
+                assert ex.source.startswith(f"builtin:{key}:{hand}:")
+    assert len(db.two_handed) >= 60
+    for s in db.two_handed:
+        assert s.left.num_frames == s.right.num_frames == s.both.num_frames
+        assert s.left.skeleton is s.right.skeleton is s.both.skeleton is db.skeleton
+    part = db.partition
+    assert db.skeleton.names[part.left_hand] == "LeftHand" and db.skeleton.names[part.right_toe] == "RightToeBase"
+
+
+def test_action_targets_rejects_unknown_hand_and_action():
+    with pytest.raises(RequestError, match="hand"):
+        action_targets("middle", "reach")
+    with pytest.raises(RequestError, match="wave"):
+        action_targets("left", "wave")
+
+
+def test_saved_bvh_reads_back_as_the_same_motion(db):
+    clip = db.locomotion["walk"].clip
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "walk.bvh"
+        save_bvh(clip, path)
+        back = load_bvh(path)
+    assert back.skeleton.names == clip.skeleton.names
+    assert np.abs(back.global_positions() - clip.global_positions()).max() < 1e-6
+
+
+# -- actions --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("hand", HANDS)
+@pytest.mark.parametrize("action", ["reach", "punch", "knock", "drink"])
+def test_hand_at_apex_is_the_ik_target(db, hand, action):
+    targets = action_targets(hand, action)
+    examples = db.actions[hand][action].examples
+    assert len(targets) == len(examples)
+    wrist = db.partition.hand(hand)
+    errors = [
+        np.linalg.norm(ex.clip.global_positions()[ex.apex_frame, wrist] - t)
+        for ex, t in zip(examples, targets, strict=True)
+    ]
+    assert max(errors) < 1e-3
+
+
+@pytest.mark.parametrize("hand", HANDS)
+def test_reach_apexes_cover_front_side_above_below_and_tetrahedralise(db, hand):
+    sk = db.skeleton
+    shoulder_j = _arm_joints(db, hand)[0]
+    examples = db.actions[hand]["reach"].examples
+    first = examples[0].clip.global_positions()[0]
+    shoulder = first[shoulder_j]
+    apex = np.array([ex.clip.global_positions()[ex.apex_frame, db.partition.hand(hand)] for ex in examples])
+    rel = apex - shoulder
+    outward = SIDE[hand] * rel[:, 0]
+    assert (rel[:, 2] > 0.3).sum() >= 5, "front"
+    assert (outward > 0.3).sum() >= 5, "side"
+    assert (rel[:, 1] > 0.2).sum() >= 5, "above"
+    assert (rel[:, 1] < -0.2).sum() >= 5, "below"
+    lateral = (outward > np.abs(rel[:, 2])).sum()
+    assert lateral >= len(apex) // 3  # lateral and forward-lateral reaches are favoured
+    hull = ConvexHull(apex)
+    tri = Delaunay(apex)
+    a, b, c, d = (apex[tri.simplices[:, k]] for k in range(4))
+    volumes = np.abs(np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a))) / 6.0
+    assert hull.volume > 0.15  # cubic metres: a real 3-D cloud, not a sheet
+    assert volumes.sum() == pytest.approx(hull.volume, rel=1e-6)
+    assert np.linalg.svd(rel - rel.mean(0), compute_uv=False).min() > 0.5  # no flat direction
+    assert len(sk.names) == 31
+
+
+def _elbow_flex_deg(pos: np.ndarray, joints) -> np.ndarray:
+    s, e, w = (pos[:, j] for j in joints)
+    upper, fore = e - s, w - e
+    cos = np.sum(upper * fore, -1) / (np.linalg.norm(upper, axis=-1) * np.linalg.norm(fore, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def test_joint_limits_hold_over_all_frames(db):
+    sk = db.skeleton
+    chest = sk.index("Spine1")
+    worst_elbow, worst_cone, worst_hyper = 0.0, 0.0, 0.0
+    for _, clip in _all_clips(db):
+        pos, rot = clip.global_transforms()
+        for hand in HANDS:
+            joints = _arm_joints(db, hand)
+            worst_elbow = max(worst_elbow, _elbow_flex_deg(pos, joints).max())
+            # the forearm turns about its hinge only, and only one way (no hyper-extension)
+            hinge = np.array([0.0, -SIDE[hand], 0.0])
+            rv = quat.to_rotvec(clip.local_rot[:, joints[1]])
+            along = rv @ hinge
+            worst_hyper = max(worst_hyper, float(np.max(-along)), float(np.abs(rv - along[:, None] * hinge).max()))
+            # upper arm inside a cone around out-and-forward, in the chest frame
+            upper = quat.rotate(quat.conj(rot[:, chest]), pos[:, joints[1]] - pos[:, joints[0]])
+            axis = np.array([SIDE[hand], 0.0, 1.0]) / np.sqrt(2.0)
+            cos = upper @ axis / np.linalg.norm(upper, axis=-1)
+            worst_cone = max(worst_cone, float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max()))
+    assert worst_elbow <= ELBOW_LIMIT_DEG + 1e-6
+    assert worst_hyper < 1e-6
+    assert worst_cone <= SHOULDER_CONE_DEG
+
+
+@pytest.mark.parametrize("hand", HANDS)
+def test_reach_hand_speed_is_bell_shaped(db, hand):
+    wrist = db.partition.hand(hand)
+    for ex in db.actions[hand]["reach"].examples:
+        pos = ex.clip.global_positions()[:, wrist]
+        speed = np.linalg.norm(np.diff(pos, axis=0), axis=-1) * ex.clip.fps  # speed[i]: frames i -> i+1
+        approach = speed[: ex.apex_frame]
+        peak = approach.max()
+        assert peak > 0.3
+        start = int(np.flatnonzero(approach > 1e-9)[0])  # the first frame that moves
+        assert start > 0 and speed[ex.apex_frame] < 1e-9  # at rest before, still at the apex
+        assert approach[start] < 0.02 * peak and approach[-1] < 0.05 * peak  # zero-velocity ends
+        top = int(np.argmax(approach))
+        assert 0.3 < (top - start) / (ex.apex_frame - start) < 0.7  # peak mid-way
+        rising, falling = np.diff(approach[start : top + 1]), np.diff(approach[top:])
+        assert (rising >= -1e-9).all() and (falling <= 1e-9).all()  # one hump
+
+
+@pytest.mark.parametrize("hand", HANDS)
+def test_other_arm_and_lower_body_stay_still_during_one_handed_actions(db, hand):
+    other = "right" if hand == "left" else "left"
+    other_arm = db.partition.arm(other)
+    lower = db.partition.lower
+    for action in db.actions[hand].values():
+        for ex in action.examples:
+            rot = ex.clip.local_rot
+            assert quat.angle_between(rot[:, lower], rot[:1, lower]).max() < 1e-9
+            assert np.abs(ex.clip.root_pos - ex.clip.root_pos[0]).max() < 1e-12
+            assert quat.angle_between(rot[:, other_arm], rot[:1, other_arm]).max() < 1e-6
+            # the example starts and ends in the neutral pose
+            assert quat.angle_between(rot[0], rot[-1]).max() < 1e-6
+
+
+def test_far_reaches_bend_and_turn_the_trunk(db):
+    trunk = [db.skeleton.index(n) for n in ("LowerBack", "Spine", "Spine1")]
+    shoulder_j = _arm_joints(db, "left")[0]
+    near, far = [], []
+    for ex, target in zip(db.actions["left"]["reach"].examples, action_targets("left", "reach"), strict=True):
+        rest_shoulder = ex.clip.global_positions()[0, shoulder_j]
+        bend = np.degrees(quat.angle_between(ex.clip.local_rot[ex.apex_frame, trunk], quat.IDENTITY).sum())
+        (far if np.linalg.norm(target - rest_shoulder) > 0.56 else near).append(bend)
+    assert len(far) >= 8 and len(near) >= 8
+    assert np.median(far) > 8.0 and np.median(far) > 3 * np.median(near)
+
+
+def test_punch_apex_is_full_extension_and_fast(db):
+    for hand in HANDS:
+        joints = _arm_joints(db, hand)
+        for ex in db.actions[hand]["punch"].examples:
+            pos = ex.clip.global_positions()
+            assert _elbow_flex_deg(pos[ex.apex_frame : ex.apex_frame + 1], joints)[0] < 15.0
+            speed = np.linalg.norm(np.diff(pos[:, joints[2]], axis=0), axis=-1) * ex.clip.fps
+            assert speed[: ex.apex_frame].max() > 4.0  # m/s: a strike, not a reach
+
+
+def test_knocks_touch_the_door_three_times(db):
+    for hand in HANDS:
+        wrist = db.partition.hand(hand)
+        for ex, target in zip(db.actions[hand]["knock"].examples, action_targets(hand, "knock"), strict=True):
+            gap = np.linalg.norm(ex.clip.global_positions()[:, wrist] - target, axis=-1)
+            touching = gap < 1e-3
+            assert touching[ex.apex_frame]
+            assert np.count_nonzero(np.diff(touching.astype(int)) == 1) == 3
+
+
+def test_drinking_brings_the_hand_to_the_mouth(db):
+    head = db.partition.head
+    for hand in HANDS:
+        wrist = db.partition.hand(hand)
+        for ex in db.actions[hand]["drink"].examples:
+            pos = ex.clip.global_positions()
+            assert np.linalg.norm(pos[ex.apex_frame, wrist] - pos[ex.apex_frame, head]) < 0.25
+            assert np.linalg.norm(pos[0, wrist] - pos[0, head]) > 0.6
+
+
+# -- locomotion -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name, speed", [("idle", 0.0), ("walk", 1.3), ("run", 3.0)])
+def test_locomotion_speed_and_closed_seamless_cycle(db, name, speed):
+    loco = db.locomotion[name]
+    clip = loco.clip
+    assert loco.loopable and clip.fps == 60.0
+    period = clip.num_frames - 1
+    pos = clip.global_positions()
+    shift = clip.root_pos[-1] - clip.root_pos[0]
+    assert shift[1] == pytest.approx(0.0, abs=1e-12) and abs(shift[0]) < 1e-9
+    assert loco.speed_mps == pytest.approx(speed)
+    assert shift[2] / (period / clip.fps) == pytest.approx(speed, abs=1e-9)
+    # the last frame is the first frame moved on by the cycle's displacement
+    assert np.abs(pos[-1] - (pos[0] + shift)).max() < 1e-9
+    # and the motion runs through the seam as smoothly as anywhere inside the cycle
+    looped = np.concatenate([pos[:-1], pos[:3] + shift])  # ..., last - 1, then the next cycle's first three
+    accel = np.linalg.norm(np.diff(looped, 2, axis=0), axis=-1).max(axis=1)
+    inside, seam = accel[: period - 2], accel[period - 2 : period]
+    assert seam.max() <= 1.5 * inside.max() + 1e-9
+
+
+@pytest.mark.parametrize("name", ["idle", "walk", "run"])
+def test_stance_feet_are_planted(db, name):
+    loco = db.locomotion[name]
+    pos = loco.clip.global_positions()
+    for side in HANDS:
+        toe = db.partition.toe(side)
+        mask = loco.contacts.mask(side, loco.clip.num_frames)
+        assert mask.sum() >= 0.3 * mask.size
+        speed = np.linalg.norm(np.diff(pos[:, toe], axis=0), axis=-1) * loco.clip.fps
+        both = mask[1:] & mask[:-1]
+        assert speed[both].max() < 0.05  # m/s
+        assert np.abs(pos[mask, toe, 1] - pos[mask, toe, 1].min()).max() < 0.01  # on the ground
+        end_site = loco.clip.end_site_positions()[toe][:, 1]
+        assert end_site.min() > -0.005  # nothing sinks through the floor
+        if name != "idle":
+            assert (~mask).sum() > 0.3 * mask.size  # the foot does swing
+
+
+def test_walk_has_double_support_and_run_has_flight(db):
+    def masks(name):
+        loco = db.locomotion[name]
+        return [loco.contacts.mask(s, loco.clip.num_frames) for s in HANDS]
+
+    left, right = masks("walk")
+    assert (left & right).any() and (left | right).all()
+    left, right = masks("run")
+    assert not (left & right).any() and (~(left | right)).any()
+    for name in ("walk", "run"):
+        contacts = db.locomotion[name].contacts
+        assert len(contacts.strikes("left")) >= 1 and len(contacts.strikes("right")) >= 1
+
+
+@pytest.mark.parametrize("name", ["walk", "run"])
+def test_arms_swing_against_the_legs_and_the_thorax_counter_rotates(db, name):
+    clip = db.locomotion[name].clip
+    pos = clip.global_positions()
+    rel = pos - clip.root_pos[:, None]  # straight along +Z: forward = z
+    sk = db.skeleton
+    for hand in HANDS:
+        other = "right" if hand == "left" else "left"
+        wrist = rel[:, db.partition.hand(hand), 2]
+        same_leg = rel[:, db.partition.foot(hand), 2]
+        other_leg = rel[:, db.partition.foot(other), 2]
+        assert np.corrcoef(wrist, same_leg)[0, 1] < -0.7
+        assert np.corrcoef(wrist, other_leg)[0, 1] > 0.7
+    shoulders = rel[:, sk.index("LeftArm")] - rel[:, sk.index("RightArm")]
+    hips = rel[:, sk.index("LeftUpLeg")] - rel[:, sk.index("RightUpLeg")]
+    shoulder_yaw = np.arctan2(-shoulders[:, 2], shoulders[:, 0])
+    hip_yaw = np.arctan2(-hips[:, 2], hips[:, 0])
+    assert np.corrcoef(shoulder_yaw, hip_yaw)[0, 1] < -0.7
+
+
+def test_idle_breathes_and_sways_with_feet_still(db):
+    clip = db.locomotion["idle"].clip
+    assert clip.duration_s >= 3.0
+    sway = np.ptp(clip.root_pos[:, 0])
+    assert 0.005 < sway < 0.05
+    chest = quat.to_rotvec(clip.local_rot[:, db.skeleton.index("Spine")])[:, 0]
+    assert np.ptp(chest) > np.deg2rad(0.3)
+
+
+# -- two-handed samples -----------------------------------------------------------------------
+
+
+def _trunk_rotvecs(db: MotionDatabase, clip, frame: int) -> np.ndarray:
+    trunk = [db.skeleton.index(n) for n in ("LowerBack", "Spine", "Spine1")]
+    return quat.to_rotvec(clip.local_rot[frame, trunk]).ravel()  # 9 DOFs
+
+
+def test_two_handed_samples_share_targets_and_keep_the_idle_arm_neutral(db):
+    for s in db.two_handed:
+        last = s.both.num_frames - 1
+        for hand, single in (("left", s.left), ("right", s.right)):
+            wrist = db.partition.hand(hand)
+            both_wrist = s.both.global_positions()[last, wrist]
+            assert np.linalg.norm(both_wrist - single.global_positions()[last, wrist]) < 1e-3
+            other_arm = db.partition.arm("right" if hand == "left" else "left")
+            rot = single.local_rot[:, other_arm]
+            assert quat.angle_between(rot, rot[:1]).max() < 1e-6
+
+
+def test_two_handed_trunk_differs_from_each_single_one_and_lies_between(db):
+    differs, between, total = 0, 0, 0
+    for s in db.two_handed:
+        last = s.both.num_frames - 1
+        left, right, both = (_trunk_rotvecs(db, c, last) for c in (s.left, s.right, s.both))
+        if np.abs(both - left).max() > np.deg2rad(0.5) and np.abs(both - right).max() > np.deg2rad(0.5):
+            differs += 1
+        lo, hi = np.minimum(left, right), np.maximum(left, right)
+        tol = np.deg2rad(0.5)
+        between += int(np.sum((both >= lo - tol) & (both <= hi + tol)))
+        total += both.size
+    assert differs >= 0.85 * len(db.two_handed)
+    assert between / total > 0.6
+    # not a linear blend of the two: a per-DOF least-squares weight leaves a residual
+    rows = []
+    for s in db.two_handed:
+        last = s.both.num_frames - 1
+        rows.append([_trunk_rotvecs(db, c, last) for c in (s.left, s.right, s.both)])
+    left, right, both = np.moveaxis(np.array(rows), 1, 0)
+    diff = left - right
+    w = np.sum(diff * (both - right), axis=0) / np.sum(diff * diff, axis=0)
+    residual = both - (w * left + (1 - w) * right)
+    assert np.sqrt(np.mean(residual**2)) > np.deg2rad(0.5)
