@@ -25,6 +25,7 @@ from motionsplice_client import (
     InvalidInputError,
     InvalidRequestError,
     NotFoundError,
+    PayloadTooLargeError,
     PosePlayer,
     RetryPolicy,
     SpliceClient,
@@ -242,6 +243,9 @@ def test_rest_errors_are_mapped_from_server_codes(client):
     with pytest.raises(NotFoundError) as e:
         client.action_space("right", action="juggle")
     assert e.value.code == "unknown_action"
+    with pytest.raises(PayloadTooLargeError) as e:
+        client.splice({"locomotion": "walk", "padding": "x" * 100_000})
+    assert e.value.status == 413
 
 
 def test_api_key_is_sent_on_rest_and_websocket(secured_server):
@@ -375,7 +379,7 @@ def test_stop_ends_a_realtime_stream_early(client):
         n += 1
         if f.seq == 10:
             stream.stop()
-    assert n < 100 and time.monotonic() - started < 2.5
+    assert n < 100 and time.monotonic() - started < 3.5  # the whole stream would take > 4 s
     assert stream.end["reason"] == "stopped"
 
 

@@ -476,3 +476,13 @@ def test_resume_decisions_follow_the_close_code():
     assert not _worth_retrying(api_error_from_response(401, {"error": {"code": "unauthorized", "message": ""}}))
     assert _worth_retrying(api_error_from_response(503, {"error": {"code": "not_ready", "message": ""}}))
     assert not _StreamCore({}, StreamOptions(resume=False)).can_resume(None)
+
+
+def test_retry_policy_backs_off_and_honours_retry_after():
+    from motionsplice_client import RetryPolicy
+
+    policy = RetryPolicy(attempts=4, backoff_s=0.1, max_backoff_s=1.0)
+    waits = [policy.delay_s(i) for i in range(6)]
+    assert all(0.05 <= w <= 1.0 for w in waits) and waits[5] >= 0.5  # doubles, jittered, capped
+    assert policy.delay_s(0, "0.7") == 0.7 and policy.delay_s(0, "30") == 1.0
+    assert 0.05 <= policy.delay_s(0, "soon") <= 0.1
