@@ -89,6 +89,7 @@ RESPLICE_CROSSFADE_S = 0.2
 BLEND_MAX_ITERATIONS = 12  # the IK touch-up finishes what blending leaves; bounded cost
 TOUCH_UP_MAX_DEG = 15.0  # per joint: a correction that keeps the pose the blend's, not a new motion
 CONTACT_SEARCH_FRAMES = 24  # how far (0.4 s) a passing contact may move toward a reachable moment
+CLAMP_INSET_M = 0.03  # a clamped target sits this far inside the reachable hull
 CONTACT_MARGIN_M = 0.08  # how deep inside the aligned hull the target should sit at contact
 _VIEW_CACHE = 8  # heights kept
 _PLACED_CACHE = 32  # placed locomotion clips kept
@@ -443,6 +444,11 @@ class Splicer:
                 if shift:
                     plan.schedule = self._schedule(base, plan, alignment.scale, contact_shift_s=shift)
             plan.provisional_contact_s = plan.schedule.contact_time_s
+            if plan.target is not None and plan.schedule.contact_time_s > base.duration_s + 1e-9:
+                raise RequestError(
+                    f"the {plan.hand} {plan.task.action} reaches its target {plan.schedule.contact_time_s:.2f} s "
+                    f"into the motion, after its end at {base.duration_s:.2f} s; ask for a longer duration_s"
+                )
         timing["time_alignment"] += time.perf_counter() - t0
 
         # blending: gestures first (fixed example), then each target hand in the context it really
@@ -593,9 +599,13 @@ class Splicer:
             cand = closest_points_on_triangles(local, vertices[tri[:, 0]], vertices[tri[:, 1]], vertices[tri[:, 2]])
             dist = np.linalg.norm(cand - local, axis=1)
             nearest, distance = cand[int(np.argmin(dist))], float(np.min(dist))
-        # nudge the clamped point just inside so the solver's query is interior
+        # pull the clamped point a little inside (3 cm, at most a quarter of the way to the centre):
+        # on the hull's surface a blend has no room to compensate its own error, just inside it has
         centre = vertices.mean(axis=0)
-        nearest = nearest + 1e-6 * (centre - nearest) / max(np.linalg.norm(centre - nearest), 1e-12)
+        inward = centre - nearest
+        gap = float(np.linalg.norm(inward))
+        if gap > 1e-12:
+            nearest = nearest + inward * (min(CLAMP_INSET_M, 0.25 * gap) / gap)
         world = quat.rotate(heading, nearest) + origin
         if req.on_unreachable == "error":
             raise UnreachableTargetError(plan.hand, plan.target, world, distance)
@@ -637,6 +647,9 @@ class Splicer:
         kwargs = {"max_iterations": BLEND_MAX_ITERATIONS}
         if self.blend_method is not None:
             kwargs["method"] = self.blend_method
+        # IPB on the aligned hull (its Delaunay is built and warmed once): the query shift of the
+        # solver absorbs the context's offset. Re-tetrahedralising the context hull per request
+        # measured 3x the CPU (bench/splicer.py) for no accuracy gain.
         result = solve_blend(plan.space, evaluator, target, **kwargs)
         plan.weights, plan.ipb = result.weights, result
 
