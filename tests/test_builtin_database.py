@@ -18,6 +18,7 @@ from motionsplice.builtin_database import action_targets, build_builtin_database
 from motionsplice.bvh import CMU_UNIT_M, load_bvh, save_bvh
 from motionsplice.database import MotionDatabase
 from motionsplice.errors import RequestError
+from motionsplice.footsteps import detect_cycle_contacts
 from scipy.spatial import ConvexHull, Delaunay
 
 HANDS = ("left", "right")
@@ -322,6 +323,21 @@ def test_stance_feet_are_planted(db, name):
         assert end_site.min() > -0.005  # nothing sinks through the floor
         if name != "idle":
             assert (~mask).sum() > 0.3 * mask.size  # the foot does swing
+
+
+@pytest.mark.parametrize("name", ["idle", "walk", "run"])
+def test_contacts_agree_with_the_footstep_detector(db, name):
+    # the generator's own stance phases are the ground truth; the project's detector,
+    # run on the motion alone, should see (almost) the same contacts
+    loco = db.locomotion[name]
+    found = detect_cycle_contacts(loco.clip, db.partition)
+    frames = loco.clip.num_frames
+    for side in HANDS:
+        mine, theirs = loco.contacts.mask(side, frames), found.mask(side, frames)
+        assert np.count_nonzero(mine != theirs) <= 4
+        mine_strikes = loco.contacts.strikes(side)
+        for strike in found.strikes(side):
+            assert np.abs(mine_strikes - strike).min() <= 2
 
 
 def test_walk_has_double_support_and_run_has_flight(db):

@@ -745,10 +745,18 @@ RUN = _Gait(
 
 
 def _contact_intervals(mask: np.ndarray) -> np.ndarray:
-    """Runs of True in a boolean frame mask as (N, 2) inclusive [first, last] frame pairs."""
+    """Runs of True in a closed cycle's frame mask as (N, 2) inclusive [first, last] frame pairs.
+
+    As in `footsteps.detect_cycle_contacts`, a contact over the seam shows as [a, last] and
+    [0, b], and a one-frame stub at either end (the neighbouring repetition's contact touching
+    the seam) is left out; its footstrike is listed in the strikes.
+    """
     padded = np.concatenate([[False], mask, [False]])
     edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    return (edges.reshape(-1, 2) - np.array([0, 1])).astype(np.int64)
+    intervals = (edges.reshape(-1, 2) - np.array([0, 1])).astype(np.int64)
+    last = mask.size - 1
+    stub = (intervals[:, 0] == intervals[:, 1]) & ((intervals[:, 0] == 0) | (intervals[:, 0] == last))
+    return intervals[~stub]
 
 
 class _GaitModel:
