@@ -32,6 +32,8 @@ from motionsplice_client.conventions import (
     positions_to_unreal,
     quats_to_unity,
     quats_to_unreal,
+    skeleton_to_unity,
+    skeleton_to_unreal,
 )
 from motionsplice_client.errors import (
     AuthError,
@@ -162,15 +164,20 @@ def test_forward_kinematics_commutes_with_conversion_on_a_cmu_clip(cmu_clips):
     rot, root = clip.local_rot[::10], clip.root_pos[::10]
     world = cq.forward_kinematics(parents, sk.offsets, root, rot)
     np.testing.assert_allclose(world, clip.global_positions()[::10], atol=1e-9)  # client FK == service FK
-    for to_pos, to_quat, to_frame in (
-        (positions_to_unity, quats_to_unity, frame_to_unity),
-        (positions_to_unreal, quats_to_unreal, frame_to_unreal),
+    for to_pos, to_quat, to_frame, to_skeleton in (
+        (positions_to_unity, quats_to_unity, frame_to_unity, skeleton_to_unity),
+        (positions_to_unreal, quats_to_unreal, frame_to_unreal, skeleton_to_unreal),
     ):
         converted = cq.forward_kinematics(parents, to_pos(sk.offsets), to_pos(root), to_quat(rot))
         np.testing.assert_allclose(converted, to_pos(world), atol=1e-7)
         f = to_frame(Frame(0, 0.0, root[0], rot[0], world[0]))
         np.testing.assert_allclose(f.positions, to_pos(world[0]))
         np.testing.assert_allclose(f.local_rot, to_quat(rot[0]))
+        # The skeleton converts with the same rule: FK of converted skeleton + frame = converted FK.
+        engine_sk = to_skeleton(_client_skeleton(sk))
+        offsets = np.array([j.offset for j in engine_sk.joints])
+        fk = cq.forward_kinematics(engine_sk.parents, offsets, f.root_pos, f.local_rot)
+        np.testing.assert_allclose(fk, f.positions, atol=1e-7)
 
 
 # --- BVH writer ---------------------------------------------------------------------------
@@ -486,3 +493,12 @@ def test_retry_policy_backs_off_and_honours_retry_after():
     assert all(0.05 <= w <= 1.0 for w in waits) and waits[5] >= 0.5  # doubles, jittered, capped
     assert policy.delay_s(0, "0.7") == 0.7 and policy.delay_s(0, "30") == 1.0
     assert 0.05 <= policy.delay_s(0, "soon") <= 0.1
+
+
+def test_a_header_whose_binary_layout_disagrees_is_rejected():
+    core = _StreamCore({"locomotion": "walk"}, StreamOptions(encoding="binary"))
+    joints = [{"name": "Hips", "parent": -1, "offset": [0, 0, 0]}, {"name": "Spine", "parent": 0, "offset": [0, 1, 0]}]
+    header = {"type": "header", "fps": 60, "frame_count": 3, "skeleton": {"joints": joints}, "encoding": "binary"}
+    core.on_message(json.dumps({**header, "layout": {"frame_bytes": 52}}))  # 8 + 12 + 16 * 2
+    with pytest.raises(StreamProtocolError, match="52"):
+        core.on_message(json.dumps({**header, "positions": True, "layout": {"frame_bytes": 52}}))

@@ -26,6 +26,7 @@ from dataclasses import replace
 import numpy as np
 
 from .frames import Frame
+from .models import Joint, Skeleton
 
 UNITY_AXES = np.diag([-1.0, 1.0, 1.0])
 UNREAL_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -75,3 +76,19 @@ def frame_to_unreal(frame: Frame) -> Frame:
         local_rot=quats_to_unreal(frame.local_rot),
         positions=None if frame.positions is None else positions_to_unreal(frame.positions),
     )
+
+
+def _convert_skeleton(skeleton: Skeleton, to_pos) -> Skeleton:
+    joints = [Joint(j.name, j.parent, tuple(float(v) for v in to_pos(j.offset)), j.layer) for j in skeleton.joints]
+    rest = None if skeleton.rest_pose is None else to_pos(np.asarray(skeleton.rest_pose)).tolist()
+    return replace(skeleton, joints=joints, rest_pose=rest)
+
+
+def skeleton_to_unity(skeleton: Skeleton) -> Skeleton:
+    """Joint offsets (and rest pose) in Unity's axes; pair with frame_to_unity."""
+    return _convert_skeleton(skeleton, positions_to_unity)
+
+
+def skeleton_to_unreal(skeleton: Skeleton) -> Skeleton:
+    """Joint offsets (and rest pose) in Unreal's axes and centimetres; pair with frame_to_unreal."""
+    return _convert_skeleton(skeleton, positions_to_unreal)

@@ -36,7 +36,7 @@ from .errors import (
     api_error_from_response,
     stream_error_from_close,
 )
-from .frames import Frame, decode_binary_frame, frame_from_json
+from .frames import Frame, binary_frame_size, decode_binary_frame, frame_from_json
 from .models import HANDS, Skeleton, SpliceReport, _vec3
 
 if TYPE_CHECKING:
@@ -179,6 +179,15 @@ class _StreamCore:
             same = data.get("frame_count") == self.header.get("frame_count") and skeleton.names == self.skeleton.names
             if not same:
                 raise StreamProtocolError("resumed stream's header differs from the original", code="protocol")
+        layout = data.get("layout") or {}
+        positions = bool(data.get("positions", self.options.positions))
+        expected = binary_frame_size(len(skeleton.joints), positions)
+        if data.get("encoding", self.options.encoding) == "binary" and layout.get("frame_bytes", expected) != expected:
+            raise StreamProtocolError(
+                f"server's binary layout has {layout['frame_bytes']} bytes per frame; this client reads "
+                f"{expected} (8 + 12 + 16 J{' + 12 J' if positions else ''}, J = {len(skeleton.joints)})",
+                code="protocol",
+            )
         self.header, self.skeleton = data, skeleton
         self.headers_seen += 1
 
