@@ -32,20 +32,6 @@ READY_TIMEOUT_S = float(os.environ.get("MOTIONSPLICE_TEST_READY_TIMEOUT_S", "120
 TEST_API_KEY = "test-key-7f3c"
 
 
-def _real_splicer_available() -> bool:
-    # TEMPORARY: the real splicer once it is committed; MOTIONSPLICE_TEST_FAKE_SPLICER=0/1 overrides.
-    forced = os.environ.get("MOTIONSPLICE_TEST_FAKE_SPLICER")
-    if forced is not None:
-        return forced == "0"
-    tracked = subprocess.run(
-        ["git", "ls-files", "service/motionsplice/splicer.py", "service/motionsplice/builtin_database.py"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-    ).stdout.split()
-    return len(tracked) == 2
-
-
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -68,9 +54,8 @@ class LiveServer:
         return {"Authorization": f"Bearer {self.api_key}"} if self.api_key else {}
 
 
-@contextlib.contextmanager
-def start_server(**settings: str):
-    """A server process with MOTIONSPLICE_<NAME>=value for each keyword; stopped on exit."""
+def launch_server(**settings: str) -> LiveServer:
+    """Start a server process (not yet ready) with MOTIONSPLICE_<NAME>=value for each keyword."""
     port = free_port()
     env = dict(os.environ)
     env.update(
@@ -82,33 +67,21 @@ def start_server(**settings: str):
         }
     )
     env.update({f"MOTIONSPLICE_{k.upper()}": str(v) for k, v in settings.items()})
-    if _real_splicer_available():
-        cmd = [sys.executable, "-m", "motionsplice.server", "--host", "127.0.0.1", "--port", str(port)]
-    else:  # TEMPORARY until motionsplice.splicer lands
-        cmd = [sys.executable, str(REPO / "tests" / "service_fake_backend.py"), str(port)]
-    with tempfile.NamedTemporaryFile("w+b", prefix="motionsplice-server-", suffix=".log") as log_file:
+    cmd = [sys.executable, "-m", "motionsplice.server", "--host", "127.0.0.1", "--port", str(port)]
+    fd, log_name = tempfile.mkstemp(prefix="motionsplice-server-", suffix=".log")
+    with os.fdopen(fd, "wb") as log_file:
         process = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log_file, stderr=subprocess.STDOUT)
-        server = LiveServer(
-            f"http://127.0.0.1:{port}",
-            f"ws://127.0.0.1:{port}/v1/stream",
-            settings.get("api_key"),
-            process,
-            Path(log_file.name),
-            env,
-        )
-        try:
-            _wait_ready(server)
-            yield server
-        finally:
-            process.terminate()
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+    return LiveServer(
+        f"http://127.0.0.1:{port}",
+        f"ws://127.0.0.1:{port}/v1/stream",
+        settings.get("api_key"),
+        process,
+        Path(log_name),
+        env,
+    )
 
 
-def _wait_ready(server: LiveServer) -> None:
+def wait_ready(server: LiveServer) -> LiveServer:
     deadline = time.monotonic() + READY_TIMEOUT_S
     while True:
         if server.process.poll() is not None:
@@ -116,21 +89,54 @@ def _wait_ready(server: LiveServer) -> None:
             raise RuntimeError(f"server exited with {server.process.returncode}:\n{tail}")
         with contextlib.suppress(httpx.HTTPError):
             if httpx.get(server.base_url + "/readyz", timeout=1.0).status_code == 200:
-                return
+                return server
         if time.monotonic() > deadline:
             raise RuntimeError("server not ready in time:\n" + "\n".join(server.log_lines()[-30:]))
         time.sleep(0.1)
 
 
+def stop_server(server: LiveServer) -> None:
+    server.process.terminate()
+    try:
+        server.process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        server.process.kill()
+        server.process.wait()
+    with contextlib.suppress(OSError):
+        server.log_path.unlink()
+
+
+@contextlib.contextmanager
+def start_server(**settings: str):
+    """A ready server with MOTIONSPLICE_<NAME>=value for each keyword; stopped on exit."""
+    server = launch_server(**settings)
+    try:
+        yield wait_ready(server)
+    finally:
+        stop_server(server)
+
+
 @pytest.fixture(scope="session")
-def live_server():
+def _session_servers():
+    # Both start at once: their database loads overlap instead of adding up.
+    servers = {
+        "live": launch_server(),
+        "secured": launch_server(api_key=TEST_API_KEY),
+    }
+    try:
+        yield servers
+    finally:
+        for server in servers.values():
+            stop_server(server)
+
+
+@pytest.fixture(scope="session")
+def live_server(_session_servers):
     """The shared server (built-in database, no API key, no rate limit)."""
-    with start_server() as server:
-        yield server
+    return wait_ready(_session_servers["live"])
 
 
 @pytest.fixture(scope="session")
-def secured_server():
+def secured_server(_session_servers):
     """A second server that requires ``Authorization: Bearer <api_key>`` (or ?token= on websockets)."""
-    with start_server(api_key=TEST_API_KEY) as server:
-        yield server
+    return wait_ready(_session_servers["secured"])

@@ -93,3 +93,22 @@ async def run_stream(url: str, first, on_frame=None, raw_first: bool = False, **
         record.close_code = ws.close_code
         record.close_reason = ws.close_reason or ""
     return record
+
+
+def reachable_targets(base_url: str, request: dict, hand: str = "left", headers: dict | None = None) -> list[list]:
+    """Two world targets the hand can reach in this request: the centre of its hull at contact
+    (reported by a clamped probe splice) and a point 8 cm below it. Checked with on_unreachable=error."""
+    import httpx
+
+    probe = dict(request, on_unreachable="clamp")
+    probe[hand] = {"action": "reach", "target": [0.4 if hand == "left" else -0.4, 1.2, 1.0]}
+    r = httpx.post(base_url + "/v1/splices", json=probe, headers=headers or {}, timeout=120)
+    assert r.status_code == 200, r.text
+    info = r.json()["report"]["hands"][hand]
+    centre = info.get("hull_centroid") or info.get("aimed_target")
+    targets = [[round(v, 4) for v in centre], [round(centre[0], 4), round(centre[1] - 0.08, 4), round(centre[2], 4)]]
+    for target in targets:
+        check = dict(request, **{hand: {"action": "reach", "target": target}})
+        r = httpx.post(base_url + "/v1/splices", json=check, headers=headers or {}, timeout=120)
+        assert r.status_code == 200, f"hull centre {target} not reachable: {r.text}"
+    return targets

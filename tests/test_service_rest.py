@@ -9,13 +9,17 @@ import numpy as np
 import pytest
 from motionsplice.clip import Clip
 from motionsplice.skeleton import Skeleton
+from service_ws_helpers import reachable_targets
 
-WALK = {"locomotion": "walk", "duration_s": 2.0, "left": {"action": "reach", "target": [0.45, 1.1, 1.2]}}
 FAR_AWAY = [60.0, 1.0, 1.0]
+WALK: dict = {}  # walk 2 s, left hand reaching a reachable target (set by the client fixture)
 
 
 @pytest.fixture(scope="module")
 def client(live_server):
+    request = {"locomotion": "walk", "duration_s": 2.0}
+    target, _ = reachable_targets(live_server.base_url, request)
+    WALK.update(request, left={"action": "reach", "target": target})
     with httpx.Client(base_url=live_server.base_url, timeout=60) as c:
         yield c
 

@@ -8,11 +8,23 @@ import json
 import httpx
 import numpy as np
 import pytest
-from service_ws_helpers import run_stream, start_message
+from service_ws_helpers import reachable_targets, run_stream, start_message
 
-REQUEST = {"locomotion": "walk", "duration_s": 1.0, "left": {"action": "reach", "target": [0.45, 1.1, 0.8]}}
-NEW_TARGET = [0.5, 1.0, 1.0]
 FAR_AWAY = [60.0, 1.0, 1.0]
+REQUEST: dict = {}  # walk 1 s, left hand reaching a reachable target (set by the fixture below)
+LONG: dict = {}  # the same over 2 s
+NEW_TARGET: list = []  # another reachable target for LONG
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _targets(live_server):
+    short = {"locomotion": "walk", "duration_s": 1.0}
+    long = {"locomotion": "walk", "duration_s": 2.0}
+    first, _ = reachable_targets(live_server.base_url, short)
+    target, other = reachable_targets(live_server.base_url, long)
+    REQUEST.update(short, left={"action": "reach", "target": first})
+    LONG.update(long, left={"action": "reach", "target": target})
+    NEW_TARGET[:] = other
 
 
 def stream(server, first, **kw):
@@ -56,7 +68,7 @@ def test_stream_header_frames_end(live_server, encoding, pace):
 
 
 def test_realtime_paces_frames_at_their_times(live_server):
-    request = dict(REQUEST, duration_s=2.0)
+    request = LONG
     rec = stream(live_server, start_message(request, encoding="binary", pace="realtime"))
     arrivals = np.array(rec.arrivals) - rec.arrivals[0]
     due = np.array(rec.seqs()) / rec.header["fps"]
@@ -67,7 +79,7 @@ def test_realtime_paces_frames_at_their_times(live_server):
 
 
 def test_asap_is_faster_than_realtime(live_server):
-    request = dict(REQUEST, duration_s=3.0)
+    request = {"locomotion": "walk", "duration_s": 3.0}
     rec = stream(live_server, start_message(request, encoding="binary", pace="asap"))
     assert len(rec.frames) == rec.header["frame_count"]
     assert rec.arrivals[-1] - rec.arrivals[0] < 1.0  # 3 s of motion
@@ -93,7 +105,7 @@ def update_after(frame_seq: int, hand: str, target):
 
 
 def test_mid_stream_update_resplices_the_rest_without_a_pop(live_server):
-    request = dict(REQUEST, duration_s=2.0)
+    request = LONG
     rec = stream(live_server, start_message(request, pace="realtime"), on_frame=update_after(20, "left", NEW_TARGET))
     assert len(rec.acks) == 1, rec.controls
     ack = rec.acks[0]
@@ -124,7 +136,7 @@ def test_unreachable_update_is_refused_and_the_stream_continues(live_server):
 
 
 def test_resume_replays_updates_and_continues_exactly(live_server):
-    request = dict(REQUEST, duration_s=2.0)
+    request = LONG
     cut = 50
 
     async def update_then_drop(ws, record):
@@ -149,7 +161,7 @@ def test_resume_replays_updates_and_continues_exactly(live_server):
 
 
 def test_stop_ends_the_stream_early(live_server):
-    request = dict(REQUEST, duration_s=4.0)
+    request = {"locomotion": "walk", "duration_s": 4.0}
 
     async def stop_at_10(ws, record):
         if record.frames[-1]["seq"] == 10:
@@ -209,7 +221,7 @@ def test_malformed_mid_stream_messages(live_server, message, close_code, code):
         if record.frames[-1]["seq"] == 3:
             await ws.send(message)
 
-    rec = stream(live_server, start_message(dict(REQUEST, duration_s=2.0), pace="realtime"), on_frame=misbehave)
+    rec = stream(live_server, start_message(LONG, pace="realtime"), on_frame=misbehave)
     assert rec.header is not None and 3 <= len(rec.frames) < rec.header["frame_count"]
     assert [e["code"] for e in rec.errors] == [code]
     assert rec.end is None

@@ -87,6 +87,22 @@ class ServiceState:
             self.metrics.splice_compute.labels(kind).observe(time.perf_counter() - started)
 
 
+    def splice_id(self, request_model: SpliceRequestModel) -> str:
+        backend = self.require_backend()
+        payload = {"db": backend.name, "request": request_model.model_dump(mode="json")}
+        return encode_id(payload, self.settings.id_secret)
+
+    async def cached_splice(self, request_model: SpliceRequestModel, compute=None):
+        """The splice of a request: from the cache (splices are deterministic), else computed."""
+        splice_id = self.splice_id(request_model)
+        result = self.cache.get(splice_id)
+        if result is None:
+            backend = self.require_backend()
+            result = await (compute or self.compute)("splice", backend.splice, request_model)
+            self.cache.put(splice_id, result, int(result.clip.num_frames))
+        return result
+
+
 class RateLimiter:
     """Token bucket per client key; rate 0 disables it."""
 
@@ -340,11 +356,7 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
         return {**space.to_dict(), "action": action, "height_m": float(height)}
 
     async def _splice_payload(request_model: SpliceRequestModel, splice_id: str, include_frames: bool):
-        b = state.require_backend()
-        result = state.cache.get(splice_id)
-        if result is None:
-            result = await state.compute("splice", b.splice, request_model)
-            state.cache.put(splice_id, result, int(result.clip.num_frames))
+        result = await state.cached_splice(request_model)
         body = {"id": splice_id, "report": result.report}
         if include_frames:
             body["frames"] = await state.compute("format", _frames_list, result.clip)
@@ -359,9 +371,6 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
                 {"max_duration_s": settings.max_duration_s},
             )
 
-    def _id_payload(b: Backend, request_model: SpliceRequestModel) -> dict:
-        return {"db": b.name, "request": request_model.model_dump(mode="json")}
-
     Include = Annotated[str | None, Query(pattern="^frames$", description="'frames' adds the frames")]
 
     @api.post("/splices", response_model=SpliceResponse, tags=["splices"])
@@ -370,7 +379,7 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
     ):
         """Splice once; the answer carries an id that GET /v1/splices/{id} serves again."""
         _check_limits(request_model)
-        splice_id = encode_id(_id_payload(b, request_model), settings.id_secret)
+        splice_id = state.splice_id(request_model)
         body = await _splice_payload(request_model, splice_id, include == "frames")
         return JSONResponse(body)
 
@@ -398,10 +407,7 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
     async def get_splice_bvh(splice_id: str, b: Annotated[Backend, Depends(backend)]):
         """The splice as a BVH file (metres, Y up) to download."""
         request_model = _request_of(b, splice_id)
-        result = state.cache.get(splice_id)
-        if result is None:
-            result = await state.compute("splice", b.splice, request_model)
-            state.cache.put(splice_id, result, int(result.clip.num_frames))
+        result = await state.cached_splice(request_model)
         data = await state.compute("format", bvh_bytes, result.clip)
         return Response(
             data,

@@ -35,8 +35,6 @@ class Backend:
     db: Any  # MotionDatabase
     splicer: Any  # Splicer (or anything with the same splice/resplice API)
     load_time_s: float = 0.0
-    # (SpliceRequest, HandTask) classes; None means motionsplice.splicer's
-    request_classes: tuple | None = None
 
     @property
     def name(self) -> str:
@@ -44,10 +42,7 @@ class Backend:
 
     # -- requests --------------------------------------------------------------------------
     def library_request(self, model: SpliceRequestModel):
-        if self.request_classes is None:
-            from ..splicer import HandTask, SpliceRequest
-        else:
-            SpliceRequest, HandTask = self.request_classes
+        from ..splicer import HandTask, SpliceRequest
 
         def task(m: HandTaskModel | None):
             if m is None:

@@ -67,6 +67,12 @@ class Settings(BaseSettings):
     update_lead_s: float = Field(
         default=0.1, ge=0, description="An update re-splices from this far after the next unsent frame."
     )
+    socket_send_buffer_bytes: int = Field(
+        default=256 * 1024,
+        ge=0,
+        description="Kernel send buffer per connection (SO_SNDBUF; 0 = OS autotuning, up to MBs). Bounds what a "
+        "stalled client can hold and makes backpressure reach the stream quickly.",
+    )
     compute_threads: int = Field(default=4, ge=1, description="Threads running splice computations.")
 
     # -- process -------------------------------------------------------------------------

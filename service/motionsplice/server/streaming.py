@@ -251,7 +251,7 @@ class StreamSession:
     async def prepare(self, start: StartMessage):
         backend = self.state.backend
         self.model = start.request  # the request with every applied update's target
-        result = await self._splice("splice", backend.splice, self.model)
+        result = await self.state.cached_splice(start.request, self._splice)
         if start.resume is not None:
             # Splices are deterministic: replaying the acknowledged updates rebuilds the same frames.
             for update in sorted(start.resume.updates, key=lambda u: u.at_seq):

@@ -1,0 +1,237 @@
+"""Limits and backpressure on dedicated real servers: full server, message/body size, duration,
+rate limit, and clients that stop reading (the server drops/closes them; others keep their pace)."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import contextlib
+import json
+import os
+import re
+import socket
+import struct
+import time
+
+import httpx
+import numpy as np
+import pytest
+import websockets
+from conftest_server import launch_server, stop_server, wait_ready
+from service_ws_helpers import run_stream, start_message
+
+REQUEST = {"locomotion": "walk", "duration_s": 1.0}
+
+
+@pytest.fixture(scope="module")
+def _servers():
+    # Launched together so their database loads overlap.
+    servers = {
+        "limited": launch_server(
+            max_streams="3",
+            max_lag_s="1.0",
+            max_body_bytes="2048",
+            max_ws_message_bytes="2048",
+            max_duration_s="12",
+            socket_send_buffer_bytes="32768",
+        ),
+        "rate": launch_server(rate_limit_per_s="0.2", rate_limit_burst="3"),
+    }
+    try:
+        yield servers
+    finally:
+        for server in servers.values():
+            stop_server(server)
+
+
+@pytest.fixture(scope="module")
+def limited_server(_servers):
+    return wait_ready(_servers["limited"])
+
+
+@pytest.fixture(scope="module")
+def rate_limited_server(_servers):
+    return wait_ready(_servers["rate"])
+
+
+def metric(text: str, name: str, **labels) -> float:
+    """Sum of a metric's samples whose labels include the given ones."""
+    total = 0.0
+    for line in text.splitlines():
+        m = re.match(rf"^{name}(?:\{{(.*)\}})? (\S+)$", line)
+        if not m:
+            continue
+        have = dict(re.findall(r'(\w+)="([^"]*)"', m.group(1) or ""))
+        if all(have.get(k) == v for k, v in labels.items()):
+            total += float(m.group(2))
+    return total
+
+
+def metrics_text(server) -> str:
+    return httpx.get(server.base_url + "/metrics").text
+
+
+# -- sizes and durations ----------------------------------------------------------------------
+def test_small_body_limit_and_duration_limit(limited_server):
+    url = limited_server.base_url + "/v1/splices"
+    r = httpx.post(url, json={"locomotion": "walk", "pad": "x" * 3000})
+    assert r.status_code == 413 and r.json()["error"]["code"] == "body_too_large"
+    r = httpx.post(url, json={"locomotion": "walk", "duration_s": 13})
+    assert r.status_code == 422 and r.json()["error"]["details"] == {"max_duration_s": 12.0}
+
+
+def test_oversized_websocket_messages_close_1009(limited_server):
+    big = json.dumps(start_message(REQUEST, pad="x" * 3000))
+    rec = asyncio.run(run_stream(limited_server.ws_url, big, raw_first=True))
+    assert [e["code"] for e in rec.errors] == ["message_too_big"] and rec.close_code == 1009
+    # Far above the limit the protocol layer refuses the frame itself, also with 1009.
+    huge = json.dumps(start_message(REQUEST, pad="x" * 40000))
+    rec = asyncio.run(run_stream(limited_server.ws_url, huge, raw_first=True))
+    assert rec.close_code == 1009 and rec.frames == []
+
+
+# -- a full server ------------------------------------------------------------------------------
+def test_server_full_closes_1013_and_recovers(limited_server):
+    async def hold(ready: asyncio.Event, release: asyncio.Event):
+        async with websockets.connect(limited_server.ws_url) as ws:
+            # binary: small frames, so even a briefly starved test process is never "too slow"
+            await ws.send(json.dumps(start_message(dict(REQUEST, duration_s=10.0), pace="realtime", encoding="binary")))
+            assert json.loads(await ws.recv())["type"] == "header"
+            ready.set()
+            while not release.is_set():  # keep reading, so the server has no reason to drop us
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(ws.recv(), 0.1)
+
+    async def scenario():
+        release = asyncio.Event()
+        readies = [asyncio.Event() for _ in range(3)]
+        holders = [asyncio.create_task(hold(ready, release)) for ready in readies]
+        await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 60)
+        refused = await run_stream(limited_server.ws_url, start_message(REQUEST))
+        release.set()
+        await asyncio.gather(*holders)
+        await asyncio.sleep(0.3)
+        accepted = await run_stream(limited_server.ws_url, start_message(REQUEST, pace="asap"))
+        return refused, accepted
+
+    refused, accepted = asyncio.run(scenario())
+    assert [e["code"] for e in refused.errors] == ["server_full"], refused.controls
+    assert refused.close_code == 1013
+    assert accepted.close_code == 1000 and accepted.end is not None
+
+
+# -- rate limit ---------------------------------------------------------------------------------
+def test_rate_limit_per_client(rate_limited_server):
+    url = rate_limited_server.base_url
+    codes = [httpx.get(url + "/v1/clips").status_code for _ in range(4)]
+    assert codes == [200, 200, 200, 429]  # burst 3, then one token per 5 s
+    r = httpx.get(url + "/v1/skeleton")
+    assert r.status_code == 429 and r.json()["error"]["code"] == "rate_limited"
+    assert int(r.headers["retry-after"]) >= 1
+    assert r.json()["error"]["details"]["retry_after_s"] > 0
+    assert httpx.get(url + "/healthz").status_code == 200  # probes and metrics are not limited
+    assert httpx.get(url + "/metrics").status_code == 200
+    rec = asyncio.run(run_stream(rate_limited_server.ws_url, start_message(REQUEST)))
+    assert [e["code"] for e in rec.errors] == ["rate_limited"] and rec.close_code == 1008
+
+
+def test_update_flood_is_rate_limited(live_server):
+    async def flood(ws, record):
+        if record.frames[-1]["seq"] == 2:
+            for _ in range(100):
+                await ws.send(json.dumps({"type": "update", "hand": "left", "target": [0.45, 1.1, 0.8]}))
+
+    request = {
+        "locomotion": "walk",
+        "duration_s": 3.0,
+        "left": {"action": "reach", "target": [0.45, 1.1, 0.8]},
+        "on_unreachable": "clamp",  # reachability is not the point here
+    }
+    rec = asyncio.run(run_stream(live_server.ws_url, start_message(request), on_frame=flood))
+    assert [e["code"] for e in rec.errors] == ["rate_limited"] and rec.close_code == 1008
+
+
+# -- clients that stop reading ----------------------------------------------------------------------
+def _masked_text_frame(text: str) -> bytes:
+    payload = text.encode()
+    mask = os.urandom(4)
+    head = bytes([0x81])  # FIN + text
+    if len(payload) < 126:
+        head += bytes([0x80 | len(payload)])
+    else:
+        head += bytes([0x80 | 126]) + struct.pack("!H", len(payload))
+    return head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+
+
+async def stalled_client(url: str, start: dict, stall_s: float) -> dict:
+    """A raw-socket websocket client: handshake, send start, then read NOTHING for stall_s.
+
+    (Library clients keep reading into their own buffers; this one leaves the bytes in the
+    kernel, as a frozen game client would.) Then it drains to EOF and reports the bytes."""
+    loop = asyncio.get_running_loop()
+    host, port = url.split("//")[1].split("/")[0].split(":")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # before connect: the window it advertises
+    sock.setblocking(False)
+    await loop.sock_connect(sock, (host, int(port)))
+    key = base64.b64encode(os.urandom(16)).decode()
+    handshake = (
+        f"GET /v1/stream HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+        f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+    )
+    await loop.sock_sendall(sock, handshake.encode())
+    response = b""
+    while b"\r\n\r\n" not in response:
+        response += await loop.sock_recv(sock, 1)  # byte by byte: leave the frames in the kernel
+    assert response.startswith(b"HTTP/1.1 101"), response
+    await loop.sock_sendall(sock, _masked_text_frame(json.dumps(start)))
+    await asyncio.sleep(stall_s)
+    received = 0
+    started = time.monotonic()
+    with sock:
+        while time.monotonic() - started < 20:
+            chunk = await asyncio.wait_for(loop.sock_recv(sock, 1 << 20), 20)
+            if not chunk:
+                break
+            received += len(chunk)
+    return {"bytes": received, "eof": time.monotonic() - started < 20}
+
+
+def test_stalled_clients_are_dropped_and_closed_while_others_keep_pace(limited_server):
+    slow_start = start_message(dict(REQUEST, duration_s=10.0), encoding="json", pace="realtime", positions=True)
+    slow_asap = start_message(dict(REQUEST, duration_s=10.0), encoding="json", pace="asap", positions=True)
+    good_start = start_message(dict(REQUEST, duration_s=3.0), encoding="binary", pace="realtime")
+    before = metrics_text(limited_server)
+
+    async def scenario():
+        slow = asyncio.create_task(stalled_client(limited_server.ws_url, slow_start, stall_s=5.0))
+        slow2 = asyncio.create_task(stalled_client(limited_server.ws_url, slow_asap, stall_s=5.0))
+        await asyncio.sleep(0.5)  # the stalled streams are filling their buffers
+        good = await run_stream(limited_server.ws_url, good_start)
+        return good, await slow, await slow2
+
+    started = time.monotonic()
+    good, slow, slow2 = asyncio.run(scenario())
+    elapsed = time.monotonic() - started
+    after = metrics_text(limited_server)
+
+    # The healthy realtime stream got every frame, on time, while two clients were stuck.
+    assert good.close_code == 1000 and good.end["frames_dropped"] == 0
+    assert good.seqs() == list(range(good.header["frame_count"]))
+    lateness = (np.array(good.arrivals) - good.arrivals[0]) - np.array(good.seqs()) / good.header["fps"]
+    assert np.percentile(lateness, 90) < 0.05 and lateness.max() < 0.25, lateness.max()
+
+    # The server closed the stalled connections well before their 10 s of motion were over.
+    assert slow["eof"] and slow2["eof"]
+    assert elapsed < 9.0
+    delta = {
+        "dropped": metric(after, "motionsplice_ws_frames_dropped_total")
+        - metric(before, "motionsplice_ws_frames_dropped_total"),
+        "too_slow": metric(after, "motionsplice_ws_errors_total", code="client_too_slow")
+        - metric(before, "motionsplice_ws_errors_total", code="client_too_slow"),
+        "closed_1013": metric(after, "motionsplice_ws_streams_total", close_code="1013")
+        - metric(before, "motionsplice_ws_streams_total", close_code="1013"),
+    }
+    assert delta["dropped"] > 0, delta  # realtime: latest wins
+    assert delta["too_slow"] == 2 and delta["closed_1013"] == 2, delta
+    assert metric(after, "motionsplice_ws_active_streams") == 0
