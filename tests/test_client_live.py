@@ -280,7 +280,7 @@ def test_gets_are_retried_and_posts_are_not(live_server, proxy):
         c.health()
 
 
-def test_async_client_has_the_same_methods(live_server, reference):
+def test_async_client_has_the_same_methods(live_server, reference, tmp_path):
     frames, _stream, rest = reference
 
     async def run():
@@ -295,9 +295,17 @@ def test_async_client_has_the_same_methods(live_server, reference):
             assert (await c.get_splice(report.id)).frame_count == rest.frame_count
             with pytest.raises(InvalidRequestError):
                 await c.splice(SpliceRequest("moonwalk"))
+            bvh = await c.download_bvh(report.id, tmp_path / "async.bvh")
+            assert load_bvh(bvh, scale=1.0).num_frames == rest.frame_count
             stream = c.stream(REQUEST, encoding="json", pace="asap")
             got = [f async for f in stream]
             assert stream.report.frame_count == len(got)
+            async with c.stream(REQUEST, encoding="binary", pace="realtime") as live:
+                assert live.frame_count == rest.frame_count  # header read on entry
+                async for f in live:
+                    if f.seq == 5:
+                        await live.stop()
+            assert live.end["reason"] == "stopped" and live.last_seq < rest.frame_count - 1
             return got
 
     assert_same_frames(asyncio.run(run()), frames, atol=1e-5)
