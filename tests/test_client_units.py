@@ -502,3 +502,17 @@ def test_a_header_whose_binary_layout_disagrees_is_rejected():
     core.on_message(json.dumps({**header, "layout": {"frame_bytes": 52}}))  # 8 + 12 + 16 * 2
     with pytest.raises(StreamProtocolError, match="52"):
         core.on_message(json.dumps({**header, "positions": True, "layout": {"frame_bytes": 52}}))
+
+
+def test_player_recovers_latency_after_a_late_first_frame_without_a_pop():
+    n = 300
+    arrivals = 0.5 + np.arange(n) * DT
+    arrivals[0] += 0.8 * DT  # the first frame was held up; the path is really 0.5 s
+    player = PosePlayer(FPS)
+    poses = play(player, arrivals, until=0.5 + (n - 3) * DT)
+    late = [(now, p) for now, p in poses if now > 3.0]
+    lags = np.array([now - p.t for now, p in late])
+    np.testing.assert_allclose(lags, 0.5 + 1.25 * DT, atol=1e-6)  # the extra 0.8 frame is gone
+    ticks = np.array([now for now, _ in poses])
+    steps = np.diff([p.t for _, p in poses]) / np.diff(ticks)
+    assert steps.max() <= 1.0 + 2 * player.catch_up_rate + 1e-6  # caught up smoothly, no jump
