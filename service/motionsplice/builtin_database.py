@@ -30,7 +30,8 @@ spread over LowerBack/Spine/Spine1 in fixed shares) minimises
 where a_h in [0, 1] is how far hand h has progressed into its action (0 in the neutral pose,
 1 at the apex), solved by a few vectorised Gauss-Newton steps; each arm is then solved by
 analytic IK to its target (elbow 0-150 degrees, swivel from a fixed down-back hint that turns
-outward for raised targets; the clavicle follows the target a little). Every trunk in this
+outward for raised targets; the clavicle follows the target a little), and the head turns part
+of the way toward the activity-weighted mean of the acting hands' targets (not when drinking). Every trunk in this
 database (reaches, punches, knocks, drinks, two-handed samples, one hand or two) comes from
 this one model, so the layered trunk interpolation (DESIGN.md Sec. 6) is tested against a
 nonlinear ground truth rather than a restatement of itself. Real people also turn their
@@ -275,6 +276,7 @@ class _Rows:
     hand_flex: np.ndarray  # (P, 2) wrist flexion, radians
     finger_curl: np.ndarray  # (P, 2) radians
     head: np.ndarray  # (P, 3) extra head rotation vector
+    gaze: np.ndarray  # (P,) how much the head turns toward the acting hands' targets, [0, 1]
 
     @property
     def poses(self) -> int:
@@ -312,6 +314,7 @@ def _standing(rig: _Rig, rows: _Rows):
     trunk_r = solve_trunk(sk, root_pos, root_rot, rows.target, weights, _shoulder_joints(rig), comfort, TRUNK_STIFFNESS)
     _set_trunk_and_head(rig, local_rot, trunk_r, rows.head)
     chest_pos, chest_rot = chain_world(sk, root_pos, root_rot, local_rot, _j(rig, "Spine1"))
+    _look_at_targets(rig, local_rot, chest_pos, chest_rot, trunk_r, rows, weights)
     reached = np.empty((poses, 2, 3))
     for k, hand in enumerate(HANDS):
         neutral = chest_pos + quat.rotate(chest_rot, _neutral_wrist_chest(rig, hand))
@@ -321,6 +324,35 @@ def _standing(rig: _Rig, rows: _Rows):
         curl = np.where(acting, rows.finger_curl[:, k], RELAXED_CURL_RAD)
         reached[:, k] = _set_arm(rig, hand, local_rot, chest_pos, chest_rot, target, flex, curl)
     return root_pos, local_rot, reached, trunk_r
+
+
+GAZE_SHARE = 0.7  # the head turns this share of the way toward what the hands go for (eyes do the rest)
+EYES_FROM_HEAD = np.array([0.0, 0.08, 0.09])
+
+
+def _look_at_targets(rig: _Rig, local_rot, chest_pos, chest_rot, trunk_r, rows: _Rows, weights) -> None:
+    """Turn neck and head toward the activity-weighted mean of the acting hands' targets.
+
+    Yaw and pitch are measured in the chest frame and limited smoothly (about 55 and 35
+    degrees); Neck1 takes 40% of the turn and Head 60%, on top of their trunk counter-rotation.
+    """
+    total = weights.sum(axis=1)
+    engaged = rows.gaze * weights.max(axis=1)
+    if not np.any(engaged > 0):
+        return
+    focus = np.sum(weights[..., None] * rows.target, axis=1) / np.maximum(total, 1e-12)[:, None]
+    sk = rig.skeleton
+    eyes = sum(sk.offsets[_j(rig, n)] for n in ("Neck", "Neck1", "Head")) + EYES_FROM_HEAD
+    d = quat.rotate(quat.conj(chest_rot), focus - chest_pos) - eyes
+    yaw = np.arctan2(d[:, 0], d[:, 2])
+    pitch = np.arctan2(-d[:, 1], np.hypot(d[:, 0], d[:, 2]))  # looking down: about +X
+    yaw = np.deg2rad(55.0) * np.tanh(yaw / np.deg2rad(55.0))
+    pitch = np.deg2rad(35.0) * np.tanh(pitch / np.deg2rad(35.0))
+    look = (GAZE_SHARE * engaged)[:, None] * np.stack([pitch, yaw, np.zeros_like(yaw)], axis=-1)
+    counter = -0.25 * trunk_r
+    neck1, head = _j(rig, "Neck1"), _j(rig, "Head")
+    local_rot[:, neck1] = quat.from_rotvec(counter + 0.4 * look)
+    local_rot[:, head] = quat.from_rotvec(counter + rows.head + 0.6 * look)
 
 
 def _shoulders_for_targets(rig: _Rig, trunk_r: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -481,6 +513,7 @@ class _ExampleSpec:
     hand_flex: np.ndarray  # (F,)
     finger_curl: np.ndarray  # (F,)
     head: np.ndarray | None = None  # (F, 3) extra head rotation vectors
+    gaze: float = 1.0  # 0: the head does not turn toward the target (drinking)
 
     def rows(self) -> _Rows:
         frames = self.target.shape[0]
@@ -493,7 +526,7 @@ class _ExampleSpec:
         for i, v in enumerate((self.activity, self.hand_flex, self.finger_curl)):
             per_hand[i, :, k] = v
         head = np.zeros((frames, 3)) if self.head is None else self.head
-        return _Rows(target, acting, per_hand[0], per_hand[1], per_hand[2], head)
+        return _Rows(target, acting, per_hand[0], per_hand[1], per_hand[2], head, np.full(frames, self.gaze))
 
 
 def _reach_spec(rig: _Rig, hand: str, number: int, target: np.ndarray) -> _ExampleSpec:
@@ -590,6 +623,7 @@ def _drink_spec(rig: _Rig, hand: str, number: int, target: np.ndarray) -> _Examp
         hand_flex=-np.deg2rad(30.0) * tilt,
         finger_curl=RELAXED_CURL_RAD + s * np.deg2rad(50.0),
         head=head,
+        gaze=0.0,
     )
 
 
@@ -696,6 +730,7 @@ def _two_handed_rows(rig: _Rig) -> tuple[list[_Rows], int]:
                 hand_flex=np.deg2rad(-10.0) * activity,
                 finger_curl=RELAXED_CURL_RAD * (1 - 0.7 * activity),
                 head=np.zeros((flat.shape[0], 3)),
+                gaze=np.ones(flat.shape[0]),
             )
         )
     return rows, frames
@@ -948,6 +983,7 @@ def _neutral_arm_locals(rig: _Rig) -> np.ndarray:
         np.zeros((1, 2)),
         np.zeros((1, 2)),
         np.zeros((1, 3)),
+        np.zeros(1),
     )
     return _standing(rig, rows)[1][0]
 
