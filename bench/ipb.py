@@ -19,7 +19,8 @@ Reported per target and as mean/median: iterations (blend evaluations after the 
 convergence (|P_G - P'_G| / initial < 1 %, or < 0.1 mm), initial/final error, evaluations,
 time (median of the run; shared machine: compare ratios). Also what the bounded two-bone
 touch-up (<= 10 deg per joint) does to the default solver's residual. Plot: percentage displacement vs
-iteration for every target and the mean, with the 1 % line.
+iteration for every target and the mean, with the 1 % line (the best error so far, i.e. what
+a solver stopped there returns; the secant's rejected, backtracked trials are not drawn).
 
 Run: .venv/bin/python bench/ipb.py [--targets 20] [--seed 11]   -> bench/out/ipb.json, ipb.png
 """
@@ -237,7 +238,7 @@ def plot(spaces: dict, path: Path) -> None:
             ax = axes[row, col]
             curves = []
             for r in rows:
-                h = np.array(r[method]["history_m"])
+                h = np.minimum.accumulate(np.array(r[method]["history_m"]))  # best so far: what is returned
                 pct = 100.0 * h / max(h[0], 1e-12)
                 ax.plot(np.arange(len(pct)), np.maximum(pct, 1e-3), color="0.6", lw=0.8)
                 curves.append(pct)
