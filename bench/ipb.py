@@ -202,7 +202,7 @@ def bench_database(db, label: str, count: int, seed: int, min_examples: int, spa
             evaluator = pb.make_apex_evaluator(stack, db.partition, hand)
             target_sets = {
                 "interior": uniform_targets(space, count, seed, INTERIOR_MARGIN_M),
-                "hull": uniform_targets(space, count, seed, 0.0),
+                "hull": uniform_targets(space, count, seed + 1, 0.0),  # own draw, not interior's
                 "reachable": reachable_targets(space, evaluator, count, seed),
             }
             entry = {

@@ -41,10 +41,11 @@ example reaches) ends unconverged with the least error found: check ``converged`
 ``final_error_m`` rather than only ``ActionSpace.contains``.
 
 Measured (bench/ipb.py, built-in reach spaces, 20 seeded targets per set): secant converges on
-20/20 blend-reachable targets per hand in 4.3 iterations on average (median 3; the paper: ~7)
-and on every hull target
-that any blend can reach; the paper's eq. 4 on 6-11/20 (it stalls once P_G leaves the deformed
-tetrahedron); query shift 19/20; inverse blending 15-18/20 with ~55 evaluations.
+20/20 blend-reachable targets per hand in 3.4 / 4.3 iterations on average (median 3; the paper:
+~7); on uniform hull targets it converges wherever some blend can reach (all but 1 of 77; 2-4 of 20 per
+hand are unreachable, the best blend 4-190 mm off); the paper's eq. 4 on 5-11/20 (moving
+one vertex lowers its own weight, so each correction falls short and it stalls); query shift
+19-20/20; inverse blending 18-19/20 with ~55 evaluations.
 """
 
 from __future__ import annotations
