@@ -69,3 +69,13 @@ def test_play_with_pose_player_hits_the_target_at_contact(live_server):
     # Sampled at 144 Hz between received frames: within 2 cm of the server's own measurement.
     assert abs(distance - server) < 0.02, out.stdout
     assert distance < 0.1, out.stdout
+
+
+def test_examples_pass_the_api_key(secured_server, tmp_path):
+    denied = run_example("walk_and_reach.py", "--url", secured_server.base_url)
+    assert denied.returncode == 1 and "unauthorized" in denied.stderr
+    path = tmp_path / "secured.bvh"
+    key = secured_server.api_key
+    out = run_example("record_stream_bvh.py", "--url", secured_server.base_url, "--api-key", key, "--out", str(path))
+    assert out.returncode == 0, out.stderr
+    assert load_bvh(path, scale=0.01).num_frames > 0
