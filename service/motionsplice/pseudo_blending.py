@@ -42,7 +42,7 @@ example reaches) ends unconverged with the least error found: check ``converged`
 
 Measured (bench/ipb.py, built-in reach spaces, 20 seeded targets per set): secant converges on
 20/20 blend-reachable targets per hand in 3.4 / 4.3 iterations on average (median 3; the paper:
-~7); on uniform hull targets it converges wherever some blend can reach (all but 1 of 77; 2-4 of 20 per
+~7); on uniform hull targets it converges wherever some blend can reach (all but 1 of 67; 2-4 of 20 per
 hand are unreachable, the best blend 4-190 mm off); the paper's eq. 4 on 5-11/20 (moving
 one vertex lowers its own weight, so each correction falls short and it stalls); query shift
 19-20/20; inverse blending 18-19/20 with ~55 evaluations.
