@@ -195,6 +195,7 @@ def test_health_ready_skeleton_clips_action_space(client):
     assert sk.names == tall.names and sk.joints[0].parent == -1
     assert all(0 <= j.parent < i for i, j in enumerate(sk.joints) if i > 0)
     assert {j.layer for j in sk.joints} == {"lower", "trunk", "left_arm", "right_arm"}
+    assert sk.names[sk.hand_index("left")] == "LeftHand" and sk.names[sk.hand_index("right")] == "RightHand"
     ratio = np.linalg.norm([j.offset for j in tall.joints]) / np.linalg.norm([j.offset for j in sk.joints])
     assert ratio == pytest.approx(2.0 / (sk.height_m or 1.75), rel=1e-3)
     clips = client.clips()
@@ -207,6 +208,7 @@ def test_health_ready_skeleton_clips_action_space(client):
     v = np.array(space.vertices)
     assert v.shape[1] == 3 and len(space.tetrahedra) > 0
     assert np.all(np.array(space.tetrahedra) < len(v))
+    assert client.action_space("right", height=1.5, action="reach").height_m == 1.5
     with pytest.raises(InvalidInputError):
         client.action_space("middle")
 
