@@ -9,6 +9,11 @@ Cases (4 s, 60 fps unless said):
   resplice        walk_both re-spliced toward a new left target from frame 60
   cmu_walk_drink  CMU walk (16_21) with the right drink, if the CMU clips are present
 
+Accuracy sweep: 30 seeded targets beside a walk's path (left reach, x 0.45-0.75 m left of the
+path, shoulder height -0.25..+0.25 m, 1.5-3.0 m ahead): blending error before the IK touch-up
+(IPB final error), iterations, converged share, touch-up limited share, and the finished motion's
+contact error (share under 2 cm); unreachable targets are counted, not splices.
+
 Each case runs once to warm caches (placed locomotion, height views), then `--runs` times;
 we report the median wall time and CPU time (time.process_time: steadier on a shared busy
 machine), the median per-stage split from the report's timing_ms (time_alignment, layered,
@@ -30,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 from motionsplice.builtin_database import build_builtin_database
+from motionsplice.errors import UnreachableTargetError
 from motionsplice.splicer import HandTask, Splicer, SpliceRequest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -103,6 +109,43 @@ def _measure(fn, runs: int) -> dict:
     }
 
 
+def accuracy_sweep(splicer: Splicer, count: int = 30, seed: int = 5) -> dict:
+    walk = splicer.splice(SpliceRequest("walk", 1.0)).clip
+    shoulder = float(walk.global_positions()[:, splicer.partition.left_shoulder, 1].mean())
+    rng = np.random.default_rng(seed)
+    rows, unreachable = [], 0
+    for _ in range(count):
+        target = np.array([rng.uniform(0.45, 0.75), shoulder + rng.uniform(-0.25, 0.25), rng.uniform(1.5, 3.0)])
+        try:
+            report = splicer.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target))).report
+        except UnreachableTargetError:
+            unreachable += 1
+            continue
+        info = report["hands"]["left"]
+        rows.append(
+            (
+                info["ipb"]["final_error_m"],
+                info["ipb"]["iterations"],
+                info["ipb"]["converged"],
+                info["touch_up"]["limited"],
+                info["contact_error_m"],
+            )
+        )
+    arr = np.array(rows, dtype=float)
+    return {
+        "targets": count,
+        "unreachable": unreachable,
+        "ipb_final_error_m_median": float(np.median(arr[:, 0])),
+        "ipb_final_error_m_max": float(arr[:, 0].max()),
+        "ipb_iterations_mean": float(arr[:, 1].mean()),
+        "ipb_converged_share": float(arr[:, 2].mean()),
+        "touch_up_limited_share": float(arr[:, 3].mean()),
+        "contact_error_m_median": float(np.median(arr[:, 4])),
+        "contact_error_m_max": float(arr[:, 4].max()),
+        "contact_under_2cm_share": float(np.mean(arr[:, 4] < 0.02)),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=15)
@@ -122,6 +165,7 @@ def main() -> None:
     }
     for name, fn in _cases(splicer).items():
         out["cases"][name] = _measure(fn, args.runs)
+    out["accuracy_walk_left_reach"] = acc = accuracy_sweep(splicer)
     cmu = _cmu_dir()
     if (cmu / "16_21.bvh").is_file():
         from motionsplice.database import load_manifest
@@ -151,6 +195,13 @@ def main() -> None:
         f"walk_both: median CPU {both['cpu_ms_median']:.1f} ms = {out['walk_both_cpu_over_goal']:.2f} x the "
         f"{GOAL_MS:.0f} ms goal (wall {both['wall_ms_median']:.1f} ms, load {out['machine']['load'][0]:.1f}); "
         f"paper-stage shares " + ", ".join(f"{k} {v:.0%}" for k, v in both["paper_stage_share"].items())
+    )
+    print(
+        f"accuracy ({acc['targets']} targets beside the walk, {acc['unreachable']} unreachable): IPB error median "
+        f"{acc['ipb_final_error_m_median'] * 100:.2f} cm, max {acc['ipb_final_error_m_max'] * 100:.2f} cm, "
+        f"{acc['ipb_iterations_mean']:.1f} iterations, converged {acc['ipb_converged_share']:.0%}; touch-up "
+        f"limited {acc['touch_up_limited_share']:.0%}; contact error median {acc['contact_error_m_median'] * 100:.3f} "
+        f"cm, max {acc['contact_error_m_max'] * 100:.2f} cm, under 2 cm {acc['contact_under_2cm_share']:.0%}"
     )
     path = ROOT / "bench" / "out" / "splicer.json"
     path.parent.mkdir(parents=True, exist_ok=True)
