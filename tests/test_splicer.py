@@ -401,3 +401,40 @@ def test_cli_splice_on_a_manifest_and_its_errors(cmu_dir, tmp_path, capsys):
     assert "3 numbers" in capsys.readouterr().err
     task = parse_hand_spec("reach:0.5,1.2,2.0@1.25", "left")
     assert (task.action, task.target.tolist(), task.contact_time_s) == ("reach", [0.5, 1.2, 2.0], 1.25)
+
+
+def test_trunk_combines_both_layers_by_the_fitted_weights(builtin):
+    """Eq. 1 on the trunk: both hands acting -> w_left dL + w_right dR; one hand -> its layer alone.
+
+    Gestures (fixed examples) while standing (time scale 1 whichever hand sets it), so each layer
+    is the same in the one- and two-handed splices.
+    """
+    from motionsplice.layered_interpolation import trunk_deviation
+
+    trunk = np.asarray(builtin.partition.trunk)
+    base = _plain(builtin, "idle", duration_s=4.0).local_rot[:, trunk]
+    left = builtin.splice(SpliceRequest("idle", 4.0, left=HandTask("drink", start_time_s=0.4)))
+    right = builtin.splice(SpliceRequest("idle", 4.0, right=HandTask("knock", start_time_s=1.2)))
+    both = builtin.splice(
+        SpliceRequest("idle", 4.0, left=HandTask("drink", start_time_s=0.4), right=HandTask("knock", start_time_s=1.2))
+    )
+    d_left, d_right, d_both = (trunk_deviation(r.clip.local_rot[:, trunk], base) for r in (left, right, both))
+    weights = builtin.trunk_weights
+    assert weights.w_left is not None and 0 < weights.w_left.mean() < 1  # fitted on the two-handed samples
+
+    def span(report, hand):
+        s = report["hands"][hand]["schedule"]
+        return s["start_time_s"] - s["ease_in_s"], s["start_time_s"] + s["duration_s"] + s["ease_out_s"]
+
+    times = np.arange(len(base)) / 60.0
+    (l0, l1), (r0, r1) = span(both.report, "left"), span(both.report, "right")
+    lo, hi = max(l0 + 0.3, r0 + 0.3), min(l1 - 0.3, r1 - 0.3)  # both fully on
+    both_on = (times > lo) & (times < hi)
+    left_only = (times > l0 + 0.3) & (times < min(l1 - 0.3, r0))  # the right hand not yet acting
+    assert both_on.sum() > 10 and left_only.sum() > 5
+    expected = weights.w_left * d_left + weights.w_right * d_right
+    np.testing.assert_allclose(d_both[both_on], expected[both_on], atol=1e-9)
+    np.testing.assert_allclose(d_both[left_only], d_left[left_only], atol=1e-9)
+    # and the layered trunk is neither layer's nor their plain sum where both act
+    assert np.abs(d_both[both_on] - d_left[both_on]).max() > 1e-3
+    assert np.abs(d_both[both_on] - (d_left + d_right)[both_on]).max() > 1e-3
