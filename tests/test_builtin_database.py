@@ -254,24 +254,6 @@ def test_far_reaches_bend_and_turn_the_trunk(db):
     assert np.median(far) > 8.0 and np.median(far) > 3 * np.median(near)
 
 
-def _off_gaze_deg(pos: np.ndarray, rot: np.ndarray, head: int, target: np.ndarray) -> np.ndarray:
-    """(F,) angle between the head's forward axis and the direction to the target."""
-    forward = quat.rotate(rot[:, head], np.array([0.0, 0.0, 1.0]))
-    to_target = target - pos[:, head]
-    cos = np.sum(forward * to_target, -1) / np.linalg.norm(to_target, axis=-1)
-    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
-
-
-@pytest.mark.parametrize("hand", HANDS)
-def test_head_turns_toward_the_reach_target(db, hand):
-    head = db.partition.head
-    closer = []
-    for ex, target in zip(db.actions[hand]["reach"].examples, action_targets(hand, "reach"), strict=True):
-        off = _off_gaze_deg(*ex.clip.global_transforms(), head, target)
-        closer.append(off[0] - off[ex.apex_frame])
-    assert np.mean(np.array(closer) > 5.0) > 0.8  # degrees closer to looking at it
-
-
 def test_punch_apex_is_full_extension_and_fast(db):
     for hand in HANDS:
         joints = _arm_joints(db, hand)

@@ -242,6 +242,7 @@ def chain_world(skeleton: Skeleton, root_pos, root_rot, local_rot, joint: int):
 # coincide at rest, so equal-axis shares compose to exactly the whole rotation at the chest.
 TRUNK_JOINTS = ("LowerBack", "Spine", "Spine1")
 TRUNK_SHARES = np.array([0.4, 0.35, 0.25])
+_CUMULATIVE_SHARES = np.cumsum(TRUNK_SHARES)  # joint k's frame turns by this share of the angle
 
 
 def trunk_local_rotations(trunk_rotvec: np.ndarray) -> np.ndarray:
@@ -263,9 +264,8 @@ def _trunk_points(skeleton: Skeleton, r: np.ndarray, shoulder_joints) -> list[np
     nx, ny, nz = r[0] * inv, r[1] * inv, r[2] * inv
     nx = np.where(angle > 1e-12, nx, 1.0)
     joints = [sk.index(n) for n in TRUNK_JOINTS]
-    shares = np.cumsum(TRUNK_SHARES)
-    cos = [np.cos(share * angle) for share in shares]
-    sin = [np.sin(share * angle) for share in shares]
+    cos = [np.cos(share * angle) for share in _CUMULATIVE_SHARES]
+    sin = [np.sin(share * angle) for share in _CUMULATIVE_SHARES]
 
     def rotated(k: int, v: np.ndarray) -> np.ndarray:
         c, s = cos[k], sin[k]
