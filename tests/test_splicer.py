@@ -305,6 +305,8 @@ def test_start_position_and_heading_place_the_motion(builtin):
         ({"left": HandTask("reach", np.array([0.1, 0.2]))}, "3 numbers"),
         ({"right": HandTask("reach", np.array([0.1, 1.0, 0.2]), contact_time_s=9.0)}, "contact_time_s"),
         ({"duration_s": 0.3, "left": HandTask("reach", np.array([0.6, 1.3, 2.0]))}, "longer duration_s"),
+        ({"left": {"action": "reach", "speed": 2}}, "unexpected keyword"),
+        ({"left": "reach"}, "HandTask"),
     ],
 )
 def test_bad_requests_raise_clear_request_errors(builtin, change, message):

@@ -391,7 +391,10 @@ class Splicer:
                 tasks[hand] = None
                 continue
             if isinstance(task, dict):
-                task = HandTask(**task)
+                try:
+                    task = HandTask(**task)
+                except TypeError as err:
+                    raise RequestError(f"{hand}: {err}") from None
             if not isinstance(task, HandTask):
                 raise RequestError(f"{hand} must be a HandTask or None")
             valid = self.action_ids(hand)
