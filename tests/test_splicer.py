@@ -307,6 +307,7 @@ def test_start_position_and_heading_place_the_motion(builtin):
         ({"duration_s": 0.3, "left": HandTask("reach", np.array([0.6, 1.3, 2.0]))}, "longer duration_s"),
         ({"left": {"action": "reach", "speed": 2}}, "unexpected keyword"),
         ({"left": "reach"}, "HandTask"),
+        ({"locomotion": ["walk"]}, "unknown locomotion"),
     ],
 )
 def test_bad_requests_raise_clear_request_errors(builtin, change, message):

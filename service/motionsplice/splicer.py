@@ -372,7 +372,7 @@ class Splicer:
         """A normalised copy of the request (tuples of floats, arrays for targets), or RequestError."""
         if not isinstance(request, SpliceRequest):
             raise RequestError(f"expected a SpliceRequest, got {type(request).__name__}")
-        if request.locomotion not in self.db.locomotion:
+        if not isinstance(request.locomotion, str) or request.locomotion not in self.db.locomotion:
             raise RequestError(f"unknown locomotion {request.locomotion!r}; valid: {self.locomotion_ids}")
         duration = _finite_float(request.duration_s, "duration_s")
         if not 0.0 < duration <= MAX_DURATION_S:
@@ -398,7 +398,7 @@ class Splicer:
             if not isinstance(task, HandTask):
                 raise RequestError(f"{hand} must be a HandTask or None")
             valid = self.action_ids(hand)
-            if task.action not in valid:
+            if not isinstance(task.action, str) or task.action not in valid:
                 raise RequestError(f"unknown {hand} action {task.action!r}; valid: {valid}")
             target = None if task.target is None else np.array(_finite_vector(task.target, f"{hand} target"))
             contact = None
