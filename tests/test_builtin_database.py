@@ -14,8 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from motionsplice import quat
+from motionsplice._procedural import TRUNK_JOINTS, shoulder_positions, trunk_local_rotations
 from motionsplice.builtin_database import action_targets, build_builtin_database
 from motionsplice.bvh import CMU_UNIT_M, load_bvh, save_bvh
+from motionsplice.clip import Clip
 from motionsplice.database import MotionDatabase
 from motionsplice.errors import RequestError
 from motionsplice.footsteps import detect_cycle_contacts
@@ -116,6 +118,22 @@ def test_database_ids_and_shapes(db):
         assert s.left.skeleton is s.right.skeleton is s.both.skeleton is db.skeleton
     part = db.partition
     assert db.skeleton.names[part.left_hand] == "LeftHand" and db.skeleton.names[part.right_toe] == "RightToeBase"
+
+
+def test_trunk_model_kinematics_match_the_rig(db):
+    # the trunk solver's shoulder positions are the rig's own forward kinematics
+    rng = np.random.default_rng(3)
+    poses = 20
+    r = rng.normal(scale=0.3, size=(poses, 3))
+    root_pos = rng.normal(size=(poses, 3))
+    root_rot = quat.normalize(rng.normal(size=(poses, 4)))
+    local_rot = np.broadcast_to(quat.IDENTITY, (poses, db.skeleton.num_joints, 4)).copy()
+    local_rot[:, 0] = root_rot
+    local_rot[:, [db.skeleton.index(n) for n in TRUNK_JOINTS]] = trunk_local_rotations(r)
+    fk = Clip(db.skeleton, root_pos, local_rot, 60.0).global_positions()
+    shoulders = [db.skeleton.index("LeftArm"), db.skeleton.index("RightArm")]
+    model = shoulder_positions(db.skeleton, root_pos, root_rot, r, shoulders)
+    assert np.abs(model - fk[:, shoulders]).max() < 1e-12
 
 
 def test_action_targets_rejects_unknown_hand_and_action():

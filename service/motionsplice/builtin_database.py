@@ -229,7 +229,7 @@ def _elbow_hint(hand: str, wrist_from_shoulder_chest: np.ndarray) -> np.ndarray:
     return normalized(hint)
 
 
-def _set_arm(rig: _Rig, hand: str, local_rot, chest_pos, chest_rot, wrist_target, hand_flex, finger_curl, hint=None):
+def _set_arm(rig: _Rig, hand: str, local_rot, chest_pos, chest_rot, wrist_target, hand_flex, finger_curl):
     """Clavicle, then analytic arm IK to the wrist target (world), wrist flexion and finger curl.
 
     Writes the arm's joints into local_rot; returns the wrist positions reached (P, 3).
@@ -245,7 +245,7 @@ def _set_arm(rig: _Rig, hand: str, local_rot, chest_pos, chest_rot, wrist_target
     clav_pos = chest_pos + quat.rotate(chest_rot, sk.offsets[joint["LeftShoulder"]])
     clav_world = quat.mul(chest_rot, clav)
     shoulder = clav_pos + quat.rotate(clav_world, sk.offsets[joint["LeftArm"]])
-    pole = quat.rotate(chest_rot, _elbow_hint(hand, from_shoulder) if hint is None else hint)
+    pole = quat.rotate(chest_rot, _elbow_hint(hand, from_shoulder))
     u, f, flex, reached = two_bone_ik(shoulder, wrist_target, rig.upper_arm, rig.forearm, pole, ELBOW_MAX_FLEX_RAD)
     upper_world = frame_rotation([side, 0.0, 0.0], [0.0, 0.0, 1.0], u, f)
     local_rot[:, joint["LeftArm"]] = quat.mul(quat.conj(clav_world), upper_world)
