@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -143,14 +144,20 @@ def test_action_targets_rejects_unknown_hand_and_action():
         action_targets("left", "wave")
 
 
-def test_saved_bvh_reads_back_as_the_same_motion(db):
-    clip = db.locomotion["walk"].clip
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "walk.bvh"
-        save_bvh(clip, path)
-        back = load_bvh(path)
-    assert back.skeleton.names == clip.skeleton.names
-    assert np.abs(back.global_positions() - clip.global_positions()).max() < 1e-6
+def test_saved_bvh_reads_back_as_the_same_motion_here_and_in_pybvh(db):
+    pybvh = pytest.importorskip("pybvh")
+    for clip in (db.locomotion["walk"].clip, db.actions["right"]["reach"].examples[7].clip):
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "clip.bvh"
+            save_bvh(clip, path, scale=0.01)  # centimetres, as Blender and most tools expect
+            back = load_bvh(path, scale=0.01)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                other = pybvh.read_bvh_file(path, world_up="+y")
+        assert back.skeleton.names == clip.skeleton.names and other.joint_names == list(clip.skeleton.names)
+        assert np.abs(back.global_positions() - clip.global_positions()).max() < 1e-6
+        assert other.fps == pytest.approx(60.0)
+        assert np.abs(other.joint_positions() * 0.01 - clip.global_positions()).max() < 1e-6
 
 
 # -- actions --------------------------------------------------------------------------------
