@@ -164,7 +164,7 @@ class _HandPlan:
     aimed: np.ndarray | None = None  # world point the hand is sent to (clamped or not)
     clamped: np.ndarray | None = None
     reachable: bool = True
-    provisional_contact_s: float = 0.0
+    contact_s: float = 0.0  # scheduled contact time (t_P)
     weights: np.ndarray | None = None
     ipb: IPBResult | None = None
     schedule: ActionSchedule | None = None
@@ -446,7 +446,7 @@ class Splicer:
                 shift = self._contact_shift_s(view, base, req, plan)
                 if shift:
                     plan.schedule = self._schedule(base, plan, alignment.scale, contact_shift_s=shift)
-            plan.provisional_contact_s = plan.schedule.contact_time_s
+            plan.contact_s = plan.schedule.contact_time_s
             if plan.target is not None and plan.schedule.contact_time_s > base.duration_s + 1e-9:
                 raise RequestError(
                     f"the {plan.hand} {plan.task.action} reaches its target {plan.schedule.contact_time_s:.2f} s "
@@ -467,7 +467,7 @@ class Splicer:
         targeted = [p for p in plans if p.target is not None]
         if len(targeted) == 2:
             first, second = targeted
-            if second.ease[self._frame_at(base, first.provisional_contact_s)] > 0:
+            if second.ease[self._frame_at(base, first.contact_s)] > 0:
                 self._solve(base, first, others=[p for p in plans if p is not first], request=req)
                 self._place_action(times, first, alignment.scale)
         timing["blending"] += time.perf_counter() - t0
@@ -636,7 +636,7 @@ class Splicer:
             w[plan.model.medoid] = 1.0
             plan.weights = w
             return
-        frame = self._frame_at(base, plan.provisional_contact_s)
+        frame = self._frame_at(base, plan.contact_s)
         origin, heading = self._character_frame_at(base, frame)
         inv_heading = quat.conj(heading)
         root_pos = quat.rotate(inv_heading, base.root_pos[frame] - origin)
