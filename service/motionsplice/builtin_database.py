@@ -662,7 +662,14 @@ def action_targets(hand: str, action: str) -> np.ndarray:
         raise RequestError(f"hand must be 'left' or 'right', got {hand!r}")
     if action not in ACTION_KINDS:
         raise RequestError(f"no built-in action {action!r}; known: {list(ACTION_KINDS)}")
-    return np.array([spec.apex_target for spec in _action_designs(_rig())[(hand, action)]])
+    return _apex_targets()[(hand, action)].copy()
+
+
+@lru_cache(maxsize=1)
+def _apex_targets() -> dict[tuple[str, str], np.ndarray]:
+    """The designs' apex targets, computed once per process for `action_targets` (the build
+    itself always designs afresh)."""
+    return {key: np.array([spec.apex_target for spec in specs]) for key, specs in _action_designs(_rig()).items()}
 
 
 # -- two-handed samples with a ground-truth trunk -----------------------------------------------
