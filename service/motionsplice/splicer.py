@@ -58,7 +58,14 @@ from .clip import Clip, heading_angles, transformed
 from .database import ActionExample, MotionDatabase
 from .errors import RequestError, UnreachableTargetError
 from .kinematics import forward_kinematics
-from .layered_interpolation import TrunkWeights, fit_trunk_weights, from_deviation, layer_trunk, trunk_deviation
+from .layered_interpolation import (
+    RECOMMENDED_MODE,
+    TrunkWeights,
+    fit_trunk_weights,
+    from_deviation,
+    layer_trunk,
+    trunk_deviation,
+)
 from .pseudo_blending import (
     BlendContext,
     ExampleStack,
@@ -179,7 +186,14 @@ class _HandPlan:
 class Splicer:
     """Splices per-hand actions onto locomotion for one motion database (thread-safe)."""
 
-    def __init__(self, db: MotionDatabase, *, ease_s: float = DEFAULT_EASE_S, blend_method: str | None = None):
+    def __init__(
+        self,
+        db: MotionDatabase,
+        *,
+        ease_s: float = DEFAULT_EASE_S,
+        blend_method: str | None = None,
+        trunk_mode: str = RECOMMENDED_MODE,
+    ):
         if not db.locomotion:
             raise RequestError(f"database {db.name!r} has no locomotion clips")
         self.db = db
@@ -197,7 +211,9 @@ class Splicer:
         self._trunk = np.asarray(self.partition.trunk, dtype=np.int64)
         self._base_joint = base_joint(self.partition)
         self.alignments = precompute_alignments(db)
-        self.trunk_weights: TrunkWeights = fit_trunk_weights(db.two_handed, self.partition)
+        # Unconstrained per-DOF weights by default: held out, they beat the paper's w1 + w2 = 1
+        # (which ties the averaged transplant) by 3.6x on trunk error (bench/layered.py).
+        self.trunk_weights: TrunkWeights = fit_trunk_weights(db.two_handed, self.partition, mode=trunk_mode)
         self._lock = threading.Lock()
         self._views: OrderedDict[float, _View] = OrderedDict()
         self._placed: OrderedDict[tuple, Clip] = OrderedDict()
