@@ -39,6 +39,12 @@ STREAM_REQUEST = {
 }
 
 
+def set_stream_duration(duration_s: float) -> None:
+    """Stream length, with the reach target placed where the walker passes mid-stream."""
+    STREAM_REQUEST["duration_s"] = duration_s
+    STREAM_REQUEST["left"]["target"] = [0.5, 1.25, round(0.6 * duration_s, 3)]
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -140,6 +146,7 @@ async def _one_stream(ws_url: str, start_delay_s: float, results: list) -> None:
                         dropped = data.get("frames_dropped", 0)
                         break
                     if data.get("type") == "error":
+                        print(f"stream error: {data.get('code')}: {data.get('message')}", file=sys.stderr)
                         break
     except (OSError, websockets.WebSocketException):
         pass
@@ -182,23 +189,33 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
     cpu = server.cpu_seconds() - cpu0
     streams = [s for chunk in results for s in chunk]
     expected = round(STREAM_REQUEST["duration_s"] * 60) + 1
-    lateness, frames, missing, dropped, failed = [], 0, 0, 0, 0
-    first, last = [], []
+    frames, missing, dropped, failed = 0, 0, 0, 0
+    ok = []
     for s in streams:
         if not s["arrivals"] or s["dropped"] is None:
             failed += 1
             continue
-        arr = np.asarray(s["arrivals"])
-        t = np.asarray(s["times"])
-        lateness.append(((arr - arr[0]) - (t - t[0])) * 1000.0)
-        frames += len(arr)
+        ok.append((np.asarray(s["arrivals"]), np.asarray(s["times"])))
+        frames += len(s["arrivals"])
         missing += expected - len(set(s["seqs"]))
         dropped += s["dropped"]
-        first.append(arr[0])
-        last.append(arr[-1])
+    # Lateness of a frame: how much later than its schedule (the stream's first frame + t) it came.
+    lateness = [((arr - arr[0]) - (t - t[0])) * 1000.0 for arr, t in ok]
+    first = [arr[0] for arr, _ in ok]
+    last = [arr[-1] for arr, _ in ok]
     late = np.concatenate(lateness) if lateness else np.array([np.nan])
+    # Steady state: all N streams running (after the ramp's last start, before the first end).
+    # Stream starts cost a splice each; that is REST's cost, measured separately below.
+    steady = []
+    if ok:
+        window = (max(first) + 0.5, min(last))
+        steady = [lat[(arr > window[0]) & (arr < window[1])] for (arr, _), lat in zip(ok, lateness, strict=True)]
+    steady_late = np.concatenate(steady) if steady and sum(map(len, steady)) else np.array([np.nan])
     span = (max(last) - min(first)) if first else float("nan")
     return {
+        "steady_lateness_ms_p50": float(np.percentile(steady_late, 50)),
+        "steady_lateness_ms_p99": float(np.percentile(steady_late, 99)),
+        "steady_frames": int(sum(map(len, steady))),
         "n": n,
         "streams_ok": len(streams) - failed,
         "streams_failed": failed,
@@ -265,10 +282,14 @@ def plot(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    rows = [r for r in rows if np.isfinite(r["steady_lateness_ms_p99"])]
+    if not rows:
+        return
     ns = [r["n"] for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(ns, [r["lateness_ms_p50"] for r in rows], "o-", label="p50")
-    ax.plot(ns, [r["lateness_ms_p99"] for r in rows], "s-", label="p99")
+    ax.plot(ns, [r["steady_lateness_ms_p50"] for r in rows], "o-", label="p50 (steady state)")
+    ax.plot(ns, [r["steady_lateness_ms_p99"] for r in rows], "s-", label="p99 (steady state)")
+    ax.plot(ns, [r["lateness_ms_p99"] for r in rows], "^:", label="p99 (whole run, incl. start-up splices)")
     ax.axhline(FRAME_INTERVAL_MS, color="r", ls="--", label="one frame (16.7 ms)")
     ax.set_xlabel("concurrent realtime streams (N)")
     ax.set_ylabel("frame lateness vs schedule (ms)")
@@ -289,7 +310,7 @@ def main() -> None:
     ap.add_argument("--rest-s", type=float, default=10.0)
     ap.add_argument("--quick", action="store_true", help="short REST phase")
     args = ap.parse_args()
-    STREAM_REQUEST["duration_s"] = args.stream_s
+    set_stream_duration(args.stream_s)
     OUT.mkdir(exist_ok=True)
 
     rows = []
@@ -299,26 +320,27 @@ def main() -> None:
             row = run_streams(server, n, args.client_processes, args.ramp_s)
             rows.append(row)
             print(
-                f"N={n:4d}  frames/s={row['frames_per_s']:8.0f}  lateness p50={row['lateness_ms_p50']:7.2f} ms "
-                f"p99={row['lateness_ms_p99']:8.2f} ms  dropped={row['frames_dropped']} "
+                f"N={n:4d}  frames/s={row['frames_per_s']:8.0f}  steady lateness p50="
+                f"{row['steady_lateness_ms_p50']:7.2f} ms p99={row['steady_lateness_ms_p99']:8.2f} ms "
+                f"(whole run p99={row['lateness_ms_p99']:7.1f} ms)  dropped={row['frames_dropped']} "
                 f"missing={row['frames_missing']} failed={row['streams_failed']}  "
                 f"cpu={row['server_cpu_percent']:5.0f}%  rss={row['server_rss_mb_max']:.0f} MB",
                 flush=True,
             )
-            if row["lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS or row["streams_failed"] > n // 2:
+            if row["steady_lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS or row["streams_failed"] > n // 2:
                 break  # far past saturation; larger N only takes longer
     finally:
         server.stop()
     ok = [
         r["n"]
         for r in rows
-        if r["lateness_ms_p99"] < FRAME_INTERVAL_MS
+        if r["steady_lateness_ms_p99"] < FRAME_INTERVAL_MS
         and r["frames_dropped"] == 0
         and r["frames_missing"] == 0
         and r["streams_failed"] == 0
     ]
     best = max(ok) if ok else 0
-    print(f"largest N with p99 lateness < {FRAME_INTERVAL_MS:.1f} ms and no drops: {best}")
+    print(f"largest N with steady-state p99 lateness < {FRAME_INTERVAL_MS:.1f} ms and no drops: {best}")
 
     rest = [rest_throughput(w, 3.0 if args.quick else args.rest_s, concurrency=8) for w in (1, 2)]
     for r in rest:

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 import websockets
-from load import OUT, STREAM_REQUEST, Server
+from load import OUT, STREAM_REQUEST, Server, set_stream_duration
 
 
 def _client_process(ws_url: str, count: int, until: float, seed: int, queue: mp.Queue) -> None:
@@ -58,7 +58,7 @@ def main() -> None:
     if n is None:
         load = json.loads((OUT / "load.json").read_text())
         n = max(1, load["largest_n_within_one_frame"] // 2)
-    STREAM_REQUEST["duration_s"] = args.stream_s
+    set_stream_duration(args.stream_s)
     server = Server(workers=1)
     try:
         ws_url = server.url.replace("http", "ws") + "/v1/stream"
