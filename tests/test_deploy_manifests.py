@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -73,3 +74,30 @@ def test_dockerfile_runs_as_non_root_with_readiness_healthcheck():
     assert "python:3.11-slim" in text
     assert "\nUSER motionsplice" in text
     assert "/readyz" in text.split("HEALTHCHECK", 1)[1]
+
+
+def _settings_from(env: dict[str, str]):
+    from motionsplice.server.settings import Settings
+
+    saved = dict(os.environ)
+    try:
+        os.environ.update(env)
+        return Settings()
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
+def test_configmap_and_compose_settings_are_real_settings():
+    from motionsplice.server.settings import Settings
+
+    known = {f"MOTIONSPLICE_{name.upper()}" for name in Settings.model_fields}
+    configmap = yaml.safe_load((DOCKER / "k8s" / "configmap.yaml").read_text())["data"]
+    compose_env = yaml.safe_load((DOCKER / "compose.yaml").read_text())["services"]["motionsplice"]["environment"]
+    deployment = yaml.safe_load((DOCKER / "k8s" / "deployment.yaml").read_text())
+    secret_env = [e["name"] for e in deployment["spec"]["template"]["spec"]["containers"][0]["env"]]
+    for name in [*configmap, *compose_env, *secret_env]:
+        assert name in known, f"{name} is not a setting"
+    settings = _settings_from(configmap)  # the values parse as the service reads them
+    assert settings.max_streams == int(configmap["MOTIONSPLICE_MAX_STREAMS"])
+    assert settings.cors_origins == []
