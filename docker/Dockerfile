@@ -1,5 +1,11 @@
 # motionsplice service image: slim Python, non-root, built-in database baked at build time.
 # Build from the repository root:  docker build -f docker/Dockerfile -t motionsplice .
+FROM node:20-slim AS viewer
+WORKDIR /viewer
+COPY viewer/package.json viewer/package-lock.json ./
+RUN npm ci --no-audit --no-fund
+COPY viewer/index.html viewer/viewer.js ./
+
 FROM python:3.11-slim AS build
 WORKDIR /src
 COPY pyproject.toml README.md ./
@@ -11,8 +17,10 @@ FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     MOTIONSPLICE_DATA=/opt/motionsplice/builtin.npz \
+    MOTIONSPLICE_VIEWER_DIR=/opt/motionsplice/viewer \
     PROMETHEUS_MULTIPROC_DIR=/tmp/motionsplice-metrics
 COPY --from=build /install /usr/local
+COPY --from=viewer /viewer /opt/motionsplice/viewer
 RUN useradd --system --uid 10001 --home-dir /nonexistent --shell /usr/sbin/nologin motionsplice \
     && mkdir -p /opt/motionsplice \
     # Bake the deterministic built-in database once, so replicas start without generating it.

@@ -62,7 +62,9 @@ def serve(
             Multiprocess(config, sockets=[sock]).run()
         return
     server = uvicorn.Server(config)
-    server.run(sockets=[sock])
+    # One process needs no shared folder, but one named by the deployment must exist and be clean.
+    with _metrics_dir() if os.environ.get("PROMETHEUS_MULTIPROC_DIR") else contextlib.nullcontext():
+        server.run(sockets=[sock])
     if not server.started:
         sys.exit(3)  # uvicorn's startup-failure code
 
