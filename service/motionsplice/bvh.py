@@ -398,17 +398,33 @@ def _columns(skeleton: Skeleton) -> tuple[dict[str, tuple[list[int], list[int]]]
     return rot_groups, pos_blocks
 
 
+def _column_block(values: np.ndarray, cols: list[int]) -> np.ndarray:
+    """values[:, cols], as a view when the columns are consecutive (no copy of the table)."""
+    first = cols[0]
+    if cols == list(range(first, first + len(cols))):
+        return values[:, first : first + len(cols)]
+    return values[:, cols]
+
+
 def clip_from_channels(skeleton_u: Skeleton, values: np.ndarray, fps: float, factor: float = 1.0) -> Clip:
     """A Clip from a BVH motion table (F, C) in file units and degrees; lengths times factor."""
     frames = values.shape[0]
     joints = skeleton_u.num_joints
-    local_rot = np.empty((frames, joints, 4))
-    local_rot[:] = quat.IDENTITY
     rot_groups, pos_blocks = _columns(skeleton_u)
-    for order, (group, cols) in rot_groups.items():
-        # one vectorised conversion for every joint sharing this rotation order
-        angles = values[:, cols].reshape(frames, len(group), 3)
-        local_rot[:, group] = quat.from_euler(order, angles)
+    local_rot = None
+    if len(rot_groups) == 1:
+        ((order, (group, cols)),) = rot_groups.items()
+        if group == list(range(joints)):
+            # the common case (e.g. every CMU file): every joint rotates, in one order, so the
+            # conversion's output is the clip's array (no fill, no scatter, no extra MB)
+            local_rot = quat.from_euler(order, _column_block(values, cols).reshape(frames, joints, 3))
+    if local_rot is None:
+        local_rot = np.empty((frames, joints, 4))
+        local_rot[:] = quat.IDENTITY
+        for order, (group, cols) in rot_groups.items():
+            # one vectorised conversion for every joint sharing this rotation order
+            angles = _column_block(values, cols).reshape(frames, len(group), 3)
+            local_rot[:, group] = quat.from_euler(order, angles)
     root_pos = np.tile(skeleton_u.offsets[0] * factor, (frames, 1))
     translation = None
     for j, cols in pos_blocks:

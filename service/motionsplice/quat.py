@@ -117,9 +117,9 @@ def from_euler(order: str, angles_deg: np.ndarray) -> np.ndarray:
     i, j, k = ("XYZ".index(a) for a in order)
     # e_i x e_j = sign * e_k: +1 for cyclic orders (XYZ, YZX, ZXY), -1 otherwise
     sign = 1.0 if (j - i) % 3 == 1 else -1.0
-    half = np.radians(angles) * 0.5
+    half = angles * (np.pi / 360.0)  # half angles in radians
     s = np.sin(half)
-    c = np.cos(half)
+    c = np.cos(half, out=half)  # half is not needed after this
     s0, s1, s2 = s[..., 0], s[..., 1], s[..., 2]
     c0, c1, c2 = c[..., 0], c[..., 1], c[..., 2]
     # product of the three axis rotations, expanded: (s0 e_i, c0)(s1 e_j, c1)(s2 e_k, c2)
