@@ -341,6 +341,51 @@ def test_hand_written_file_loads_and_round_trips(tmp_path, newline):
     assert np.abs(table_again[:, ~rot] - table[:, ~rot]).max() < 1e-9
 
 
+def test_joint_with_only_position_channels(tmp_path):
+    """A translation-only joint keeps the identity rotation; positions checked by hand."""
+    text = "\n".join(
+        [
+            "HIERARCHY",
+            "ROOT Root",
+            "{",
+            "  OFFSET 0 0 0",
+            "  CHANNELS 6 Xposition Yposition Zposition Yrotation Xrotation Zrotation",
+            "  JOINT Slider",
+            "  {",
+            "    OFFSET 0 1 0",
+            "    CHANNELS 3 Xposition Yposition Zposition",
+            "    JOINT Tip",
+            "    {",
+            "      OFFSET 0 0 2",
+            "      CHANNELS 3 Zrotation Xrotation Yrotation",
+            "      End Site",
+            "      {",
+            "        OFFSET 0 0 1",
+            "      }",
+            "    }",
+            "  }",
+            "}",
+            "MOTION",
+            "Frames: 2",
+            "Frame Time: 0.5",
+            "0 0 0  0 0 0   0 1 0   0 0 0",
+            "1 0 0  90 0 0  3 1 0   0 0 0",
+        ]
+    )
+    path = tmp_path / "slider.bvh"
+    path.write_text(text)
+    clip = load_bvh(path)
+    assert clip.fps == 2.0
+    np.testing.assert_allclose(quat.canonical(clip.local_rot[:, 1]), [[0, 0, 0, 1]] * 2, atol=1e-15)
+    pos = clip.global_positions()
+    # frame 0: nothing rotates; the slider sits at its channels (0, 1, 0), the tip 2 ahead
+    np.testing.assert_allclose(pos[0], [[0, 0, 0], [0, 1, 0], [0, 1, 2]], atol=1e-12)
+    # frame 1: root at x=1 turned 90 deg about +Y, so local +X -> world -Z, +Z -> world +X
+    np.testing.assert_allclose(pos[1], [[1, 0, 0], [1, 1, -3], [3, 1, -3]], atol=1e-12)
+    end = clip.end_site_positions()[2]
+    np.testing.assert_allclose(end, [[0, 1, 3], [4, 1, -3]], atol=1e-12)
+
+
 def test_tab_and_space_layouts_are_equivalent(tmp_path):
     values = sample_motion(11)
     tabs = bvh_text(values)
