@@ -115,6 +115,24 @@ def test_action_space_scales_with_height(client):
     np.testing.assert_allclose(b, a * 1.8 / 1.5, rtol=1e-4, atol=1e-6)
 
 
+def test_action_space_aligned_to_a_locomotion(client):
+    body = client.get("/v1/action-spaces/right", params={"locomotion": "walk"}).json()
+    assert body["locomotion"] == "walk" and len(body["vertices"]) >= 4
+    r = client.get("/v1/action-spaces/right", params={"locomotion": "moonwalk"})
+    assert r.status_code == 404 and error_of(r)["code"] == "unknown_locomotion"
+
+
+def test_requested_contact_time_is_honoured(client):
+    body = {"locomotion": "idle", "duration_s": 3.0, "left": {"action": "reach", "contact_time_s": 1.5}}
+    target, _ = reachable_targets(client.base_url.__str__().rstrip("/"), {"locomotion": "idle", "duration_s": 3.0})
+    body["left"]["target"] = target
+    r = client.post("/v1/splices", json=body)
+    assert r.status_code == 200, r.text
+    assert r.json()["report"]["hands"]["left"]["contact_time_s"] == pytest.approx(1.5, abs=0.05)
+    body["left"]["contact_time_s"] = -1
+    assert client.post("/v1/splices", json=body).status_code == 422
+
+
 def test_action_space_errors(client):
     r = client.get("/v1/action-spaces/left", params={"action": "juggle"})
     assert r.status_code == 404 and error_of(r)["code"] == "unknown_action"
@@ -217,7 +235,7 @@ def test_unknown_clip_and_action(client):
 
 @pytest.mark.parametrize("literal", ["NaN", "Infinity", "-Infinity", "1e999"])
 def test_non_finite_targets_are_422(client, literal):
-    r = post_raw(client, '{"locomotion": "walk", "left": {"action": "reach", "target": [0.4, ' + literal + ', 1.0]}}')
+    r = post_raw(client, '{"locomotion": "walk", "left": {"action": "reach", "target": [0.4, ' + literal + ", 1.0]}}")
     assert r.status_code == 422 and error_of(r)["code"] == "validation_error"
     json.dumps(r.json(), allow_nan=False)  # the echo of the bad input is still valid JSON
 

@@ -86,7 +86,6 @@ class ServiceState:
         finally:
             self.metrics.splice_compute.labels(kind).observe(time.perf_counter() - started)
 
-
     def splice_id(self, request_model: SpliceRequestModel) -> str:
         backend = self.require_backend()
         payload = {"db": backend.name, "request": request_model.model_dump(mode="json")}
@@ -263,6 +262,8 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
             "Websocket streaming at /v1/stream is described in docs/protocol.md."
         ),
         lifespan=lifespan,
+        # operationId = the endpoint function's name (stable, readable, used by the links)
+        generate_unique_id_function=lambda route: route.name,
     )
     app.state.service = state
     install_error_handlers(app)
@@ -342,10 +343,20 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
         b: Annotated[Backend, Depends(backend)],
         height: Height = 1.75,
         action: Annotated[str, Query(min_length=1, max_length=64)] = "reach",
+        locomotion: Annotated[
+            str | None, Query(min_length=1, max_length=64, description="hull aligned to this locomotion")
+        ] = None,
     ):
-        """The hand's goal hull in the character frame (+Z forward, +X left, Y up), metres."""
+        """The hand's goal hull in the character frame (+Z forward, +X left, Y up), metres.
+
+        Without `locomotion`: the examples' own apex positions (the database's action space).
+        With it: the hull the splicer tests reachability against on that locomotion."""
+        if locomotion is not None and locomotion not in b.db.locomotion:
+            raise ApiError(
+                404, "unknown_locomotion", f"no locomotion {locomotion!r}", {"known": sorted(b.db.locomotion)}
+            )
         try:
-            space = b.action_space(hand.value, action, height)
+            space = await state.compute("action_space", b.action_space, hand.value, action, height, locomotion)
         except KeyError:
             raise ApiError(
                 404,
@@ -353,7 +364,10 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
                 f"no {hand.value}-hand action {action!r}",
                 {"known": sorted(b.db.actions.get(hand.value, {}))},
             ) from None
-        return {**space.to_dict(), "action": action, "height_m": float(height)}
+        body = {**space.to_dict(), "action": action, "height_m": float(height)}
+        if locomotion is not None:
+            body["locomotion"] = locomotion
+        return body
 
     async def _splice_payload(request_model: SpliceRequestModel, splice_id: str, include_frames: bool):
         result = await state.cached_splice(request_model)
@@ -373,8 +387,23 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
 
     Include = Annotated[str | None, Query(pattern="^frames$", description="'frames' adds the frames")]
 
-    @api.post("/splices", response_model=SpliceResponse, tags=["splices"])
-    async def post_splice(
+    @api.post(
+        "/splices",
+        response_model=SpliceResponse,
+        tags=["splices"],
+        responses={
+            200: {
+                "links": {
+                    "GetSplice": {"operationId": "get_splice", "parameters": {"splice_id": "$response.body#/id"}},
+                    "GetSpliceBvh": {
+                        "operationId": "get_splice_bvh",
+                        "parameters": {"splice_id": "$response.body#/id"},
+                    },
+                }
+            }
+        },
+    )
+    async def create_splice(
         request_model: SpliceRequestModel, b: Annotated[Backend, Depends(backend)], include: Include = None
     ):
         """Splice once; the answer carries an id that GET /v1/splices/{id} serves again."""

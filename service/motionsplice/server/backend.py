@@ -48,7 +48,8 @@ class Backend:
             if m is None:
                 return None
             target = None if m.target is None else np.asarray(m.target, dtype=float)
-            return HandTask(action=m.action, target=target)
+            times = {k: getattr(m, k) for k in ("contact_time_s", "start_time_s") if getattr(m, k) is not None}
+            return HandTask(action=m.action, target=target, **times)
 
         return SpliceRequest(
             locomotion=model.locomotion,
@@ -131,11 +132,14 @@ class Backend:
         ]
         return {"database": self.name, "locomotion": locomotion, "actions": actions}
 
-    def action_space(self, hand: str, action: str, height_m: float):
-        """The hand's goal hull for an action at a character height (character frame, metres)."""
+    def action_space(self, hand: str, action: str, height_m: float, locomotion: str | None = None):
+        """The hand's goal hull for an action at a character height (character frame, metres);
+        with a locomotion, the hull aligned to it (what reachability is tested against)."""
         if action not in self.db.actions.get(hand, {}):
             raise KeyError(action)
-        return self.splicer.action_space(hand, action, height_m)
+        if locomotion is None:
+            return self.splicer.action_space(hand, action, height_m)
+        return self.splicer.action_space(hand, action, height_m, locomotion=locomotion)
 
 
 def _coded(error: Exception, code: str) -> Exception:

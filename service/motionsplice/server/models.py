@@ -9,16 +9,18 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, Strict
 
 from .settings import DURATION_CEILING_S
 
 # Far beyond any scene a client could mean, small enough that squaring cannot overflow.
 COORD_LIMIT_M = 1.0e4
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-COORD_LIMIT_M, le=COORD_LIMIT_M)]
+# Strict: numbers only (no true/false or "1.5" coerced into a float); NaN/inf rejected.
+FiniteFloat = Annotated[float, Strict(), Field(allow_inf_nan=False)]
+Coordinate = Annotated[float, Strict(), Field(allow_inf_nan=False, ge=-COORD_LIMIT_M, le=COORD_LIMIT_M)]
 Vec3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
+TimeInClip = Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=DURATION_CEILING_S)]
 ClipId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
 
 
@@ -44,23 +46,34 @@ class _Strict(BaseModel):
 # -- requests --------------------------------------------------------------------------------
 class StartPose(_Strict):
     position: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="World start, metres")
-    heading_deg: Annotated[float, Field(allow_inf_nan=False, ge=-360.0, le=360.0)] = Field(
+    heading_deg: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=-360.0, le=360.0)] = Field(
         default=0.0, description="Yaw about +Y; 0 faces +Z"
     )
 
 
 class Character(_Strict):
-    height_m: Annotated[float, Field(allow_inf_nan=False, ge=0.5, le=2.5)] = 1.75
+    height_m: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.5, le=2.5)] = 1.75
 
 
 class HandTaskModel(_Strict):
-    action: ClipId = Field(default="reach", description="Action id for this hand (see GET /v1/clips)")
+    action: ClipId = Field(
+        default="reach", description="Action id for this hand (see GET /v1/clips)", examples=["reach", "drink"]
+    )
     target: Vec3 | None = Field(default=None, description="World target of the hand, metres")
+    contact_time_s: TimeInClip | None = Field(
+        default=None, description="Requested contact (apex) time, s from the clip start; default: when passing"
+    )
+    start_time_s: TimeInClip | None = Field(
+        default=None, description="Start of a gesture without target (drink, punch...), s from the clip start"
+    )
 
 
 class SpliceRequestModel(_Strict):
-    locomotion: ClipId = Field(description="Locomotion clip id: idle, walk, run, or a manifest id")
-    duration_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=DURATION_CEILING_S)] = 4.0
+    locomotion: ClipId = Field(
+        description="Locomotion clip id: idle, walk, run, or a manifest id (GET /v1/clips)",
+        examples=["walk", "run", "idle"],
+    )
+    duration_s: Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=DURATION_CEILING_S)] = 4.0
     start: StartPose = Field(default_factory=StartPose)
     character: Character = Field(default_factory=Character)
     left: HandTaskModel | None = None
@@ -68,7 +81,7 @@ class SpliceRequestModel(_Strict):
     on_unreachable: Literal["error", "clamp"] = "error"
 
 
-SeqNumber = Annotated[int, Field(ge=0, le=10_000_000)]
+SeqNumber = Annotated[int, Strict(), Field(ge=0, le=10_000_000)]
 
 
 class ReplayedUpdate(_Strict):
@@ -87,7 +100,7 @@ class StartMessage(_Strict):
     request: SpliceRequestModel
     encoding: Encoding = Encoding.json
     pace: Pace = Pace.realtime
-    positions: bool = False
+    positions: Annotated[bool, Strict()] = False
     resume: Resume | None = None
 
 
@@ -160,6 +173,7 @@ class ActionSpaceResponse(BaseModel):
     vertices: list[list[float]] = Field(description="(V, 3) hull vertices in the character frame")
     tetrahedra: list[list[int]] = Field(description="(T, 4) vertex indices")
     bounds: Any = Field(description="Axis-aligned bounds of the vertices")
+    locomotion: str | None = Field(default=None, description="Set when the hull is aligned to a locomotion")
 
 
 class Frame(BaseModel):
