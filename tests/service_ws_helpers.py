@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import struct
 import time
@@ -66,8 +67,11 @@ async def run_stream(url: str, first, on_frame=None, raw_first: bool = False, **
     """
     record = StreamRecord()
     async with websockets.connect(url, max_size=2**24, **connect) as ws:
-        try:
+        # The server may refuse at once (auth, full, rate) and close before our first message
+        # leaves; what it sent before closing is still read below.
+        with contextlib.suppress(websockets.ConnectionClosed):
             await ws.send(first if raw_first else json.dumps(first))
+        try:
             async for message in ws:
                 now = time.monotonic()
                 if isinstance(message, bytes):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 
 import httpx
@@ -43,8 +44,9 @@ async def _stream_outcome(url: str, headers: dict | None = None) -> tuple[list[d
     """Messages (text ones parsed) until the close, and the close code."""
     messages = []
     async with websockets.connect(url, additional_headers=headers or {}) as ws:
-        try:
+        with contextlib.suppress(websockets.ConnectionClosed):
             await ws.send(json.dumps(START))  # the server may already have closed
+        try:
             async for message in ws:
                 messages.append(json.loads(message) if isinstance(message, str) else {"type": "binary"})
         except websockets.ConnectionClosed:
