@@ -11,12 +11,14 @@ nothing cached on disk) for a 1.75 m, 31-joint rig with the CMU MotionBuilder jo
   bob, sway, yaw and list; the legs are solved by analytic two-bone IK; the thorax counter-
   rotates; the arms swing opposite to the legs. Contacts are the generator's own stance
   phases (ground truth), with explicit footstrikes like `footsteps.detect_cycle_contacts`.
-- per hand: `reach` (52 examples: front, side, above and below the shoulder, favouring
-  lateral and forward-lateral targets), `punch` (5), `knock` (4), `drink` (3). The hand
-  position is the wrist (the `LeftHand` / `RightHand` joint). Each example stands still at the
-  origin facing +Z, starts and ends in the neutral pose, moves the hand with minimum-jerk
-  timing, holds at the apex and returns. `apex_frame` is the first frame of the hold (for
-  knocks the first contact with the door; for punches full extension).
+- per hand: `reach` (87 examples: front, side, above and below the shoulder, favouring
+  lateral and forward-lateral targets; two shells at ~0.40 and ~0.64 m from the shoulder, and
+  elbow-bent and in-between reaches that fill their goal hull, see `REACH_FILL`), `punch` (5),
+  `knock` (4), `drink` (3). The hand position is the wrist (the `LeftHand` / `RightHand`
+  joint). Each example stands still at the origin facing +Z, starts and ends in the neutral
+  pose, moves the hand with minimum-jerk timing, holds at the apex and returns. `apex_frame`
+  is the first frame of the hold (for knocks the first contact with the door; for punches
+  full extension).
   `action_targets(hand, action)` gives the wrist targets the apexes reach.
 - `two_handed`: 64 samples (left arm only, right arm only, both) with a ground-truth trunk:
   each clip goes from the neutral pose to its targets (minimum jerk) and holds there; the
@@ -426,6 +428,29 @@ def _there_and_back(lead_s: float, go_s: float, hold_s: float, back_s: float, ta
 # -- actions ---------------------------------------------------------------------------------------
 
 
+# Reaches that fill the goal hull's interior (azimuth deg, elevation deg, distance m from the
+# shoulder). The two shells alone (0.40 and 0.64 m) leave a hollow near the shoulder inside their
+# convex hull that no blend reaches: a blend's hand is never nearer the shoulder than its nearest
+# example, since blended elbows flex between the examples' (bench/ipb.py: 14-16 of 20 uniform
+# interior targets converged). The fill, measured with bench/ipb.py:
+# - elbow-bent reaches in front of / beside / above / below the shoulder, each a little inside
+#   where the shells' hull begins along its direction (0.10-0.40 m from the shoulder): nearer
+#   would grow the hull toward the shoulder into what the 150-degree elbow cannot reach; 0.17 m
+#   is about the closest the elbow allows;
+ELBOW_BENT_AZ = (-15.0, 20.0, 55.0, 90.0)
+ELBOW_BENT_EL = (50.0, 20.0, -10.0, -40.0)
+ELBOW_BENT_D = ((0.25, 0.19, 0.19, 0.27), (0.20, 0.17, 0.17, 0.21), (0.20, 0.17, 0.17, 0.21), (0.25, 0.18, 0.18, 0.28))
+# - the hull's side faces: a blend of a near and a far example bows off the straight line
+#   between them, so faces spanned by such pairs get examples between the shells (medial and
+#   lateral-back, low front below the -45 degree row, high between the 45 and 72 degree rows).
+REACH_FILL = np.array(
+    [(a, e, ELBOW_BENT_D[i][j]) for i, e in enumerate(ELBOW_BENT_EL) for j, a in enumerate(ELBOW_BENT_AZ)]
+    + [(a, e, 0.50) for a in (-28.0, 110.0) for e in (-40.0, -12.0, 18.0, 45.0)]
+    + [(a, -56.0, d) for a in (10.0, 45.0, 75.0) for d in (0.30, 0.45)]
+    + [(106.0, -15.0, 0.30), (106.0, 15.0, 0.30), (30.0, 66.0, 0.36), (75.0, 66.0, 0.36), (-22.0, 10.0, 0.30)]
+)
+
+
 def _target_from_spherical(rig: _Rig, hand: str, azimuth_deg, elevation_deg, distance_m) -> np.ndarray:
     """World wrist targets around the hand's rest shoulder (standing pose at the origin, facing +Z).
 
@@ -439,7 +464,9 @@ def _target_from_spherical(rig: _Rig, hand: str, azimuth_deg, elevation_deg, dis
 
 
 def _reach_design(rig: _Rig, hand: str) -> np.ndarray:
-    """Nominal reach targets: 6 azimuths x 4 elevations x 2 distances, jittered, plus 4 overhead."""
+    """Nominal reach targets: two shells (6 azimuths x 4 elevations x 2 distances, jittered) plus
+    4 overhead, then the interior fill (`REACH_FILL`, jittered from its own seed so the shells
+    stay exactly as they were)."""
     rng = np.random.default_rng(7 if hand == "left" else 11)
     az_grid = np.array([-25.0, 10.0, 40.0, 65.0, 90.0, 110.0])
     el_grid = np.array([-45.0, -15.0, 15.0, 45.0])
@@ -451,8 +478,16 @@ def _reach_design(rig: _Rig, hand: str) -> np.ndarray:
     over_az = np.array([0.0, 35.0, 70.0, 100.0]) + rng.uniform(-5, 5, 4)
     over_el = np.full(4, 72.0) + rng.uniform(-5, 5, 4)
     over_d = np.array([0.5, 0.6, 0.52, 0.6])
+    fill = np.random.default_rng(107 if hand == "left" else 111)
+    fill_az = REACH_FILL[:, 0] + fill.uniform(-5, 5, len(REACH_FILL))
+    fill_el = REACH_FILL[:, 1] + fill.uniform(-4, 4, len(REACH_FILL))
+    fill_d = REACH_FILL[:, 2] + fill.uniform(-0.01, 0.01, len(REACH_FILL))
     return _target_from_spherical(
-        rig, hand, np.concatenate([az, over_az]), np.concatenate([el, over_el]), np.concatenate([dist, over_d])
+        rig,
+        hand,
+        np.concatenate([az, over_az, fill_az]),
+        np.concatenate([el, over_el, fill_el]),
+        np.concatenate([dist, over_d, fill_d]),
     )
 
 
@@ -505,12 +540,26 @@ class _ExampleSpec:
         return _Rows(target, acting, per_hand[0], per_hand[1], per_hand[2], head)
 
 
+def _bowed_path(start: np.ndarray, target: np.ndarray, bulge: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points (F, 3) of the bowed line start + u (target - start) + sin(pi u) bulge at arc-length share s.
+
+    Progress s is travelled at constant arc length per unit, so the hand's speed is exactly the
+    minimum-jerk bell times the path length (with u = s, a bulge that is large next to a short
+    reach, e.g. elbow-bent reaches beside the hip, would dent the bell into two humps).
+    """
+    u = np.linspace(0.0, 1.0, 2049)
+    curve = start + u[:, None] * (target - start) + np.sin(np.pi * u)[:, None] * bulge
+    length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=-1))])
+    at = np.interp(s, length / length[-1], u)
+    return start + at[:, None] * (target - start) + np.sin(np.pi * at)[:, None] * bulge
+
+
 def _reach_spec(rig: _Rig, hand: str, number: int, target: np.ndarray) -> _ExampleSpec:
     start = _neutral_wrist_world(rig, hand)
     go = 0.55 + 0.55 * float(np.linalg.norm(target - start))
     s, apex = _there_and_back(0.15, go, 0.3, go, 0.15)
     bulge = _bulge(rig, hand, start, target, 0.08)  # hands travel a little in front of the straight line
-    path = start + s[:, None] * (target - start) + np.sin(np.pi * s)[:, None] * bulge
+    path = _bowed_path(start, target, bulge, s)
     return _ExampleSpec(
         label=f"builtin:reach:{hand}:{number:02d}",
         hand=hand,
