@@ -445,3 +445,13 @@ def test_builtin_reach_space_converges_on_reachable_targets(builtin_reach):
         assert np.mean([r.iterations for r in runs]) < 7.0
         plain = [pb.pseudo_blend(space, evaluator, t).final_error_m for t in targets]
         assert np.mean([r.final_error_m for r in runs]) < 0.05 * np.mean(plain)
+
+
+def test_builtin_reach_space_converges_on_uniform_interior_targets(builtin_reach):
+    # uniform targets fill the whole hull, so this holds only if the examples leave no part of
+    # the hull's interior that no blend reaches (the goal: 19 of 20, fewer than 7 iterations)
+    for hand, space, evaluator in builtin_reach:
+        targets = interior_targets(space, TARGET_COUNT, seed=11)
+        runs = [pb.solve_blend(space, evaluator, t) for t in targets]
+        assert sum(r.converged for r in runs) >= 19, (hand, [round(r.final_error_m * 1e3, 2) for r in runs])
+        assert np.mean([r.iterations for r in runs]) < 7.0, hand
