@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 
 import httpx
 import numpy as np
@@ -76,6 +77,35 @@ def test_realtime_paces_frames_at_their_times(live_server):
     assert lateness.min() > -0.02  # never sent ahead of time
     assert np.percentile(lateness, 90) < 0.05
     assert arrivals[-1] == pytest.approx(due[-1], abs=0.15)
+
+
+def test_concurrent_splice_computations_do_not_stall_a_realtime_stream(live_server):
+    # Fresh splices (distinct start positions, so no cache hits) run while a stream plays.
+    def fresh(i: int) -> dict:
+        dx = 0.013 * (i + 1)
+        target = LONG["left"]["target"]
+        return dict(
+            LONG,
+            start={"position": [dx, 0.0, 0.0], "heading_deg": 0.0},
+            left={"action": "reach", "target": [target[0] + dx, target[1], target[2]]},
+        )
+
+    async def timed_post(client, body):
+        r = await client.post("/v1/splices", json=body)
+        return r.status_code, time.monotonic()
+
+    async def scenario():
+        async with httpx.AsyncClient(base_url=live_server.base_url, timeout=120) as client:
+            posts = [asyncio.create_task(timed_post(client, fresh(i))) for i in range(8)]
+            rec = await run_stream(live_server.ws_url, start_message(LONG, encoding="binary", pace="realtime"))
+            return rec, [await p for p in posts]
+
+    rec, posts = asyncio.run(scenario())
+    assert [status for status, _ in posts] == [200] * 8
+    assert max(done for _, done in posts) > rec.arrivals[0]  # the computations overlapped the stream
+    lateness = (np.array(rec.arrivals) - rec.arrivals[0]) - np.array(rec.seqs()) / rec.header["fps"]
+    assert rec.end["frames_dropped"] == 0
+    assert np.percentile(lateness, 90) < 0.05 and lateness.max() < 0.25, lateness.max()
 
 
 def test_asap_is_faster_than_realtime(live_server):

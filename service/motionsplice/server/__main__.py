@@ -37,6 +37,8 @@ def serve(
     if data:
         # Through the environment, so every worker process reads the same settings.
         os.environ["MOTIONSPLICE_DATA"] = json.dumps([str(p) for p in data])
+    if workers > 1:
+        os.environ["MOTIONSPLICE_LOAD_IN_BACKGROUND"] = "false"
     settings = Settings()
     configure_logging(settings.log_level, settings.log_json)
     config = uvicorn.Config(

@@ -247,6 +247,11 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
     async def lifespan(app: FastAPI):
         state.executor = ThreadPoolExecutor(settings.compute_threads, thread_name_prefix="splice")
         loading = asyncio.create_task(_load(state))
+        if not settings.load_in_background:
+            # Several workers share one socket: a worker accepts connections only once it is ready.
+            await asyncio.shield(loading)
+            if state.backend is None:
+                raise RuntimeError(f"database load failed: {state.load_error}")
         try:
             yield
         finally:

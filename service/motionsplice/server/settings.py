@@ -76,6 +76,11 @@ class Settings(BaseSettings):
     compute_threads: int = Field(default=4, ge=1, description="Threads running splice computations.")
 
     # -- process -------------------------------------------------------------------------
+    load_in_background: bool = Field(
+        default=True,
+        description="Listen at once (/healthz up, /readyz 503 while loading). `serve --workers N>1` sets it "
+        "false, so a worker only accepts connections once it is ready.",
+    )
     exit_on_load_error: bool = Field(default=True, description="Shut the process down when the databases fail to load.")
     log_level: str = Field(default="INFO")
     log_json: bool = Field(default=True, description="JSON log lines (false: plain text).")
