@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import time
 
 import httpx
 import pytest
@@ -72,3 +73,13 @@ def test_websocket_accepts_the_key_by_query_or_header(secured_server, how):
         messages, code = asyncio.run(_stream_outcome(secured_server.ws_url, {"Authorization": f"Bearer {key}"}))
     assert code == 1000
     assert messages[0]["type"] == "header" and messages[-1]["type"] == "end"
+
+
+def test_the_key_never_reaches_the_logs(secured_server):
+    key = secured_server.api_key
+    asyncio.run(_stream_outcome(f"{secured_server.ws_url}?token={key}"))
+    httpx.get(secured_server.base_url + "/v1/clips", headers=secured_server.auth_headers())
+    time.sleep(0.3)
+    lines = secured_server.log_lines()
+    assert any("token=***" in line for line in lines)
+    assert not any(key in line for line in lines)
