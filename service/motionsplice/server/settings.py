@@ -65,7 +65,10 @@ class Settings(BaseSettings):
         default=5.0, gt=0, description="A client that accepts no message for this long is closed with 1013."
     )
     update_lead_s: float = Field(
-        default=0.1, ge=0, description="An update re-splices from this far after the next unsent frame."
+        default=0.2,
+        ge=0,
+        description="An update re-splices from this far after the next unsent frame (covers the re-splice's "
+        "compute time, so realtime frames need not wait for it).",
     )
     socket_send_buffer_bytes: int = Field(
         default=256 * 1024,

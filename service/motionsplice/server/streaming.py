@@ -335,11 +335,7 @@ class StreamSession:
             if realtime:
                 delay = due - self.loop.time()
                 if delay > 0:
-                    try:
-                        await asyncio.wait_for(self.stop_event.wait(), delay)
-                        break
-                    except TimeoutError:
-                        pass
+                    await asyncio.sleep(delay)  # a stop is noticed within one frame below
             while self.pending_from is not None and seq >= self.pending_from:
                 await self.installed.wait()
             if self.stop_event.is_set():
@@ -359,7 +355,7 @@ class StreamSession:
         self.out.put_control(Outgoing("end"))
 
     async def send_loop(self) -> None:
-        encoding = self.start.encoding.value
+        sent_counter = self.metrics.frames_sent.labels(self.start.encoding.value)
         while True:
             item = await self.out.get()
             if item.kind == "end":
@@ -382,7 +378,7 @@ class StreamSession:
             await self._send(item)
             if item.kind == "frame":
                 self.frames_sent += 1
-                self.metrics.frames_sent.labels(encoding).inc()
+                sent_counter.inc()
                 self.metrics.send_latency.observe(max(0.0, self.loop.time() - item.since))
 
     async def _send(self, item: Outgoing) -> None:
