@@ -203,6 +203,26 @@ def test_reach_apexes_cover_front_side_above_below_and_tetrahedralise(db, hand):
     assert len(sk.names) == 31
 
 
+@pytest.mark.parametrize("hand", HANDS)
+def test_elbow_bent_reaches_fill_the_hull_near_the_shoulder(db, hand):
+    # without reaches nearer than the 0.40 m shell the hull holds a hollow at the shoulder that no
+    # blend reaches (a blend's elbow flexes between its examples'); there are bent-elbow reaches
+    # in front of, beside, above and below the shoulder, and the far shell is still there
+    shoulder_j = _arm_joints(db, hand)[0]
+    examples = db.actions[hand]["reach"].examples
+    shoulder = examples[0].clip.global_positions()[0, shoulder_j]
+    apex = np.array([ex.clip.global_positions()[ex.apex_frame, db.partition.hand(hand)] for ex in examples])
+    rel = (apex - shoulder) * np.array([SIDE[hand], 1.0, 1.0])
+    dist = np.linalg.norm(rel, axis=1)
+    near = rel[dist < 0.3]
+    assert len(near) >= 12 and dist.min() > 0.15
+    assert (near[:, 2] > 0.1).sum() >= 4, "in front"
+    assert (near[:, 0] > 0.1).sum() >= 4, "beside"
+    assert (near[:, 1] > 0.1).sum() >= 3, "above"
+    assert (near[:, 1] < -0.1).sum() >= 3, "below"
+    assert (dist > 0.56).sum() >= 20  # the far shell stays
+
+
 def _elbow_flex_deg(pos: np.ndarray, joints) -> np.ndarray:
     s, e, w = (pos[:, j] for j in joints)
     upper, fore = e - s, w - e
