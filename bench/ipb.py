@@ -22,7 +22,11 @@ touch-up (<= 10 deg per joint) does to the default solver's residual. Plot: perc
 iteration for every target and the mean, with the 1 % line (the best error so far, i.e. what
 a solver stopped there returns; the secant's rejected, backtracked trials are not drawn).
 
-Run: .venv/bin/python bench/ipb.py [--targets 20] [--seed 11]   -> bench/out/ipb.json, ipb.png
+Robustness (extra evidence, built-in only): the default solver on the interior sets of seeds
+1..N (--robustness-seeds, default 20), each miss with its distance from the shoulder and best blend.
+
+Run: .venv/bin/python bench/ipb.py [--targets 20] [--seed 11] [--robustness-seeds 20]
+     -> bench/out/ipb.json, ipb.png
 """
 
 from __future__ import annotations
@@ -144,6 +148,47 @@ def run_space(space: ActionSpace, evaluator, targets: np.ndarray, with_best: boo
     return {"summary": summary, "targets": rows}
 
 
+def robustness(space, evaluator, example, partition, hand: str, count: int, seeds: range) -> dict:
+    """The default solver on `count` uniform interior targets for each of several seeds (extra
+    evidence beside the fixed seed): per seed converged and mean iterations, and every miss with
+    its distance from the shoulder (example 0's rest pose, character frame) and the best blend."""
+    from motionsplice.action_space import clip_character_frame, to_character_frame
+
+    origin, heading = clip_character_frame(example.clip, 0, partition)
+    upper_arm = int(example.clip.skeleton.parents[example.clip.skeleton.parents[partition.hand(hand)]])
+    shoulder = to_character_frame(example.clip.global_positions()[0, upper_arm], origin, heading)
+    per_seed, misses = [], []
+    for seed in seeds:
+        targets = uniform_targets(space, count, seed, INTERIOR_MARGIN_M)
+        runs = [pb.solve_blend(space, evaluator, t) for t in targets]
+        converged = sum(r.converged for r in runs)
+        mean_it = float(np.mean([r.iterations for r in runs]))
+        per_seed.append({"seed": seed, "converged": converged, "mean_iterations": mean_it})
+        for t, r in zip(targets, runs, strict=True):
+            if not r.converged:
+                misses.append(
+                    {
+                        "seed": seed,
+                        "target": [float(x) for x in t],
+                        "shoulder_distance_m": float(np.linalg.norm(t - shoulder)),
+                        "depth_m": float(space.depth(t)),
+                        "initial_error_m": r.initial_error_m,
+                        "final_error_m": r.final_error_m,
+                        "best_blend_m": best_blend_error(space, evaluator, t),
+                    }
+                )
+    meeting = sum(s["converged"] >= count - 1 and s["mean_iterations"] < PAPER_MEAN_ITERATIONS for s in per_seed)
+    return {
+        "seeds": [seeds.start, seeds.stop - 1],
+        "targets_per_seed": count,
+        "seeds_meeting_goal": meeting,
+        "converged": int(sum(s["converged"] for s in per_seed)),
+        "of": count * len(per_seed),
+        "per_seed": per_seed,
+        "misses": misses,
+    }
+
+
 def touch_up_summary(space, stack, partition, hand: str, rows: list, max_angle_deg: float = 10.0) -> dict:
     """What the bounded two-bone touch-up does after the default solver, per target of a set."""
     from motionsplice.action_space import clip_character_frame, from_character_frame
@@ -184,7 +229,9 @@ def evaluator_cost_us(evaluator, count: int, repeats: int = 200) -> float:
     return float(np.median(times) * 1e6)
 
 
-def bench_database(db, label: str, count: int, seed: int, min_examples: int, spaces_out: dict, skipped: list):
+def bench_database(
+    db, label: str, count: int, seed: int, min_examples: int, spaces_out: dict, skipped: list, robust_seeds=None
+):
     for hand in ("left", "right"):
         for action_id, action in sorted(db.actions.get(hand, {}).items()):
             key = f"{label}/{hand}/{action_id}"
@@ -218,6 +265,10 @@ def bench_database(db, label: str, count: int, seed: int, min_examples: int, spa
                 for row in data["targets"]:
                     del row["_weights"]
                 entry["sets"][name] = data
+            if robust_seeds is not None and label == "builtin":
+                entry["robustness"] = robustness(
+                    space, evaluator, action.examples[0], db.partition, hand, count, robust_seeds
+                )
             spaces_out[key] = entry
 
 
@@ -272,13 +323,17 @@ def main() -> None:
     parser.add_argument("--min-examples", type=int, default=5)
     parser.add_argument("--out", type=Path, default=OUT)
     parser.add_argument("--no-cmu", action="store_true")
+    parser.add_argument("--robustness-seeds", type=int, default=20, help="built-in interior seeds 1..N (0: off)")
     args = parser.parse_args()
     args.out.parent.mkdir(parents=True, exist_ok=True)
 
     spaces: dict = {}
     skipped: list = []
     started = time.perf_counter()
-    bench_database(build_builtin_database(), "builtin", args.targets, args.seed, args.min_examples, spaces, skipped)
+    robust = range(1, args.robustness_seeds + 1) if args.robustness_seeds > 0 else None
+    bench_database(
+        build_builtin_database(), "builtin", args.targets, args.seed, args.min_examples, spaces, skipped, robust
+    )
     if not args.no_cmu:
         cmu_dir = Path(os.environ.get("MOTIONSPLICE_CMU_DIR", HERE.parent.parent / "shared" / "mocap" / "cmu"))
         if (cmu_dir / "143_23.bvh").is_file():
@@ -335,6 +390,15 @@ def main() -> None:
                     f"{'':24s} {set_name:9s} unreached by secant and inverse: {len(best)}; best blend error "
                     f"(mm): {', '.join(f'{b * 1e3:.1f}' for b in best)}"
                 )
+        rb = entry.get("robustness")
+        if rb:
+            print(
+                f"{key:24s} robustness: interior, seeds {rb['seeds'][0]}-{rb['seeds'][1]} x {rb['targets_per_seed']}: "
+                f"{rb['seeds_meeting_goal']}/{len(rb['per_seed'])} seeds with >= {rb['targets_per_seed'] - 1} "
+                f"converged and mean < {PAPER_MEAN_ITERATIONS:.0f} it; converged {rb['converged']}/{rb['of']}; "
+                "misses (shoulder distance m / best blend mm): "
+                + ", ".join(f"{m['shoulder_distance_m']:.2f}/{m['best_blend_m'] * 1e3:.1f}" for m in rb["misses"])
+            )
         print(f"{key:24s} evaluator {entry['evaluator_us']:.0f} us/call, {entry['examples']} examples")
     for s in skipped:
         print(f"skipped {s['space']}: {s['reason']}")
