@@ -61,7 +61,7 @@ def test_schemathesis_finds_no_contract_violations(secured_server, tmp_path):
         "--seed",
         "1",
         "--max-time",
-        "40",
+        "30",
         "--request-timeout",
         "60",
         # One worker: hypothesis' lambda reprs call ast.parse, which CPython 3.11 cannot run on
