@@ -432,17 +432,20 @@ def _there_and_back(lead_s: float, go_s: float, hold_s: float, back_s: float, ta
 # shoulder). The two shells alone (0.40 and 0.64 m) leave a hollow near the shoulder inside their
 # convex hull that no blend reaches: a blend's hand is never nearer the shoulder than its nearest
 # example, since blended elbows flex between the examples' (bench/ipb.py: 14-16 of 20 uniform
-# interior targets converged). The fill, measured with bench/ipb.py:
+# interior targets converged; with the fill 19-20, and 385-392 of 400 over seeds 1-20). The fill:
 # - elbow-bent reaches in front of / beside / above / below the shoulder, each a little inside
 #   where the shells' hull begins along its direction (0.10-0.40 m from the shoulder): nearer
-#   would grow the hull toward the shoulder into what the 150-degree elbow cannot reach; 0.17 m
-#   is about the closest the elbow allows;
+#   would grow the hull toward the shoulder into what the 150-degree elbow cannot reach. The
+#   0.17 m ones end 0.175-0.20 m from the rest shoulder (the clavicle brings the shoulder toward
+#   the target and `_make_reachable` keeps the elbow below its limit): the closest the arm gets,
+#   so the shells' hull part nearer than that (about 1-2 % of it) stays out of reach;
 ELBOW_BENT_AZ = (-15.0, 20.0, 55.0, 90.0)
 ELBOW_BENT_EL = (50.0, 20.0, -10.0, -40.0)
 ELBOW_BENT_D = ((0.25, 0.19, 0.19, 0.27), (0.20, 0.17, 0.17, 0.21), (0.20, 0.17, 0.17, 0.21), (0.25, 0.18, 0.18, 0.28))
 # - the hull's side faces: a blend of a near and a far example bows off the straight line
 #   between them, so faces spanned by such pairs get examples between the shells (medial and
-#   lateral-back, low front below the -45 degree row, high between the 45 and 72 degree rows).
+#   lateral-back, low front below the -45 degree row, high between the 45 and 72 degree rows);
+#   as for the shells, nothing low behind the hip.
 REACH_FILL = np.array(
     [(a, e, ELBOW_BENT_D[i][j]) for i, e in enumerate(ELBOW_BENT_EL) for j, a in enumerate(ELBOW_BENT_AZ)]
     + [(a, e, 0.50) for a in (-28.0, 110.0) for e in (-40.0, -12.0, 18.0, 45.0)]
@@ -481,6 +484,7 @@ def _reach_design(rig: _Rig, hand: str) -> np.ndarray:
     fill = np.random.default_rng(107 if hand == "left" else 111)
     fill_az = REACH_FILL[:, 0] + fill.uniform(-5, 5, len(REACH_FILL))
     fill_el = REACH_FILL[:, 1] + fill.uniform(-4, 4, len(REACH_FILL))
+    fill_az = np.where(fill_el < -20, np.minimum(fill_az, 92.0), fill_az)
     fill_d = REACH_FILL[:, 2] + fill.uniform(-0.01, 0.01, len(REACH_FILL))
     return _target_from_spherical(
         rig,
