@@ -226,7 +226,8 @@ def test_resplice_keeps_the_prefix_and_does_not_pop(builtin):
     request = SpliceRequest("walk", 4.0, left=HandTask("reach", np.array([0.6, shoulder, 2.6])))
     first = builtin.splice(request)
     new_target = np.array([0.55, shoulder + 0.2, 2.9])
-    from_frame = 60
+    # Switch while the reach is under way (a few frames after it starts), whatever the database's timing.
+    from_frame = round(first.report["hands"]["left"]["start_time_s"] * 60) + 12
     second = builtin.resplice(request, first, from_frame, "left", new_target)
     assert np.array_equal(second.clip.local_rot[:from_frame], first.clip.local_rot[:from_frame])
     assert np.array_equal(second.clip.root_pos[:from_frame], first.clip.root_pos[:from_frame])
