@@ -18,6 +18,7 @@ import asyncio
 import json
 import multiprocessing as mp
 import os
+import resource
 import socket
 import struct
 import subprocess
@@ -163,7 +164,32 @@ def _client_process(ws_url: str, count: int, ramp_s: float, seed: int, queue: mp
         )
         return results
 
-    queue.put(asyncio.run(main()))
+    streams = asyncio.run(main())
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    queue.put({"streams": streams, "cpu_s": usage.ru_utime + usage.ru_stime})
+
+
+def send_latency_buckets(base_url: str) -> dict[float, float]:
+    """Cumulative counts of the server's own send-latency histogram (frame due -> socket)."""
+    text = httpx.get(base_url + "/metrics", timeout=10).text
+    buckets: dict[float, float] = {}
+    for line in text.splitlines():
+        if line.startswith("motionsplice_ws_send_latency_seconds_bucket"):
+            le = line.split('le="', 1)[1].split('"', 1)[0]
+            buckets[float("inf") if le == "+Inf" else float(le)] = float(line.rsplit(" ", 1)[1])
+    return buckets
+
+
+def bucket_quantile(before: dict[float, float], after: dict[float, float], q: float) -> float:
+    """Upper bound (ms) of the histogram bucket holding quantile q of the observations in between."""
+    edges = sorted(after)
+    counts = [after[e] - before.get(e, 0.0) for e in edges]
+    if not counts or counts[-1] <= 0:
+        return float("nan")
+    for edge, count in zip(edges, counts, strict=True):
+        if count >= q * counts[-1]:
+            return edge * 1000.0
+    return float("inf")
 
 
 def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
@@ -171,6 +197,7 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
     queue: mp.Queue = mp.Queue()
     per = [n // processes + (1 if i < n % processes else 0) for i in range(processes)]
     cpu0, wall0 = server.cpu_seconds(), time.monotonic()
+    hist0 = send_latency_buckets(server.url)
     procs = [
         mp.Process(target=_client_process, args=(ws_url, c, ramp_s, i, queue)) for i, c in enumerate(per) if c
     ]
@@ -187,7 +214,9 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
         p.join()
     wall = time.monotonic() - wall0
     cpu = server.cpu_seconds() - cpu0
-    streams = [s for chunk in results for s in chunk]
+    hist1 = send_latency_buckets(server.url)
+    streams = [s for chunk in results for s in chunk["streams"]]
+    client_cpu = sum(chunk["cpu_s"] for chunk in results)
     expected = round(STREAM_REQUEST["duration_s"] * 60) + 1
     frames, missing, dropped, failed = 0, 0, 0, 0
     ok = []
@@ -227,6 +256,10 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
         "frames_dropped": int(dropped),
         "frames_missing": int(missing),
         "server_cpu_percent": 100.0 * cpu / wall,
+        "clients_cpu_percent": 100.0 * client_cpu / wall,
+        # The server's own view: frame due time -> websocket accepted it (bucket upper bounds).
+        "server_send_latency_ms_p50_le": bucket_quantile(hist0, hist1, 0.50),
+        "server_send_latency_ms_p99_le": bucket_quantile(hist0, hist1, 0.99),
         "server_rss_mb_max": max(rss_samples) if rss_samples else server.rss_mb(),
         "wall_s": wall,
     }
@@ -324,7 +357,8 @@ def main() -> None:
                 f"{row['steady_lateness_ms_p50']:7.2f} ms p99={row['steady_lateness_ms_p99']:8.2f} ms "
                 f"(whole run p99={row['lateness_ms_p99']:7.1f} ms)  dropped={row['frames_dropped']} "
                 f"missing={row['frames_missing']} failed={row['streams_failed']}  "
-                f"cpu={row['server_cpu_percent']:5.0f}%  rss={row['server_rss_mb_max']:.0f} MB",
+                f"server cpu={row['server_cpu_percent']:4.0f}% (clients {row['clients_cpu_percent']:4.0f}%) "
+                f"send p99<={row['server_send_latency_ms_p99_le']:g} ms  rss={row['server_rss_mb_max']:.0f} MB",
                 flush=True,
             )
             if row["steady_lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS or row["streams_failed"] > n // 2:
