@@ -33,6 +33,11 @@ def test_schema_bounds_what_the_api_accepts():
     assert position["minItems"] == position["maxItems"] == 3
     assert schema["paths"]["/v1/splices"]["post"]["security"] == [{"HTTPBearer": []}]
     assert "security" not in schema["paths"]["/healthz"]["get"]
+    # The websocket's client messages are published too (OpenAPI has no websocket operations).
+    assert schema["x-websocket"]["path"] == "/v1/stream"
+    start = components["StartMessage"]
+    assert start["properties"]["type"]["const"] == "start" and start["additionalProperties"] is False
+    assert components["UpdateMessage"]["required"] == ["type", "hand", "target"]
 
 
 def _st() -> str:

@@ -20,6 +20,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, FastAPI, Query, WebSocket
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -36,7 +37,10 @@ from .models import (
     SkeletonResponse,
     SpliceRequestModel,
     SpliceResponse,
+    StartMessage,
     Status,
+    StopMessage,
+    UpdateMessage,
 )
 from .settings import Settings
 from .splice_ids import BoundedCache, InvalidSpliceId, decode_id, encode_id
@@ -191,7 +195,7 @@ class ObservabilityMiddleware:
             template = getattr(route, "path", None) or "unmatched"
             status = status_holder["status"]
             state.metrics.http_requests.labels(template, scope["method"], str(status)).inc()
-            state.metrics.http_latency.labels(template, scope["method"]).observe(elapsed)
+            state.metrics.http_latency.labels(template, scope["method"], str(status)).observe(elapsed)
             log.info(
                 "request",
                 extra={
@@ -462,6 +466,29 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
         return JSONResponse(body)
 
     app.include_router(api)
+
+    def openapi_with_stream_messages() -> dict:
+        # OpenAPI cannot describe a websocket; its client messages are still pydantic models,
+        # published here so SDKs in other languages can generate them (docs/protocol.md).
+        if app.openapi_schema is None:
+            schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+            schemas = schema.setdefault("components", {}).setdefault("schemas", {})
+            for model in (StartMessage, UpdateMessage, StopMessage):
+                definition = model.model_json_schema(ref_template="#/components/schemas/{model}")
+                for name, sub in definition.pop("$defs", {}).items():
+                    schemas.setdefault(name, sub)
+                schemas[model.__name__] = definition
+            schema["x-websocket"] = {
+                "path": "/v1/stream",
+                "client_messages": [
+                    f"#/components/schemas/{m.__name__}" for m in (StartMessage, UpdateMessage, StopMessage)
+                ],
+                "reference": "docs/protocol.md",
+            }
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi_with_stream_messages
 
     from .streaming import stream_endpoint
 

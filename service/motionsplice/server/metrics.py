@@ -39,8 +39,8 @@ class Metrics:
         )
         self.http_latency = Histogram(
             "motionsplice_http_request_duration_seconds",
-            "HTTP request latency by route template and method",
-            ["route", "method"],
+            "HTTP request latency by route template, method and status",
+            ["route", "method", "status"],
             buckets=LATENCY_BUCKETS_S,
             registry=r,
         )
