@@ -8,6 +8,7 @@ calls `Backend`, and formats.
 
 import asyncio
 import hmac
+import json
 import logging
 import os
 import re
@@ -25,7 +26,7 @@ from fastapi.responses import JSONResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from .backend import Backend, BackendLoader, bvh_bytes, load_backend
+from .backend import Backend, BackendLoader, FrameData, bvh_bytes, jsonable, load_backend
 from .errors import ApiError, error_payload, install_error_handlers
 from .logging import request_id_var
 from .metrics import Metrics
@@ -378,12 +379,14 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
             body["locomotion"] = locomotion
         return body
 
-    async def _splice_payload(request_model: SpliceRequestModel, splice_id: str, include_frames: bool):
+    async def _splice_payload(request_model: SpliceRequestModel, splice_id: str, include_frames: bool) -> Response:
         result = await state.cached_splice(request_model)
         body = {"id": splice_id, "report": result.report}
-        if include_frames:
-            body["frames"] = await state.compute("format", _frames_list, result.clip)
-        return body
+        if not include_frames:
+            return JSONResponse(jsonable(body))
+        # Frames are megabytes of JSON for long clips: build and serialise them off the event loop.
+        content = await state.compute("format", _splice_json_with_frames, body, result.clip)
+        return Response(content, media_type="application/json")
 
     def _check_limits(request_model: SpliceRequestModel) -> None:
         if request_model.duration_s > settings.max_duration_s:
@@ -418,8 +421,7 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
         """Splice once; the answer carries an id that GET /v1/splices/{id} serves again."""
         _check_limits(request_model)
         splice_id = state.splice_id(request_model)
-        body = await _splice_payload(request_model, splice_id, include == "frames")
-        return JSONResponse(body)
+        return await _splice_payload(request_model, splice_id, include == "frames")
 
     def _request_of(b: Backend, splice_id: str) -> SpliceRequestModel:
         try:
@@ -462,8 +464,7 @@ def create_app(settings: Settings | None = None, loader: BackendLoader | None = 
     async def get_splice(splice_id: str, b: Annotated[Backend, Depends(backend)], include: Include = None):
         """A splice again by id: from the cache, else recomputed (splices are deterministic)."""
         request_model = _request_of(b, splice_id)
-        body = await _splice_payload(request_model, splice_id, include == "frames")
-        return JSONResponse(body)
+        return await _splice_payload(request_model, splice_id, include == "frames")
 
     app.include_router(api)
 
@@ -511,9 +512,12 @@ def create_app_from_env() -> FastAPI:
     return create_app(settings)
 
 
-def _frames_list(clip) -> list[dict]:
-    from .backend import FrameData
+def _splice_json_with_frames(body: dict, clip) -> bytes:
+    payload = {**body, "frames": _frames_list(clip)}
+    return json.dumps(jsonable(payload), separators=(",", ":"), allow_nan=False).encode()
 
+
+def _frames_list(clip) -> list[dict]:
     frames = FrameData(clip, positions=True)
     return [frames.frame_dict(i) for i in range(frames.count)]
 
