@@ -87,3 +87,30 @@ def test_live_server_logs_are_json_lines_with_request_ids(live_server):
     mine = [e for e in entries if e.get("request_id") == "log-check-42"]
     assert mine and mine[-1]["msg"] == "request" and mine[-1]["route"] == "/v1/clips" and mine[-1]["status"] == 200
     assert any(e["msg"] == "ready" and "load_s" in e for e in entries)
+
+
+def test_serve_loads_a_manifest_given_by_data(cmu_dir):
+    from conftest_server import REPO, start_server
+
+    manifest = REPO / "tests" / "data" / "cmu_manifest.toml"
+    with start_server(data=str(manifest), data_root=str(cmu_dir)) as server:
+        import httpx
+
+        clips = httpx.get(server.base_url + "/v1/clips").json()
+        assert clips["database"] != "builtin" and "walk_veer" in {c["id"] for c in clips["locomotion"]}
+        r = httpx.post(server.base_url + "/v1/splices", json={"locomotion": "walk_veer", "duration_s": 1.0}, timeout=60)
+        assert r.status_code == 200 and r.json()["report"]["frame_count"] >= 60
+
+
+def test_a_bad_manifest_stops_the_server_with_a_reason(tmp_path):
+    from conftest_server import launch_server, stop_server
+
+    server = launch_server(data=str(tmp_path / "missing.toml"))
+    try:
+        # The loader's failure makes the process shut itself down (TimeoutExpired if it kept running).
+        server.process.wait(timeout=120)
+        lines = [json.loads(line) for line in server.log_lines() if line.startswith("{")]
+        failed = [e for e in lines if e["msg"] == "database load failed"]
+        assert failed and "missing.toml" in failed[0]["error"]
+    finally:
+        stop_server(server)

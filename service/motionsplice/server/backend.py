@@ -150,7 +150,7 @@ def _coded(error: Exception, code: str) -> Exception:
 def load_backend(settings: Settings) -> Backend:
     """Load the database(s) named by settings (built-in when none) and build the splicer once."""
     started = time.perf_counter()
-    db = load_database_from(settings.data)
+    db = load_database_from(settings.data, settings.data_root)
     from ..splicer import Splicer
 
     splicer = Splicer(db)
@@ -159,7 +159,7 @@ def load_backend(settings: Settings) -> Backend:
     return backend
 
 
-def load_database_from(paths: list[str]):
+def load_database_from(paths: list[str], root: str | None = None):
     """The database named by MOTIONSPLICE_DATA: a TOML manifest, a .npz archive, or the built-in one."""
     from ..database import load_database
 
@@ -172,7 +172,7 @@ def load_database_from(paths: list[str]):
         from ..database_archive import load_database_archive
 
         return load_database_archive(path)
-    return load_database(path)
+    return load_database(path, root=root)
 
 
 BackendLoader = Callable[[Settings], Backend]

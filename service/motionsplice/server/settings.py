@@ -26,6 +26,10 @@ class Settings(BaseSettings):
         description="Database manifest paths (TOML); empty means the built-in database.",
     )
 
+    data_root: str | None = Field(
+        default=None, description="Folder a manifest's clip paths are relative to (overrides its own `root`)."
+    )
+
     # -- security ------------------------------------------------------------------------
     api_key: str | None = Field(
         default=None,
