@@ -165,6 +165,17 @@ def test_unreachable_update_is_refused_and_the_stream_continues(live_server):
     assert rec.end["reason"] == "complete" and rec.close_code == 1000
 
 
+def test_updating_a_hand_without_a_task_gives_it_a_reach(live_server):
+    right_target, _ = reachable_targets(live_server.base_url, LONG, hand="right")
+    rec = stream(live_server, start_message(LONG, pace="realtime"), on_frame=update_after(5, "right", right_target))
+    ack = rec.acks[0]
+    assert ack["hand"] == "right" and ack["applied"] is True, ack
+    assert rec.end["updates_applied"] == 1 and rec.close_code == 1000
+    right = rec.end["report"]["hands"]["right"]
+    assert right["action"] == "reach"
+    np.testing.assert_allclose(right["target"], right_target, atol=1e-9)
+
+
 def test_resume_replays_updates_and_continues_exactly(live_server):
     request = LONG
     cut = 50

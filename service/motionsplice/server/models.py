@@ -81,6 +81,9 @@ class SpliceRequestModel(_Strict):
     on_unreachable: Literal["error", "clamp"] = "error"
 
 
+# Applied updates per stream; each is a re-splice, and a resume replays them all.
+MAX_UPDATES_PER_STREAM = 128
+
 SeqNumber = Annotated[int, Strict(), Field(ge=0, le=10_000_000)]
 
 
@@ -92,7 +95,7 @@ class ReplayedUpdate(_Strict):
 
 class Resume(_Strict):
     from_seq: SeqNumber = Field(description="First frame the client still needs")
-    updates: list[ReplayedUpdate] = Field(default_factory=list, max_length=1000)
+    updates: list[ReplayedUpdate] = Field(default_factory=list, max_length=MAX_UPDATES_PER_STREAM)
 
 
 class StartMessage(_Strict):

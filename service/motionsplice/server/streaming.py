@@ -30,7 +30,15 @@ from ..errors import MotionspliceError
 from .backend import FrameData, jsonable
 from .errors import library_error_status, validation_details
 from .logging import stream_id_var
-from .models import Encoding, HandTaskModel, Pace, SpliceRequestModel, StartMessage, UpdateMessage
+from .models import (
+    MAX_UPDATES_PER_STREAM,
+    Encoding,
+    HandTaskModel,
+    Pace,
+    SpliceRequestModel,
+    StartMessage,
+    UpdateMessage,
+)
 
 log = logging.getLogger("motionsplice.server.stream")
 
@@ -273,20 +281,12 @@ class StreamSession:
             hand = update.hand.value
             from_frame = self.next_seq + lead
             ack = {"type": "ack", "seq": from_frame, "hand": hand, "target": update.target}
+            if self.updates_applied >= MAX_UPDATES_PER_STREAM:
+                limit = f"at most {MAX_UPDATES_PER_STREAM} updates per stream (a resume replays them all)"
+                self._ack(ack, False, None, {"code": "too_many_updates", "message": limit})
+                continue
             if from_frame >= self.frames.count:
-                self.out.put_control(
-                    Outgoing(
-                        "control",
-                        _dumps(
-                            {
-                                **ack,
-                                "applied": False,
-                                "reachable": None,
-                                "error": {"code": "too_late", "message": "the stream is ending"},
-                            }
-                        ),
-                    )
-                )
+                self._ack(ack, False, None, {"code": "too_late", "message": "the stream is ending"})
                 continue
             self.pending_from = from_frame
             self.installed.clear()
@@ -300,25 +300,24 @@ class StreamSession:
                 if status >= 500:
                     raise CloseStream(CLOSE_INTERNAL, code, str(e)) from e
                 # An unreachable or invalid target leaves the current motion playing.
-                self.out.put_control(
-                    Outgoing(
-                        "control",
-                        _dumps(
-                            {**ack, "applied": False, "reachable": False, "error": {"code": code, "message": str(e)}}
-                        ),
-                    )
+                self._ack(
+                    ack, False, False if code == "target_unreachable" else None, {"code": code, "message": str(e)}
                 )
             else:
                 self.result, self.frames = new, frames
                 self.model = with_target(self.model, hand, update.target)
                 self.updates_applied += 1
                 hand_report = (new.report.get("hands") or {}).get(hand) or {}
-                self.out.put_control(
-                    Outgoing("control", _dumps({**ack, "applied": True, "reachable": hand_report.get("reachable")}))
-                )
+                self._ack(ack, True, hand_report.get("reachable"))
             finally:
                 self.pending_from = None
                 self.installed.set()
+
+    def _ack(self, ack: dict, applied: bool, reachable, error: dict | None = None) -> None:
+        message = {**ack, "applied": applied, "reachable": reachable}
+        if error is not None:
+            message["error"] = error
+        self.out.put_control(Outgoing("control", _dumps(message)))
 
     # -- sending --------------------------------------------------------------------------------
     def encode(self, seq: int):
