@@ -1,0 +1,89 @@
+"""Small pure pieces of the web layer: signed splice ids, the bounded cache, the outbound
+queue's latest-wins rule, the rate limiter."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from motionsplice.server.app import RateLimiter
+from motionsplice.server.splice_ids import BoundedCache, InvalidSpliceId, decode_id, encode_id
+from motionsplice.server.streaming import OutboundQueue, Outgoing
+
+PAYLOAD = {"db": "builtin", "request": {"locomotion": "walk", "duration_s": 4.0, "left": None}}
+
+
+def test_ids_round_trip_and_are_canonical():
+    a = encode_id(PAYLOAD, "s3cret")
+    assert decode_id(a, "s3cret") == PAYLOAD
+    reordered = {"request": {"left": None, "duration_s": 4.0, "locomotion": "walk"}, "db": "builtin"}
+    assert encode_id(reordered, "s3cret") == a  # same request, same id: cache hits across replicas
+
+
+@pytest.mark.parametrize(
+    "mangle",
+    [
+        lambda i: i.replace("v1.", "v2.", 1),
+        lambda i: i[:-1] + ("A" if i[-1] != "A" else "B"),
+        lambda i: i.split(".")[0] + "." + i.split(".")[1][::-1] + "." + i.split(".")[2],
+        lambda i: i + ".extra",
+        lambda i: "",
+    ],
+)
+def test_tampered_ids_are_refused(mangle):
+    with pytest.raises(InvalidSpliceId):
+        decode_id(mangle(encode_id(PAYLOAD, "s3cret")), "s3cret")
+
+
+def test_another_secret_refuses_the_id():
+    with pytest.raises(InvalidSpliceId):
+        decode_id(encode_id(PAYLOAD, "one"), "two")
+
+
+def test_cache_is_lru_and_bounded_by_entries_and_frames():
+    cache = BoundedCache(max_entries=2, max_frames=100)
+    cache.put("a", "A", 10)
+    cache.put("b", "B", 10)
+    assert cache.get("a") == "A"  # a is now the most recent
+    cache.put("c", "C", 10)
+    assert cache.get("b") is None and cache.get("a") == "A" and cache.get("c") == "C"
+    cache.put("big", "BIG", 95)  # evicts until the frame budget holds
+    assert len(cache) == 1 and cache.get("big") == "BIG"
+    cache.put("huge", "HUGE", 101)  # larger than the budget: not kept, nothing evicted
+    assert cache.get("huge") is None and cache.get("big") == "BIG"
+
+
+def test_realtime_queue_drops_the_oldest_frame_never_a_control():
+    async def scenario():
+        q = OutboundQueue(capacity=2)
+        assert q.put_frame_dropping_oldest(Outgoing("frame", "f0", 0)) == 0
+        q.put_control(Outgoing("control", "ack"))
+        assert q.put_frame_dropping_oldest(Outgoing("frame", "f1", 1)) == 0
+        assert q.put_frame_dropping_oldest(Outgoing("frame", "f2", 2)) == 1  # f0 goes
+        return [(await q.get()).payload for _ in range(3)]
+
+    assert asyncio.run(scenario()) == ["ack", "f1", "f2"]
+
+
+def test_asap_queue_waits_for_room():
+    async def scenario():
+        q = OutboundQueue(capacity=2)
+        for i in range(2):
+            await q.put_frame_waiting(Outgoing("frame", f"f{i}", i))
+        blocked = asyncio.create_task(q.put_frame_waiting(Outgoing("frame", "f2", 2)))
+        await asyncio.sleep(0.05)
+        assert not blocked.done()
+        assert (await q.get()).payload == "f0"
+        await asyncio.wait_for(blocked, 1)
+        return [(await q.get()).payload for _ in range(2)]
+
+    assert asyncio.run(scenario()) == ["f1", "f2"]
+
+
+def test_rate_limiter_bursts_then_refills():
+    limiter = RateLimiter(rate_per_s=1000.0, burst=3)
+    assert [limiter.allow("c") for _ in range(3)] == [0.0, 0.0, 0.0]
+    wait = limiter.allow("c")
+    assert 0 < wait <= 0.002
+    assert limiter.allow("other") == 0.0  # per client
+    assert RateLimiter(0, 1).allow("c") == 0.0  # rate 0 disables it
