@@ -57,7 +57,9 @@ def main() -> None:
     n = args.n
     if n is None:
         load = json.loads((OUT / "load.json").read_text())
-        n = max(1, load["largest_n_within_one_frame"] // 2)
+        # The literal criterion, else the one judged against the machine's own scheduling floor.
+        good = load["largest_n_within_one_frame"] or load.get("largest_n_within_one_frame_of_idle_baseline", 0)
+        n = max(1, good // 2)
     set_stream_duration(args.stream_s)
     server = Server(workers=1)
     try:

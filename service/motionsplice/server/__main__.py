@@ -51,6 +51,7 @@ def serve(
         access_log=False,
         # Above the app's own limit, so the app can answer oversize messages with a reason first.
         ws_max_size=4 * settings.max_ws_message_bytes,
+        ws_per_message_deflate=settings.ws_compression,
         timeout_graceful_shutdown=5,
     )
     sock = config.bind_socket()

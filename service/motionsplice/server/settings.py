@@ -80,6 +80,11 @@ class Settings(BaseSettings):
         description="Kernel send buffer per connection (SO_SNDBUF; 0 = OS autotuning, up to MBs). Bounds what a "
         "stalled client can hold and makes backpressure reach the stream quickly.",
     )
+    ws_compression: bool = Field(
+        default=False,
+        description="Offer permessage-deflate on websockets. Off by default: deflating every 60 fps frame "
+        "cost about a fifth of the event loop's time in profiles, for little gain on float32 frames.",
+    )
     compute_threads: int = Field(default=4, ge=1, description="Threads running splice computations.")
 
     # -- process -------------------------------------------------------------------------
