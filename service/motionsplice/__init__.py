@@ -7,7 +7,7 @@ from .body_partition import BodyPartition, canonical_joint_names, partition_skel
 from .bvh import load_bvh, save_bvh
 from .clip import Clip
 from .database import MotionDatabase, load_database, load_manifest
-from .errors import BVHError, ManifestError, MotionspliceError, RequestError, UnreachableTargetError
+from .errors import BVHError, ManifestError, MotionDataError, MotionspliceError, RequestError, UnreachableTargetError
 from .footsteps import FootContacts, detect_foot_contacts
 from .skeleton import Skeleton
 
@@ -17,6 +17,7 @@ __all__ = [
     "Clip",
     "FootContacts",
     "ManifestError",
+    "MotionDataError",
     "MotionDatabase",
     "MotionspliceError",
     "RequestError",

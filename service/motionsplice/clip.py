@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import quat
-from .errors import MotionspliceError
+from .errors import MotionDataError, MotionspliceError
 from .kinematics import forward_kinematics
 from .skeleton import Skeleton
 
@@ -37,21 +37,21 @@ class Clip:
         local_rot = np.asarray(self.local_rot, dtype=float)
         frames = root_pos.shape[0]
         if root_pos.shape != (frames, 3):
-            raise ValueError(f"root_pos must be (F, 3), got {root_pos.shape}")
+            raise MotionDataError(f"root_pos must be (F, 3), got {root_pos.shape}")
         if local_rot.shape != (frames, self.skeleton.num_joints, 4):
-            raise ValueError(
+            raise MotionDataError(
                 f"local_rot must be (F={frames}, J={self.skeleton.num_joints}, 4), "
                 f"got {local_rot.shape}"
             )
         if not self.fps > 0:
-            raise ValueError("fps must be positive")
+            raise MotionDataError("fps must be positive")
         object.__setattr__(self, "root_pos", root_pos)
         object.__setattr__(self, "local_rot", local_rot)
         object.__setattr__(self, "fps", float(self.fps))
         if self.local_translation is not None:
             lt = np.asarray(self.local_translation, dtype=float)
             if lt.shape != (frames, self.skeleton.num_joints, 3):
-                raise ValueError("local_translation must be (F, J, 3)")
+                raise MotionDataError("local_translation must be (F, J, 3)")
             object.__setattr__(self, "local_translation", lt)
 
     # -- basic facts ---------------------------------------------------------------------

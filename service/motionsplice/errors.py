@@ -9,6 +9,12 @@ class MotionspliceError(Exception):
     code = "motionsplice_error"
 
 
+class MotionDataError(MotionspliceError, ValueError):
+    """Arrays that do not make a valid skeleton or clip (shapes, hierarchy order, fps)."""
+
+    code = "motion_data_invalid"
+
+
 class BVHError(MotionspliceError):
     """A BVH file that cannot be read. The message names the line and what was expected."""
 

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import MotionDataError
+
 ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")
 JOINT_CHANNELS = ("Zrotation", "Yrotation", "Xrotation")
 
@@ -33,18 +35,18 @@ class Skeleton:
         parents = np.asarray(self.parents, dtype=np.int64)
         offsets = np.asarray(self.offsets, dtype=float).reshape(len(names), 3)
         if parents.shape != (len(names),):
-            raise ValueError("parents must have one entry per joint")
+            raise MotionDataError("parents must have one entry per joint")
         if len(names) and parents[0] != -1:
-            raise ValueError("joint 0 must be the root (parent -1)")
+            raise MotionDataError("joint 0 must be the root (parent -1)")
         if np.any(parents[1:] >= np.arange(1, len(names))) or np.any(parents[1:] < 0):
-            raise ValueError("joints must be in topological order with a single root")
+            raise MotionDataError("joints must be in topological order with a single root")
         if len(set(names)) != len(names):
-            raise ValueError("joint names must be unique")
+            raise MotionDataError("joint names must be unique")
         channels = tuple(tuple(c) for c in self.channels) or tuple(
             ROOT_CHANNELS if p < 0 else JOINT_CHANNELS for p in parents
         )
         if len(channels) != len(names):
-            raise ValueError("channels must have one entry per joint")
+            raise MotionDataError("channels must have one entry per joint")
         ends = {int(k): np.asarray(v, dtype=float).reshape(3) for k, v in self.end_sites.items()}
         object.__setattr__(self, "names", names)
         object.__setattr__(self, "parents", parents)
