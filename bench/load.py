@@ -169,6 +169,37 @@ def _client_process(ws_url: str, count: int, ramp_s: float, seed: int, queue: mp
     queue.put({"streams": streams, "cpu_s": usage.ru_utime + usage.ru_stime})
 
 
+def _idle_baseline_process(seconds: float, queue: mp.Queue) -> None:
+    async def main() -> list[float]:
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        lateness = []
+        for k in range(int(seconds * 60)):
+            await asyncio.sleep(max(0.0, t0 + k / 60 - loop.time()))
+            lateness.append((loop.time() - (t0 + k / 60)) * 1000.0)
+        return lateness
+
+    queue.put(asyncio.run(main()))
+
+
+def idle_baseline(seconds: float) -> dict:
+    """The machine's own floor: a bare asyncio loop waking at 60 fps, lateness vs its schedule.
+
+    The peer for the streams' numbers: no server, no network, same scheduler.
+    """
+    queue: mp.Queue = mp.Queue()
+    proc = mp.Process(target=_idle_baseline_process, args=(seconds, queue))
+    proc.start()
+    late = np.asarray(queue.get())
+    proc.join()
+    return {
+        "seconds": seconds,
+        "lateness_ms_p50": float(np.percentile(late, 50)),
+        "lateness_ms_p99": float(np.percentile(late, 99)),
+        "lateness_ms_max": float(late.max()),
+    }
+
+
 def send_latency_buckets(base_url: str) -> dict[float, float]:
     """Cumulative counts of the server's own send-latency histogram (frame due -> socket)."""
     text = httpx.get(base_url + "/metrics", timeout=10).text
@@ -309,7 +340,7 @@ def rest_throughput(workers: int, seconds: float, concurrency: int) -> dict:
         server.stop()
 
 
-def plot(rows: list[dict], path: Path) -> None:
+def plot(rows: list[dict], path: Path, baseline: dict | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -324,10 +355,13 @@ def plot(rows: list[dict], path: Path) -> None:
     ax.plot(ns, [r["steady_lateness_ms_p99"] for r in rows], "s-", label="p99 (steady state)")
     ax.plot(ns, [r["lateness_ms_p99"] for r in rows], "^:", label="p99 (whole run, incl. start-up splices)")
     ax.axhline(FRAME_INTERVAL_MS, color="r", ls="--", label="one frame (16.7 ms)")
+    if baseline:
+        ax.axhline(baseline["lateness_ms_p99"], color="gray", ls="-.", label="idle asyncio loop p99 (machine floor)")
     ax.set_xlabel("concurrent realtime streams (N)")
     ax.set_ylabel("frame lateness vs schedule (ms)")
     ax.set_xscale("log", base=2)
-    ax.set_yscale("symlog", linthresh=1)
+    ax.set_yscale("log")
+    ax.set_ylim(bottom=0.05)
     ax.legend()
     ax.set_title("motionsplice websocket load (loopback, 2 cores)")
     fig.tight_layout()
@@ -346,6 +380,12 @@ def main() -> None:
     set_stream_duration(args.stream_s)
     OUT.mkdir(exist_ok=True)
 
+    baseline = idle_baseline(min(args.stream_s, 10.0))
+    print(
+        f"idle baseline (bare asyncio loop at 60 fps, no server): lateness p50={baseline['lateness_ms_p50']:.2f} ms "
+        f"p99={baseline['lateness_ms_p99']:.2f} ms max={baseline['lateness_ms_max']:.1f} ms",
+        flush=True,
+    )
     rows = []
     server = Server(workers=1)
     try:
@@ -375,6 +415,20 @@ def main() -> None:
     ]
     best = max(ok) if ok else 0
     print(f"largest N with steady-state p99 lateness < {FRAME_INTERVAL_MS:.1f} ms and no drops: {best}")
+    # Where the machine itself wakes late (a VM's scheduling), judge the server by what it adds.
+    ok_vs_baseline = [
+        r["n"]
+        for r in rows
+        if r["steady_lateness_ms_p99"] < baseline["lateness_ms_p99"] + FRAME_INTERVAL_MS
+        and r["frames_dropped"] == 0
+        and r["frames_missing"] == 0
+        and r["streams_failed"] == 0
+    ]
+    best_vs_baseline = max(ok_vs_baseline) if ok_vs_baseline else 0
+    print(
+        f"largest N with steady-state p99 lateness < idle baseline p99 + {FRAME_INTERVAL_MS:.1f} ms and no drops: "
+        f"{best_vs_baseline}"
+    )
 
     rest = [rest_throughput(w, 3.0 if args.quick else args.rest_s, concurrency=8) for w in (1, 2)]
     for r in rest:
@@ -390,12 +444,14 @@ def main() -> None:
         "machine": {"cpus": os.cpu_count()},
         "stream_request": STREAM_REQUEST,
         "streams": rows,
+        "idle_baseline": baseline,
         "largest_n_within_one_frame": best,
+        "largest_n_within_one_frame_of_idle_baseline": best_vs_baseline,
         "rest": rest,
         "rest_ratio_2w_1w": ratio,
     }
     (OUT / "load.json").write_text(json.dumps(result, indent=2))
-    plot(rows, OUT / "load.png")
+    plot(rows, OUT / "load.png", baseline)
     print(f"wrote {OUT / 'load.json'} and {OUT / 'load.png'}")
 
 
