@@ -359,12 +359,6 @@ def find_cycle(clip: Clip, contacts, partition=None, search_frames: int = 3) -> 
     return best[1], best[2]
 
 
-def trim_cycle(clip: Clip, contacts, partition=None) -> Clip:
-    """The closed gait cycle of `find_cycle` (last frame = the next cycle's first)."""
-    first, last = find_cycle(clip, contacts, partition)
-    return clip.slice(first, last + 1)
-
-
 def _seam_ramps(count: int, blend: int) -> tuple[np.ndarray, np.ndarray]:
     """Cubic Hermite ramps by distance d (frames) from the seam, zero with zero slope at d >= blend.
 

@@ -129,11 +129,6 @@ class OutboundQueue:
         self._notify()
         return item
 
-    def clear_frames(self) -> None:
-        self.items = deque(i for i in self.items if i.kind != "frame")
-        self.frames = 0
-        self._notify()
-
 
 def _dumps(payload: dict) -> str:
     return json.dumps(jsonable(payload), separators=(",", ":"), allow_nan=False)
