@@ -93,8 +93,12 @@ def main() -> None:
     slope_mb_per_min, intercept = np.polyfit(t[warm] / 60.0, rss[warm], 1)
     residual_sd = float(np.std(rss[warm] - (slope_mb_per_min * t[warm] / 60.0 + intercept)))
     growth_mb = slope_mb_per_min * (t[warm].max() - t[warm].min()) / 60.0
+    # A leak keeps growing: look at the second half on its own too, after any settling.
+    late = t >= t.max() / 2
+    late_slope = float(np.polyfit(t[late] / 60.0, rss[late], 1)[0]) if late.sum() >= 3 else float("nan")
+    late_growth_mb = late_slope * (t[late].max() - t[late].min()) / 60.0
     # A trend is only a trend if it outgrows the noise of the samples.
-    trend = bool(growth_mb > max(3 * residual_sd, 5.0))
+    trend = bool(growth_mb > max(3 * residual_sd, 5.0) or late_growth_mb > 2.0)
     result = {
         "n": n,
         "minutes": args.minutes,
@@ -106,6 +110,8 @@ def main() -> None:
         "slope_mb_per_min": float(slope_mb_per_min),
         "residual_sd_mb": residual_sd,
         "growth_over_window_mb": float(growth_mb),
+        "second_half_slope_mb_per_min": late_slope,
+        "second_half_growth_mb": float(late_growth_mb),
         "growth_trend": trend,
         "samples": [[float(a), float(b)] for a, b in samples],
     }
@@ -132,7 +138,8 @@ def main() -> None:
     fig.savefig(OUT / "soak.png", dpi=120)
     print(
         f"soak: N={n}, {streams} streams, {errors} errors, RSS {rss[warm][0]:.1f} -> {rss[-1]:.1f} MB, "
-        f"slope {slope_mb_per_min:+.2f} MB/min (noise sd {residual_sd:.2f} MB): "
+        f"slope {slope_mb_per_min:+.2f} MB/min (noise sd {residual_sd:.2f} MB), second half "
+        f"{late_slope:+.3f} MB/min: "
         f"{'GROWTH TREND' if trend else 'no growth trend'}"
     )
 
