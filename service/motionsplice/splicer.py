@@ -7,7 +7,7 @@ the hand really goes once the upper body is turned by qr); the layered trunk wei
 ``splice(request)`` then:
 
 1. validates the request (``RequestError`` naming the valid choices);
-2. takes the database view for the character's height (Sec. 5.1; built once per height, 0.1 mm);
+2. takes the database view for the character's height (Sec. 5.1; built once per height, to 1 cm);
 3. loops the locomotion to the duration and places it at the start position, heading along its
    direction of travel (frame 0's hip heading twists with the gait);
 4. time alignment (Sec. 3.3): the first hand's action at the locomotion's hand speed gives the
@@ -98,7 +98,7 @@ TOUCH_UP_MAX_DEG = 15.0  # per joint: a correction that keeps the pose the blend
 CONTACT_SEARCH_FRAMES = 24  # how far (0.4 s) a passing contact may move toward a reachable moment
 CLAMP_INSET_M = 0.03  # a clamped target sits this far inside the reachable hull
 CONTACT_MARGIN_M = 0.08  # how deep inside the aligned hull the target should sit at contact
-_VIEW_CACHE = 8  # heights kept
+_VIEW_CACHE = 16  # heights kept
 _PLACED_CACHE = 32  # placed locomotion clips kept
 
 
@@ -305,9 +305,10 @@ class Splicer:
             return None
 
     def _view(self, height_m: float) -> _View:
-        # heights resolve to 0.1 mm, so near-equal requests share one cached view
-        height = round(float(height_m), 4)
-        factor = 1.0 if abs(height - self.base_height_m) < 5e-5 else height_scale(self.base_height_m, height)
+        # Heights resolve to 1 cm: a view costs up to seconds to build, so requests that differ by
+        # less than anyone can see share one, and a client can't make the server build thousands.
+        height = round(float(height_m), 2)
+        factor = 1.0 if abs(height - self.base_height_m) < 5e-3 else height_scale(self.base_height_m, height)
         with self._lock:
             view = self._views.get(factor)
             if view is not None:
