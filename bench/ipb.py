@@ -52,32 +52,6 @@ INTERIOR_MARGIN_M = 0.02
 PAPER_MEAN_ITERATIONS = 7.0
 
 
-def uniform_targets(space: ActionSpace, count: int, seed: int, margin_m: float) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    lo, hi = space.bounds
-    out = []
-    while len(out) < count:
-        p = rng.uniform(lo, hi)
-        if space.depth(p) >= margin_m:
-            out.append(p)
-    return np.array(out)
-
-
-def reachable_targets(space: ActionSpace, evaluator, count: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    corners = space.vertices[space.tetrahedra]
-    volume = np.abs(np.linalg.det(corners[:, 1:] - corners[:, :1]))
-    out = []
-    while len(out) < count:
-        tetra = rng.choice(len(volume), p=volume / volume.sum())
-        w = np.zeros(space.num_vertices)
-        w[space.tetrahedra[tetra]] = rng.dirichlet(np.ones(4))
-        p = evaluator(w)
-        if space.contains(p):
-            out.append(p)
-    return np.array(out)
-
-
 def best_blend_error(space: ActionSpace, evaluator, target: np.ndarray, starts: int = 3) -> float:
     """Multi-start SLSQP over the 12 nearest examples' weights: the least error blending allows."""
     near = np.argsort(np.linalg.norm(space.vertices - target, axis=1))[:12]
@@ -159,7 +133,7 @@ def robustness(space, evaluator, example, partition, hand: str, count: int, seed
     shoulder = to_character_frame(example.clip.global_positions()[0, upper_arm], origin, heading)
     per_seed, misses = [], []
     for seed in seeds:
-        targets = uniform_targets(space, count, seed, INTERIOR_MARGIN_M)
+        targets = space.sample_interior(count, seed, INTERIOR_MARGIN_M)
         runs = [pb.solve_blend(space, evaluator, t) for t in targets]
         converged = sum(r.converged for r in runs)
         mean_it = float(np.mean([r.iterations for r in runs]))
@@ -248,9 +222,9 @@ def bench_database(
             stack = pb.time_normalize(action.examples)
             evaluator = pb.make_apex_evaluator(stack, db.partition, hand)
             target_sets = {
-                "interior": uniform_targets(space, count, seed, INTERIOR_MARGIN_M),
-                "hull": uniform_targets(space, count, seed + 1, 0.0),  # own draw, not interior's
-                "reachable": reachable_targets(space, evaluator, count, seed),
+                "interior": space.sample_interior(count, seed, INTERIOR_MARGIN_M),
+                "hull": space.sample_interior(count, seed + 1, 0.0),  # own draw, not interior's
+                "reachable": pb.sample_blend_reachable(space, evaluator, count, seed),
             }
             entry = {
                 "examples": len(action.examples),

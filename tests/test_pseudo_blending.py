@@ -75,18 +75,6 @@ def reach_examples(
     return out
 
 
-def interior_targets(space: ActionSpace, count: int, seed: int, margin_m: float = INTERIOR_MARGIN_M) -> np.ndarray:
-    """Seeded uniform targets inside the hull, at least margin_m from its surface (rejection sampling)."""
-    rng = np.random.default_rng(seed)
-    lo, hi = space.bounds
-    out = []
-    while len(out) < count:
-        p = rng.uniform(lo, hi)
-        if space.depth(p) >= margin_m:
-            out.append(p)
-    return np.array(out)
-
-
 @pytest.fixture(scope="module")
 def base(cmu_clips) -> Clip:
     return cmu_clips["79_38"].slice(1).resample(60.0)
@@ -238,7 +226,7 @@ def test_bad_inputs_raise_blending_errors(reach, base, partition):
 def solved(reach, partition):
     hand, _examples, space, stack = reach
     evaluator = pb.make_apex_evaluator(stack, partition, hand)
-    targets = interior_targets(space, TARGET_COUNT, seed=11)
+    targets = space.sample_interior(TARGET_COUNT, 11, INTERIOR_MARGIN_M)
     results = {method: [pb.solve_blend(space, evaluator, t, method=method) for t in targets] for method in pb.METHODS}
     return targets, results
 
@@ -315,7 +303,7 @@ def test_rotated_pelvis_context_moves_the_hand_and_ipb_still_hits(reach, partiti
         np.testing.assert_allclose(evaluator(w), expected, atol=1e-9)
     moved = space.transformed(displacement, root_pos)  # the second hand's hull, Sec. 4.1
     np.testing.assert_allclose(moved.vertices[5], expected, atol=1e-9)
-    for target in interior_targets(moved, 5, seed=5):
+    for target in moved.sample_interior(5, 5, INTERIOR_MARGIN_M):
         result = pb.solve_blend(moved, evaluator, target)
         assert result.converged, result.history_m
         plain_ev = pb.make_apex_evaluator(stack, partition, hand)
@@ -344,7 +332,7 @@ def test_trunk_context_changes_the_hand(reach, partition):
 def test_touch_up_closes_small_residual_within_bounds(reach, partition):
     hand, _examples, space, stack = reach
     evaluator = pb.make_apex_evaluator(stack, partition, hand)
-    target = interior_targets(space, 1, seed=2)[0]
+    target = space.sample_interior(1, 2, INTERIOR_MARGIN_M)[0]
     plain = pb.pseudo_blend(space, evaluator, target)
     blended = pb.blend_clip(stack, plain.weights)
     origin, heading = clip_character_frame(blended.clip, blended.apex_frame, partition)
@@ -398,27 +386,6 @@ def test_two_bone_ik_reaches_and_respects_pole():
 # -- the built-in database (when it exists) --------------------------------------------------------
 
 
-def blend_reachable_targets(space: ActionSpace, evaluator, count: int, seed: int) -> np.ndarray:
-    """Seeded targets that blending can reach: the apex hand of random barycentric blends.
-
-    A tetrahedron is drawn by volume, its weights uniformly (Dirichlet(1)); the blended hand is
-    kept when it lies inside the hull. (Uniform hull targets include points the examples cannot
-    reach by any blend, e.g. close to the shoulder when the database has no short reaches.)
-    """
-    rng = np.random.default_rng(seed)
-    corners = space.vertices[space.tetrahedra]
-    volume = np.abs(np.linalg.det(corners[:, 1:] - corners[:, :1]))
-    out = []
-    while len(out) < count:
-        tetra = rng.choice(len(volume), p=volume / volume.sum())
-        w = np.zeros(space.num_vertices)
-        w[space.tetrahedra[tetra]] = rng.dirichlet(np.ones(4))
-        p = evaluator(w)
-        if space.contains(p):
-            out.append(p)
-    return np.array(out)
-
-
 @pytest.fixture(scope="module")
 def builtin_reach():
     try:
@@ -439,7 +406,7 @@ def builtin_reach():
 
 def test_builtin_reach_space_converges_on_reachable_targets(builtin_reach):
     for hand, space, evaluator in builtin_reach:
-        targets = blend_reachable_targets(space, evaluator, TARGET_COUNT, seed=11)
+        targets = pb.sample_blend_reachable(space, evaluator, TARGET_COUNT, seed=11)
         runs = [pb.solve_blend(space, evaluator, t) for t in targets]
         assert sum(r.converged for r in runs) >= 19, (hand, [round(r.final_error_m * 1e3, 2) for r in runs])
         assert np.mean([r.iterations for r in runs]) < 7.0
@@ -451,7 +418,7 @@ def test_builtin_reach_space_converges_on_uniform_interior_targets(builtin_reach
     # uniform targets fill the whole hull, so this holds only if the examples leave no part of
     # the hull's interior that no blend reaches (the issue's goal: 19 of 20, fewer than 7 iterations)
     for hand, space, evaluator in builtin_reach:
-        targets = interior_targets(space, TARGET_COUNT, seed=11)
+        targets = space.sample_interior(TARGET_COUNT, 11, INTERIOR_MARGIN_M)
         runs = [pb.solve_blend(space, evaluator, t) for t in targets]
         assert sum(r.converged for r in runs) >= 19, (hand, [round(r.final_error_m * 1e3, 2) for r in runs])
         assert np.mean([r.iterations for r in runs]) < 7.0, hand

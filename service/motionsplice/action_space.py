@@ -313,6 +313,17 @@ class ActionSpace:
             raise DegenerateActionSpaceError(f"scale factor must be positive, got {factor}")
         return ActionSpace(self.hand, self.vertices * float(factor), self.sources)
 
+    def sample_interior(self, count: int, seed: int, margin_m: float = 0.0) -> np.ndarray:
+        """Seeded uniform points inside the hull, at least margin_m from its surface (rejection sampling)."""
+        rng = np.random.default_rng(seed)
+        lo, hi = self.bounds
+        out = []
+        while len(out) < count:
+            p = rng.uniform(lo, hi)
+            if self.depth(p) >= margin_m:
+                out.append(p)
+        return np.array(out)
+
     def to_dict(self) -> dict:
         return {
             "hand": self.hand,

@@ -808,6 +808,27 @@ _SOLVERS: dict[str, Callable[..., IPBResult]] = {
 }
 
 
+def sample_blend_reachable(space: ActionSpace, evaluator: Callable, count: int, seed: int) -> np.ndarray:
+    """Seeded targets that blending can reach: the apex hand of random barycentric blends.
+
+    A tetrahedron is drawn by volume, its weights uniformly (Dirichlet(1)); the blended hand is
+    kept when it lies inside the hull. (Uniform hull targets include points the examples cannot
+    reach by any blend, e.g. close to the shoulder.)
+    """
+    rng = np.random.default_rng(seed)
+    corners = space.vertices[space.tetrahedra]
+    volume = np.abs(np.linalg.det(corners[:, 1:] - corners[:, :1]))
+    out = []
+    while len(out) < count:
+        tetra = rng.choice(len(volume), p=volume / volume.sum())
+        w = np.zeros(space.num_vertices)
+        w[space.tetrahedra[tetra]] = rng.dirichlet(np.ones(4))
+        p = evaluator(w)
+        if space.contains(p):
+            out.append(p)
+    return np.array(out)
+
+
 def solve_blend(
     space: ActionSpace,
     evaluator: Callable,
