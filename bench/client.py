@@ -10,16 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import socket
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
+from bench_server import Server
 from motionsplice_client import (
     Frame,
     HandTask,
@@ -87,34 +83,6 @@ def offline(repeats: int) -> dict:
     return out
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start_server() -> tuple[subprocess.Popen, str]:
-    port = free_port()
-    env = dict(os.environ, MOTIONSPLICE_RATE_LIMIT_PER_S="0", MOTIONSPLICE_LOG_LEVEL="WARNING")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "motionsplice.server", "--host", "127.0.0.1", "--port", str(port)],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(url + "/readyz", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise RuntimeError("server did not become ready")
-
-
 def live(url: str, runs: int) -> dict:
     out: dict = {}
     with SpliceClient(url) as client:
@@ -179,16 +147,12 @@ def main() -> int:
     args = parser.parse_args()
     result = {"offline": offline(args.runs)}
     print(json.dumps(result, indent=2))
-    proc = None
-    url = args.url
-    if url is None:
-        proc, url = start_server()
+    server = None if args.url else Server()
     try:
-        result["live"] = live(url, args.runs)
+        result["live"] = live(args.url or server.url, args.runs)
     finally:
-        if proc is not None:
-            proc.terminate()
-            proc.wait(timeout=20)
+        if server is not None:
+            server.stop()
     print(json.dumps(result["live"], indent=2))
     OUT.mkdir(exist_ok=True)
     (OUT / "client.json").write_text(json.dumps(result, indent=2) + "\n")

@@ -19,9 +19,7 @@ import json
 import multiprocessing as mp
 import os
 import resource
-import socket
 import struct
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,6 +27,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import websockets
+from bench_server import Server
 
 OUT = Path(__file__).resolve().parent / "out"
 FRAME_INTERVAL_MS = 1000.0 / 60.0
@@ -46,83 +45,6 @@ def set_stream_duration(duration_s: float) -> None:
     STREAM_REQUEST["left"]["target"] = [0.5, 1.25, round(0.6 * duration_s, 3)]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """`motionsplice serve` in a subprocess, with process-tree CPU and RSS readings."""
-
-    def __init__(self, workers: int = 1, max_streams: int = 2000):
-        self.port = free_port()
-        env = dict(
-            os.environ,
-            MOTIONSPLICE_MAX_STREAMS=str(max_streams),
-            MOTIONSPLICE_RATE_LIMIT_PER_S="0",
-            MOTIONSPLICE_LOG_LEVEL="warning",
-        )
-        exe = Path(sys.executable).with_name("motionsplice")
-        self.proc = subprocess.Popen(
-            [str(exe), "serve", "--host", "127.0.0.1", "--port", str(self.port), "--workers", str(workers)],
-            env=env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        self.url = f"http://127.0.0.1:{self.port}"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(self.url + "/readyz", timeout=1).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        self.stop()
-        raise RuntimeError("server did not become ready")
-
-    def _tree(self) -> list[int]:
-        pids, frontier = [self.proc.pid], [self.proc.pid]
-        while frontier:
-            pid = frontier.pop()
-            try:
-                children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
-            except OSError:
-                continue
-            pids += [int(c) for c in children]
-            frontier += [int(c) for c in children]
-        return pids
-
-    def cpu_seconds(self) -> float:
-        total = 0.0
-        for pid in self._tree():
-            try:
-                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-                total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-            except OSError:
-                pass
-        return total
-
-    def rss_mb(self) -> float:
-        total = 0
-        for pid in self._tree():
-            try:
-                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-                    if line.startswith("VmRSS:"):
-                        total += int(line.split()[1])
-            except OSError:
-                pass
-        return total / 1024.0
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-
-
 async def _one_stream(ws_url: str, start_delay_s: float, results: list) -> None:
     await asyncio.sleep(start_delay_s)
     arrivals, seqs, times = [], [], []
@@ -130,9 +52,7 @@ async def _one_stream(ws_url: str, start_delay_s: float, results: list) -> None:
     try:
         async with websockets.connect(ws_url, max_size=None, open_timeout=30) as ws:
             await ws.send(
-                json.dumps(
-                    {"type": "start", "request": STREAM_REQUEST, "encoding": "binary", "pace": "realtime"}
-                )
+                json.dumps({"type": "start", "request": STREAM_REQUEST, "encoding": "binary", "pace": "realtime"})
             )
             async for msg in ws:
                 now = time.monotonic()
@@ -159,9 +79,7 @@ def _client_process(ws_url: str, count: int, ramp_s: float, seed: int, queue: mp
 
     async def main() -> list:
         results: list = []
-        await asyncio.gather(
-            *(_one_stream(ws_url, float(rng.uniform(0, ramp_s)), results) for _ in range(count))
-        )
+        await asyncio.gather(*(_one_stream(ws_url, float(rng.uniform(0, ramp_s)), results) for _ in range(count)))
         return results
 
     streams = asyncio.run(main())
@@ -229,9 +147,7 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
     per = [n // processes + (1 if i < n % processes else 0) for i in range(processes)]
     cpu0, wall0 = server.cpu_seconds(), time.monotonic()
     hist0 = send_latency_buckets(server.url)
-    procs = [
-        mp.Process(target=_client_process, args=(ws_url, c, ramp_s, i, queue)) for i, c in enumerate(per) if c
-    ]
+    procs = [mp.Process(target=_client_process, args=(ws_url, c, ramp_s, i, queue)) for i, c in enumerate(per) if c]
     for p in procs:
         p.start()
     rss_samples = []
@@ -297,7 +213,7 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
 
 
 def rest_throughput(workers: int, seconds: float, concurrency: int) -> dict:
-    server = Server(workers=workers)
+    server = Server(workers=workers, max_streams=2000)
     try:
         latencies: list[float] = []
         errors = 0
@@ -387,7 +303,7 @@ def main() -> None:
         flush=True,
     )
     rows = []
-    server = Server(workers=1)
+    server = Server(workers=1, max_streams=2000)
     try:
         for n in args.n:
             row = run_streams(server, n, args.client_processes, args.ramp_s)
@@ -436,9 +352,7 @@ def main() -> None:
             f"REST workers={r['workers']}: {r['requests_per_s']:.1f} req/s  p50={r['latency_ms_p50']:.1f} ms  "
             f"p99={r['latency_ms_p99']:.1f} ms  errors={r['errors']}"
         )
-    ratio = (
-        rest[1]["requests_per_s"] / rest[0]["requests_per_s"] if rest[0]["requests_per_s"] else float("nan")
-    )
+    ratio = rest[1]["requests_per_s"] / rest[0]["requests_per_s"] if rest[0]["requests_per_s"] else float("nan")
     print(f"REST throughput ratio 2 workers / 1 worker: {ratio:.2f}")
     result = {
         "machine": {"cpus": os.cpu_count()},

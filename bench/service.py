@@ -18,51 +18,16 @@ import asyncio
 import json
 import os
 import platform
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import websockets
+from bench_server import Server
 
 OUT = Path(__file__).resolve().parent / "out"
-REPO = Path(__file__).resolve().parents[1]
 BASE = {"locomotion": "walk", "duration_s": 3.0}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start_server() -> tuple[subprocess.Popen, str]:
-    port = free_port()
-    env = dict(
-        os.environ,
-        MOTIONSPLICE_RATE_LIMIT_PER_S="0",
-        MOTIONSPLICE_MAX_STREAMS="1000",
-        MOTIONSPLICE_LOG_LEVEL="WARNING",
-        MOTIONSPLICE_SPLICE_CACHE_SIZE="4096",
-    )
-    cmd = [sys.executable, "-m", "motionsplice.server", "--host", "127.0.0.1", "--port", str(port)]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"server exited with {proc.returncode}")
-        try:
-            if httpx.get(url + "/readyz", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise RuntimeError("server not ready")
 
 
 def reachable_request(url: str) -> dict:
@@ -140,7 +105,8 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="fewer samples")
     args = parser.parse_args()
     cached_n = 60 if args.quick else 200
-    proc, url = start_server()
+    server = Server(max_streams=1000, splice_cache_size=4096)
+    url = server.url
     ws_url = url.replace("http", "ws") + "/v1/stream"
     try:
         request = reachable_request(url)
@@ -166,8 +132,7 @@ def main() -> int:
             f"fresh p50 {ttff_fresh['p50_ms']:.1f} ms"
         )
     finally:
-        proc.terminate()
-        proc.wait(timeout=15)
+        server.stop()
     out = {
         "what": "POST /v1/splices latency by concurrency (cached = same request again; fresh = new splice "
         "with a reaching left hand, 3 s walk); websocket time to first frame",

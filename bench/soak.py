@@ -19,7 +19,8 @@ import time
 
 import numpy as np
 import websockets
-from load import OUT, STREAM_REQUEST, Server, set_stream_duration
+from bench_server import Server
+from load import OUT, STREAM_REQUEST, set_stream_duration
 
 
 def _client_process(ws_url: str, count: int, until: float, seed: int, queue: mp.Queue) -> None:
@@ -29,9 +30,7 @@ def _client_process(ws_url: str, count: int, until: float, seed: int, queue: mp.
         while time.time() < until:
             try:
                 async with websockets.connect(ws_url, max_size=None, open_timeout=30) as ws:
-                    await ws.send(
-                        json.dumps({"type": "start", "request": STREAM_REQUEST, "encoding": "binary"})
-                    )
+                    await ws.send(json.dumps({"type": "start", "request": STREAM_REQUEST, "encoding": "binary"}))
                     async for msg in ws:
                         if isinstance(msg, str) and json.loads(msg).get("type") in ("end", "error"):
                             break
@@ -61,17 +60,13 @@ def main() -> None:
         good = load["largest_n_within_one_frame"] or load.get("largest_n_within_one_frame_of_idle_baseline", 0)
         n = max(1, good // 2)
     set_stream_duration(args.stream_s)
-    server = Server(workers=1)
+    server = Server(workers=1, max_streams=2000)
     try:
         ws_url = server.url.replace("http", "ws") + "/v1/stream"
         until = time.time() + args.minutes * 60
         queue: mp.Queue = mp.Queue()
         per = [n // 2 + n % 2, n // 2]
-        procs = [
-            mp.Process(target=_client_process, args=(ws_url, c, until, i, queue))
-            for i, c in enumerate(per)
-            if c
-        ]
+        procs = [mp.Process(target=_client_process, args=(ws_url, c, until, i, queue)) for i, c in enumerate(per) if c]
         for p in procs:
             p.start()
         t0 = time.monotonic()
