@@ -38,3 +38,37 @@ def cmu_clips(cmu_dir: Path) -> dict[str, Clip]:
     Clips are immutable dataclasses; do not modify their arrays in place.
     """
     return {name: load_bvh(cmu_dir / f"{name}.bvh", scale=CMU_UNIT_M) for name in CMU_CLIP_NAMES}
+
+
+# -- no test writes into tracked files ------------------------------------------------------------
+def _tracked_changes() -> dict[str, str]:
+    """Modified tracked files -> their content hash (empty outside a git checkout)."""
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    try:
+        names = subprocess.run(
+            ["git", "diff", "--name-only", "HEAD"], cwd=repo, capture_output=True, text=True, check=True
+        ).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        return {}
+    if not names:
+        return {}
+    hashes = subprocess.run(
+        ["git", "hash-object", "--", *names], cwd=repo, capture_output=True, text=True, check=False
+    ).stdout.split()
+    return dict(zip(names, hashes, strict=False))
+
+
+def pytest_sessionstart(session):
+    session.config._tracked_before = _tracked_changes()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    before = getattr(session.config, "_tracked_before", None)
+    if before is None or hasattr(session.config, "workerinput"):
+        return
+    written = sorted(name for name, digest in _tracked_changes().items() if before.get(name) != digest)
+    if written:
+        session.config.get_terminal_writer().line(f"tests wrote into tracked files: {written}", red=True)
+        session.exitstatus = 1

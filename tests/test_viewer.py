@@ -13,7 +13,6 @@ import pytest
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-OUT = Path(__file__).resolve().parents[1] / "bench" / "out"
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--use-angle=swiftshader",  # software WebGL: no GPU here
@@ -58,7 +57,7 @@ def _canvas_pixels(page) -> np.ndarray:
     return imread(BytesIO(png), format="png")[..., :3]
 
 
-def test_viewer_streams_draws_and_follows_a_dragged_target(live_server, page):
+def test_viewer_streams_draws_and_follows_a_dragged_target(live_server, page, tmp_path):
     page.goto(f"{live_server.base_url}/viewer?autostart=0")
     page.wait_for_function("window.__viewer && window.__viewer.ready === true", timeout=30_000)
     # A walk with a left reach far enough ahead that there is time to drag before contact.
@@ -86,25 +85,32 @@ def test_viewer_streams_draws_and_follows_a_dragged_target(live_server, page):
     start = page.evaluate("window.__viewer.markerScreenPosition('left')")
     page.mouse.move(start["x"], start["y"])
     page.mouse.down()
-    for k in range(1, 6):  # drag the marker up on screen by 10 px (about 10 cm out there) in steps
-        page.mouse.move(start["x"], start["y"] - 2 * k)
+    # The camera holds still while a target is dragged, so a drag by a world distance is one
+    # screen vector: 8 cm up from where the marker was grabbed, in steps.
+    page.wait_for_function("window.__viewer.dragging()", timeout=5_000)
+    lift_m = 0.08
+    end = page.evaluate(f"window.__viewer.worldToScreen({before[0]}, {before[1] + lift_m}, {before[2]})")
+    for k in range(1, 6):
+        page.mouse.move(start["x"] + (end["x"] - start["x"]) * k / 5, start["y"] + (end["y"] - start["y"]) * k / 5)
         page.wait_for_timeout(30)
     page.mouse.up()
     after = page.evaluate("window.__viewer.markerPosition('left')")
-    moved_m = np.linalg.norm(np.subtract(after, before))
-    assert 0.02 < moved_m < 0.4, f"the drag moved the marker by {moved_m:.3f} m"
+    moved = np.subtract(after, before)
+    # The marker moves in the plane facing the camera, so "8 cm up on screen" lands within a
+    # few centimetres of 8 cm straight up, whatever the camera's distance.
+    assert abs(np.linalg.norm(moved) - lift_m) < 0.03 and moved[1] > 0.05, f"the drag moved the marker by {moved}"
     page.wait_for_function("window.__viewer.state.acks.length >= 1", timeout=10_000)
     state = page.evaluate("window.__viewer.state")
     assert state["updatesSent"] >= 1
     assert state["acks"][-1]["hand"] == "left"
 
-    # Keep a picture of the moment of contact (README, bench/out/viewer.png).
+    # A picture of the moment of contact, kept with the test's temporary files (bench/viewer_picture.py
+    # refreshes the README's picture on purpose).
     splice = httpx.post(f"{live_server.base_url}/v1/splices", json=page.evaluate("window.__viewer.state.request"))
     assert splice.status_code == 200, splice.text
     contact_s = splice.json()["report"]["hands"]["left"]["contact_time_s"]
     page.wait_for_function(f"window.__viewer.state.t >= {contact_s - 0.05}", timeout=30_000)
-    OUT.mkdir(exist_ok=True)
-    page.screenshot(path=str(OUT / "viewer.png"))
+    page.screenshot(path=str(tmp_path / "viewer.png"))
 
     page.wait_for_function("window.__viewer.state.ended === true", timeout=30_000)
     report = page.evaluate("window.__viewer.state.lastReport")

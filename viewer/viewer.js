@@ -101,9 +101,12 @@ function buildFigure(header) {
 }
 
 // The camera follows the character over the ground (the user can still orbit around it).
+// While a target is dragged it holds still, so the drag plane and the cursor stay put; on
+// release it catches up with the character.
 let followed = null;
 function follow(pos) {
   const hips = pos[0];
+  if (dragging) return;
   if (followed) {
     const dx = hips[0] - followed[0], dz = hips[2] - followed[2];
     camera.position.x += dx; camera.position.z += dz;
@@ -216,12 +219,15 @@ function sendUpdate(hand) {
 }
 
 // For tests: where a marker is on screen (CSS pixels, page coordinates).
-window.__viewer.markerScreenPosition = (hand) => {
-  const v = markers[hand].position.clone().project(camera);
+// Where a world point (x, y, z) is on screen, for tests that drag by a world distance.
+window.__viewer.worldToScreen = (x, y, z) => {
+  const v = new THREE.Vector3(x, y, z).project(camera);
   const rect = renderer.domElement.getBoundingClientRect();
   return { x: rect.left + ((v.x + 1) / 2) * rect.width, y: rect.top + ((1 - v.y) / 2) * rect.height };
 };
+window.__viewer.markerScreenPosition = (hand) => window.__viewer.worldToScreen(...markers[hand].position.toArray());
 window.__viewer.markerPosition = (hand) => markers[hand].position.toArray();
+window.__viewer.dragging = () => dragging !== null;
 window.__viewer.markerOnCanvas = (hand) => {
   const p = window.__viewer.markerScreenPosition(hand);
   const r = renderer.domElement.getBoundingClientRect();
