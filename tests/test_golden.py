@@ -1,0 +1,62 @@
+"""Golden splices: fixed requests whose frames change only on purpose (tests/golden/cases.py).
+
+Bit-identical where the goldens were recorded on the same numpy and CPU features (the
+platform tag); elsewhere BLAS kernels may round differently, so the key joints' world
+positions must then agree to 10 micrometres. `python tests/golden/record.py` rewrites them
+when a change of behaviour is intended.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+GOLDEN = Path(__file__).resolve().parent / "golden"
+sys.path.insert(0, str(GOLDEN))
+
+from cases import CASES, fingerprint, frames_digest, platform_tag, run_case  # noqa: E402
+
+REPO = GOLDEN.parents[1]
+POSITION_TOL_M = 1e-5
+
+
+@pytest.fixture(scope="module")
+def golden():
+    with np.load(GOLDEN / "frames.npz") as data:
+        return {k: data[k] for k in data.files}
+
+
+@pytest.fixture(scope="module")
+def splicers(request):
+    from motionsplice.builtin_database import build_builtin_database
+    from motionsplice.splicer import Splicer
+
+    out = {"builtin": Splicer(build_builtin_database())}
+    return out
+
+
+@pytest.fixture(scope="module")
+def cmu_splicer(cmu_dir):
+    from motionsplice.database import load_manifest
+    from motionsplice.splicer import Splicer
+
+    return Splicer(load_manifest(REPO / "tests" / "data" / "cmu_manifest.toml", root=cmu_dir))
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_golden_splice(name, golden, request):
+    db = name.split("/")[0]
+    splicer = (
+        request.getfixturevalue("splicers")["builtin"] if db == "builtin" else request.getfixturevalue("cmu_splicer")
+    )
+    clip = run_case(splicer, CASES[name])
+    expected = golden[f"{name}/positions"]
+    got = fingerprint(clip)
+    assert got.shape == expected.shape, f"{name}: {got.shape} frames x joints, golden {expected.shape}"
+    deviation = float(np.abs(got.astype(float) - expected).max())
+    assert deviation < POSITION_TOL_M, f"{name}: key joints moved by up to {deviation * 100:.4f} cm"
+    if str(golden["platform"]) == platform_tag():
+        assert frames_digest(clip) == str(golden[f"{name}/sha256"]), f"{name}: frames not bit-identical"
