@@ -30,12 +30,11 @@ def golden():
 
 
 @pytest.fixture(scope="module")
-def splicers(request):
+def builtin_splicer():
     from motionsplice.builtin_database import build_builtin_database
     from motionsplice.splicer import Splicer
 
-    out = {"builtin": Splicer(build_builtin_database())}
-    return out
+    return Splicer(build_builtin_database())
 
 
 @pytest.fixture(scope="module")
@@ -48,10 +47,7 @@ def cmu_splicer(cmu_dir):
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_golden_splice(name, golden, request):
-    db = name.split("/")[0]
-    splicer = (
-        request.getfixturevalue("splicers")["builtin"] if db == "builtin" else request.getfixturevalue("cmu_splicer")
-    )
+    splicer = request.getfixturevalue(f"{name.split('/')[0]}_splicer")
     clip = run_case(splicer, CASES[name])
     expected = golden[f"{name}/positions"]
     got = fingerprint(clip)
