@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from motionsplice import quat
-from motionsplice.builtin_database import action_targets, build_builtin_database
+from motionsplice.core import quat
+from motionsplice.data.builtin.database import action_targets, build_builtin_database
 from scipy.spatial import ConvexHull
 
 OUT = Path(__file__).resolve().parent / "out" / "builtin_build.json"

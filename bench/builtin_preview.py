@@ -17,7 +17,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from motionsplice.builtin_database import action_targets, build_builtin_database
+from motionsplice.data.builtin.database import action_targets, build_builtin_database
 
 OUT = Path(__file__).resolve().parent / "out"
 VIEWS = {"side": (2, 1), "front": (0, 1), "top": (0, 2)}

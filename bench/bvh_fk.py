@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import pybvh
-from motionsplice.bvh import CMU_UNIT_M, load_bvh
+from motionsplice.core.bvh import CMU_UNIT_M, load_bvh
 
 CLIPS = ("16_21", "16_11", "16_35", "131_01", "143_23", "79_38")
 ROOT = Path(__file__).resolve().parents[1]

@@ -39,9 +39,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from motionsplice import pseudo_blending as pb
-from motionsplice.action_space import ActionSpace, DegenerateActionSpaceError
-from motionsplice.builtin_database import build_builtin_database
+from motionsplice.data.builtin.database import build_builtin_database
+from motionsplice.method import pseudo_blending as pb
+from motionsplice.method.action_space import ActionSpace, DegenerateActionSpaceError
 from scipy.optimize import minimize
 
 HERE = Path(__file__).resolve().parent
@@ -126,7 +126,7 @@ def robustness(space, evaluator, example, partition, hand: str, count: int, seed
     """The default solver on `count` uniform interior targets for each of several seeds (extra
     evidence beside the fixed seed): per seed converged and mean iterations, and every miss with
     its distance from the shoulder (example 0's rest pose, character frame) and the best blend."""
-    from motionsplice.action_space import clip_character_frame, to_character_frame
+    from motionsplice.method.action_space import clip_character_frame, to_character_frame
 
     origin, heading = clip_character_frame(example.clip, 0, partition)
     upper_arm = int(example.clip.skeleton.parents[example.clip.skeleton.parents[partition.hand(hand)]])
@@ -165,7 +165,7 @@ def robustness(space, evaluator, example, partition, hand: str, count: int, seed
 
 def touch_up_summary(space, stack, partition, hand: str, rows: list, max_angle_deg: float = 10.0) -> dict:
     """What the bounded two-bone touch-up does after the default solver, per target of a set."""
-    from motionsplice.action_space import clip_character_frame, from_character_frame
+    from motionsplice.method.action_space import clip_character_frame, from_character_frame
 
     before, after, limited = [], [], []
     for row in rows:
@@ -311,7 +311,7 @@ def main() -> None:
     if not args.no_cmu:
         cmu_dir = Path(os.environ.get("MOTIONSPLICE_CMU_DIR", HERE.parent.parent / "shared" / "mocap" / "cmu"))
         if (cmu_dir / "143_23.bvh").is_file():
-            from motionsplice.database import load_manifest
+            from motionsplice.data.database import load_manifest
 
             db = load_manifest(MANIFEST, root=cmu_dir)
             bench_database(db, "cmu", args.targets, args.seed, args.min_examples, spaces, skipped)

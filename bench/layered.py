@@ -29,12 +29,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from motionsplice import layered_interpolation as li
-from motionsplice import spatial_alignment as sa
-from motionsplice import time_alignment as ta
-from motionsplice.builtin_database import build_builtin_database
-from motionsplice.footsteps import detect_foot_contacts
-from motionsplice.pseudo_blending import blend_clip, time_normalize
+from motionsplice.core.footsteps import detect_foot_contacts
+from motionsplice.data.builtin.database import build_builtin_database
+from motionsplice.method import layered_interpolation as li
+from motionsplice.method import spatial_alignment as sa
+from motionsplice.method import time_alignment as ta
+from motionsplice.method.pseudo_blending import blend_clip, time_normalize
 
 OUT = Path(__file__).resolve().parent / "out" / "layered.json"
 LAYERED_MODES = ("constrained", "free", "additive", "influence")
@@ -152,7 +152,7 @@ def stage_timings(db, repeats: int, frames: int = 240) -> dict:
 def splicer_timings(db, repeats: int) -> dict:
     """The composed pipeline's own per-stage timing (report["timing_ms"]), medians over requests."""
     try:
-        from motionsplice.splicer import HandTask, Splicer, SpliceRequest
+        from motionsplice.method.splicer import HandTask, Splicer, SpliceRequest
     except ImportError as err:  # the splicer is another module; the bench still runs without it
         return {"available": False, "error": str(err)}
     splicer = Splicer(db)
@@ -191,8 +191,8 @@ def spatial_summary(db) -> dict:
     }
     cmu = _cmu_dir()
     if (cmu / "16_21.bvh").is_file() and (cmu / "79_38.bvh").is_file():
-        from motionsplice.body_partition import partition_skeleton
-        from motionsplice.bvh import CMU_UNIT_M, load_bvh
+        from motionsplice.core.body_partition import partition_skeleton
+        from motionsplice.core.bvh import CMU_UNIT_M, load_bvh
 
         walk = load_bvh(cmu / "16_21.bvh", scale=CMU_UNIT_M).slice(1).resample(60.0)
         drink = load_bvh(cmu / "79_38.bvh", scale=CMU_UNIT_M).slice(1).resample(60.0)
@@ -212,7 +212,7 @@ def spatial_summary(db) -> dict:
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    from motionsplice import quat
+    from motionsplice.core import quat
 
     return quat.mul(quat.conj(b), a)[..., :3]
 
@@ -228,8 +228,8 @@ def time_summary(db) -> dict:
     if os.environ.get("MOTIONSPLICE_BENCH_CMU", "1") == "1":
         cmu = _cmu_dir()
         if (cmu / "16_21.bvh").is_file():
-            from motionsplice.body_partition import partition_skeleton
-            from motionsplice.bvh import CMU_UNIT_M, load_bvh
+            from motionsplice.core.body_partition import partition_skeleton
+            from motionsplice.core.bvh import CMU_UNIT_M, load_bvh
 
             clips = {
                 n: load_bvh(cmu / f"{n}.bvh", scale=CMU_UNIT_M).slice(1).resample(60.0) for n in ("16_21", "16_35")

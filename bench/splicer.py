@@ -34,9 +34,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from motionsplice.builtin_database import build_builtin_database
+from motionsplice.data.builtin.database import build_builtin_database
 from motionsplice.errors import UnreachableTargetError
-from motionsplice.splicer import HandTask, Splicer, SpliceRequest
+from motionsplice.method.splicer import HandTask, Splicer, SpliceRequest
 
 ROOT = Path(__file__).resolve().parents[1]
 GOAL_MS = 100.0
@@ -168,7 +168,7 @@ def main() -> None:
     out["accuracy_walk_left_reach"] = acc = accuracy_sweep(splicer)
     cmu = _cmu_dir()
     if (cmu / "16_21.bvh").is_file():
-        from motionsplice.database import load_manifest
+        from motionsplice.data.database import load_manifest
 
         c0 = time.perf_counter()
         cmu_splicer = Splicer(load_manifest(ROOT / "tests" / "data" / "cmu_manifest.toml", root=cmu))

@@ -6,8 +6,8 @@ import os
 from pathlib import Path
 
 import pytest
-from motionsplice.bvh import CMU_UNIT_M, load_bvh
-from motionsplice.clip import Clip
+from motionsplice.core.bvh import CMU_UNIT_M, load_bvh
+from motionsplice.core.clip import Clip
 
 pytest_plugins = ["conftest_server"]  # live uvicorn server fixtures (tests/conftest_server.py)
 

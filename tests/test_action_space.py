@@ -10,8 +10,13 @@ import json
 
 import numpy as np
 import pytest
-from motionsplice import quat
-from motionsplice.action_space import (
+from motionsplice.core import quat
+from motionsplice.core.body_partition import partition_skeleton
+from motionsplice.core.clip import Clip
+from motionsplice.core.clip import character_frame as clip_frames
+from motionsplice.data.database import ActionExample
+from motionsplice.errors import MotionspliceError
+from motionsplice.method.action_space import (
     ActionSpace,
     DegenerateActionSpaceError,
     apex_hand_position,
@@ -22,11 +27,6 @@ from motionsplice.action_space import (
     from_character_frame,
     to_character_frame,
 )
-from motionsplice.body_partition import partition_skeleton
-from motionsplice.clip import Clip
-from motionsplice.clip import character_frame as clip_frames
-from motionsplice.database import ActionExample
-from motionsplice.errors import MotionspliceError
 from scipy.optimize import minimize
 from scipy.signal import find_peaks
 from scipy.spatial import ConvexHull

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from motionsplice.body_partition import (
+from motionsplice.core.body_partition import (
     CANONICAL_NAMES,
     PartitionError,
     canonical_joint_names,
@@ -12,7 +12,7 @@ from motionsplice.body_partition import (
     partition_skeleton,
     partition_summary,
 )
-from motionsplice.skeleton import Skeleton
+from motionsplice.core.skeleton import Skeleton
 
 DESIGN_LAYERS = {  # DESIGN.md Sec. 3
     "lower": {"Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase",

@@ -14,14 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from motionsplice import quat
-from motionsplice._procedural import TRUNK_JOINTS, shoulder_positions, trunk_local_rotations
-from motionsplice.builtin_database import action_targets, build_builtin_database
-from motionsplice.bvh import CMU_UNIT_M, load_bvh, save_bvh
-from motionsplice.clip import Clip
-from motionsplice.database import MotionDatabase
+from motionsplice.core import quat
+from motionsplice.core.bvh import CMU_UNIT_M, load_bvh, save_bvh
+from motionsplice.core.clip import Clip
+from motionsplice.core.footsteps import detect_cycle_contacts
+from motionsplice.data.builtin.database import action_targets, build_builtin_database
+from motionsplice.data.builtin.procedural import TRUNK_JOINTS, shoulder_positions, trunk_local_rotations
+from motionsplice.data.database import MotionDatabase
 from motionsplice.errors import RequestError
-from motionsplice.footsteps import detect_cycle_contacts
 from scipy.spatial import ConvexHull, Delaunay
 
 HANDS = ("left", "right")

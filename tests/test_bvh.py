@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from motionsplice import quat
-from motionsplice.bvh import CMU_UNIT_M, channel_table, load_bvh, save_bvh, snap_fps
+from motionsplice.core import quat
+from motionsplice.core.bvh import CMU_UNIT_M, channel_table, load_bvh, save_bvh, snap_fps
 from motionsplice.errors import BVHError, MotionspliceError
 from scipy.spatial.transform import Rotation
 
@@ -20,7 +20,7 @@ CMU_FRAMES = {"16_21": 313, "16_11": 534, "16_35": 163, "131_01": 994, "143_23":
 
 
 def raw_motion(path: Path) -> np.ndarray:
-    """The motion table of a BVH file, read independently of motionsplice.bvh."""
+    """The motion table of a BVH file, read independently of motionsplice.core.bvh."""
     data = path.read_bytes()
     start = data.index(b"\n", data.index(b"Frame Time")) + 1
     return np.loadtxt(io.BytesIO(data[start:]), ndmin=2)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from motionsplice.bvh import load_bvh
+from motionsplice.core.bvh import load_bvh
 from motionsplice_client import HandTask, SpliceClient, SpliceRequest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from motionsplice.bvh import load_bvh
+from motionsplice.core.bvh import load_bvh
 from motionsplice_client import (
     AsyncSpliceClient,
     AuthError,

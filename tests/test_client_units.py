@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from motionsplice.bvh import load_bvh
+from motionsplice.core.bvh import load_bvh
 from motionsplice_client import (
     Frame,
     HandTask,

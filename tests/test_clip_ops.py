@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from motionsplice import quat
-from motionsplice.body_partition import canonical_joint_names, partition_skeleton
-from motionsplice.clip import (
+from motionsplice.core import quat
+from motionsplice.core.body_partition import canonical_joint_names, partition_skeleton
+from motionsplice.core.clip import (
     Clip,
     character_frame,
     close_cycle,
@@ -20,8 +20,8 @@ from motionsplice.clip import (
     scale_to_height,
     transformed,
 )
+from motionsplice.core.footsteps import detect_foot_contacts
 from motionsplice.errors import RequestError
-from motionsplice.footsteps import detect_foot_contacts
 
 T_POSE_FIRST = {"16_21": 1, "16_35": 1, "79_38": 1, "143_23": 1}  # frame 0 is a T-pose reference
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from motionsplice import cli
-from motionsplice.body_partition import CANONICAL_NAMES
-from motionsplice.clip import heading_angles, loop_to
-from motionsplice.database import MotionDatabase, detect_apex_frames, load_database, load_manifest
+from motionsplice.core.body_partition import CANONICAL_NAMES
+from motionsplice.core.clip import heading_angles, loop_to
+from motionsplice.data.database import MotionDatabase, detect_apex_frames, load_database, load_manifest
 from motionsplice.errors import ManifestError, RequestError
 
 MANIFEST = Path(__file__).resolve().parent / "data" / "cmu_manifest.toml"
@@ -212,7 +212,7 @@ def test_manifest_paths_are_relative_to_manifest_or_root(tmp_path, cmu_dir, monk
 
 
 def test_load_database_builtin_when_no_path(monkeypatch):
-    from motionsplice import builtin_database
+    from motionsplice.data.builtin import database as builtin_database
 
     db = load_database(None)
     assert isinstance(db, MotionDatabase) and db.locomotion

@@ -8,13 +8,13 @@ import zipfile
 
 import numpy as np
 import pytest
-from motionsplice.database_archive import load_database_archive, save_database
+from motionsplice.data.archive import load_database_archive, save_database
 from motionsplice.errors import ManifestError
 
 
 @pytest.fixture(scope="module")
 def builtin_db():
-    from motionsplice.builtin_database import build_builtin_database
+    from motionsplice.data.builtin.database import build_builtin_database
 
     return build_builtin_database()
 

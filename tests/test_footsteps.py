@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from motionsplice.body_partition import canonical_joint_names, partition_skeleton
-from motionsplice.clip import Clip, find_cycle, place, scale
-from motionsplice.footsteps import (
+from motionsplice.core.body_partition import canonical_joint_names, partition_skeleton
+from motionsplice.core.clip import Clip, find_cycle, place, scale
+from motionsplice.core.footsteps import (
     ContactThresholds,
     detect_cycle_contacts,
     detect_foot_contacts,

@@ -31,16 +31,16 @@ def golden():
 
 @pytest.fixture(scope="module")
 def builtin_splicer():
-    from motionsplice.builtin_database import build_builtin_database
-    from motionsplice.splicer import Splicer
+    from motionsplice.data.builtin.database import build_builtin_database
+    from motionsplice.method.splicer import Splicer
 
     return Splicer(build_builtin_database())
 
 
 @pytest.fixture(scope="module")
 def cmu_splicer(cmu_dir):
-    from motionsplice.database import load_manifest
-    from motionsplice.splicer import Splicer
+    from motionsplice.data.database import load_manifest
+    from motionsplice.method.splicer import Splicer
 
     return Splicer(load_manifest(REPO / "tests" / "data" / "cmu_manifest.toml", root=cmu_dir))
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from motionsplice import quat
+from motionsplice.core import quat
 
 
 def test_global_rotations_compose_locals_and_place_children(cmu_clips):

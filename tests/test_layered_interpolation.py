@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from motionsplice import layered_interpolation as li
-from motionsplice import quat
-from motionsplice.body_partition import partition_skeleton
-from motionsplice.clip import Clip
-from motionsplice.database import TwoHandedSample
+from motionsplice.core import quat
+from motionsplice.core.body_partition import partition_skeleton
+from motionsplice.core.clip import Clip
+from motionsplice.data.database import TwoHandedSample
 from motionsplice.errors import RequestError
+from motionsplice.method import layered_interpolation as li
 from scipy.optimize import minimize_scalar
 
 
@@ -219,7 +219,7 @@ def test_bad_input(partition):
 
 @pytest.fixture(scope="module")
 def builtin():
-    from motionsplice.builtin_database import build_builtin_database
+    from motionsplice.data.builtin.database import build_builtin_database
 
     return build_builtin_database()
 

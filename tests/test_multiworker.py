@@ -62,7 +62,7 @@ def two_workers(tmp_path_factory):
 
 
 def _clips_count(metrics_text: str) -> float:
-    pattern = r'motionsplice_http_requests_total\{([^}]*)\} ([0-9.e+]+)'
+    pattern = r"motionsplice_http_requests_total\{([^}]*)\} ([0-9.e+]+)"
     total = 0.0
     for labels, value in re.findall(pattern, metrics_text):
         if 'route="/v1/clips"' in labels and 'status="200"' in labels:

@@ -12,13 +12,13 @@ import json
 
 import numpy as np
 import pytest
-from motionsplice import pseudo_blending as pb
-from motionsplice import quat
-from motionsplice.action_space import ActionSpace, clip_character_frame, from_character_frame
-from motionsplice.body_partition import BodyPartition, partition_skeleton
-from motionsplice.clip import Clip
-from motionsplice.database import ActionExample
-from motionsplice.skeleton import Skeleton
+from motionsplice.core import quat
+from motionsplice.core.body_partition import BodyPartition, partition_skeleton
+from motionsplice.core.clip import Clip
+from motionsplice.core.skeleton import Skeleton
+from motionsplice.data.database import ActionExample
+from motionsplice.method import pseudo_blending as pb
+from motionsplice.method.action_space import ActionSpace, clip_character_frame, from_character_frame
 
 TARGET_COUNT = 20
 # "Interior": blends cannot reach all the way to the hull's faces (the blended hand bulges off
@@ -389,7 +389,7 @@ def test_two_bone_ik_reaches_and_respects_pole():
 @pytest.fixture(scope="module")
 def builtin_reach():
     try:
-        from motionsplice.builtin_database import build_builtin_database
+        from motionsplice.data.builtin.database import build_builtin_database
     except ImportError:
         pytest.skip("built-in database not available yet")
     db = build_builtin_database()

@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 from motionsplice.errors import RequestError
-from motionsplice.retargeting import common_reachable, contains_both, height_scale, scale_clip
+from motionsplice.method.retargeting import common_reachable, contains_both, height_scale, scale_clip
 from scipy.spatial import ConvexHull, Delaunay
 
 

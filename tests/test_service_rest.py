@@ -7,8 +7,8 @@ import json
 import httpx
 import numpy as np
 import pytest
-from motionsplice.clip import Clip
-from motionsplice.skeleton import Skeleton
+from motionsplice.core.clip import Clip
+from motionsplice.core.skeleton import Skeleton
 from service_ws_helpers import reachable_targets
 
 FAR_AWAY = [60.0, 1.0, 1.0]
@@ -190,7 +190,7 @@ def test_get_by_id_and_bvh(client, walk_splice, tmp_path):
     assert r.status_code == 200
     assert r.headers["content-disposition"].startswith("attachment;")
     assert r.content.startswith(b"HIERARCHY")
-    from motionsplice.bvh import load_bvh
+    from motionsplice.core.bvh import load_bvh
 
     path = tmp_path / "s.bvh"
     path.write_bytes(r.content)

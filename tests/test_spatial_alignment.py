@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from motionsplice import quat
-from motionsplice import spatial_alignment as sa
-from motionsplice.body_partition import BodyPartition, partition_skeleton
-from motionsplice.clip import Clip
-from motionsplice.database import Action, ActionExample, Locomotion, MotionDatabase
+from motionsplice.core import quat
+from motionsplice.core.body_partition import BodyPartition, partition_skeleton
+from motionsplice.core.clip import Clip
+from motionsplice.core.footsteps import FootContacts
+from motionsplice.data.database import Action, ActionExample, Locomotion, MotionDatabase
 from motionsplice.errors import RequestError
-from motionsplice.footsteps import FootContacts
+from motionsplice.method import spatial_alignment as sa
 from scipy.spatial.transform import Rotation
 
 

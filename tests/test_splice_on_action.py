@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from motionsplice import quat
+from motionsplice.core import quat
 from motionsplice.errors import RequestError
-from motionsplice.splice_on_action import (
+from motionsplice.method.splice_on_action import (
     action_local_times,
     contact_time,
     ease_rotations,

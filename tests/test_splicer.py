@@ -10,14 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from motionsplice.action_space import from_character_frame
-from motionsplice.builtin_database import build_builtin_database
-from motionsplice.bvh import load_bvh
-from motionsplice.database import load_manifest
+from motionsplice.core.bvh import load_bvh
+from motionsplice.data.builtin.database import build_builtin_database
+from motionsplice.data.database import load_manifest
 from motionsplice.errors import RequestError, UnreachableTargetError
-from motionsplice.retargeting import common_reachable
-from motionsplice.splice_on_action import joint_angular_speed
-from motionsplice.splicer import HandTask, Splicer, SpliceRequest
+from motionsplice.method.action_space import from_character_frame
+from motionsplice.method.retargeting import common_reachable
+from motionsplice.method.splice_on_action import joint_angular_speed
+from motionsplice.method.splicer import HandTask, Splicer, SpliceRequest
 
 REPO = Path(__file__).resolve().parents[1]
 CONTACT_TOL_M = 0.02
@@ -413,7 +413,7 @@ def test_trunk_combines_both_layers_by_the_fitted_weights(builtin):
     Gestures (fixed examples) while standing (time scale 1 whichever hand sets it), so each layer
     is the same in the one- and two-handed splices.
     """
-    from motionsplice.layered_interpolation import trunk_deviation
+    from motionsplice.method.layered_interpolation import trunk_deviation
 
     trunk = np.asarray(builtin.partition.trunk)
     base = _plain(builtin, "idle", duration_s=4.0).local_rot[:, trunk]

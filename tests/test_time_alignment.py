@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from motionsplice import time_alignment as ta
-from motionsplice.body_partition import partition_skeleton
-from motionsplice.clip import Clip
+from motionsplice.core.body_partition import partition_skeleton
+from motionsplice.core.clip import Clip
+from motionsplice.core.footsteps import FootContacts, detect_foot_contacts, hand_path_between_contacts
 from motionsplice.errors import RequestError
-from motionsplice.footsteps import FootContacts, detect_foot_contacts, hand_path_between_contacts
+from motionsplice.method import time_alignment as ta
 
 
 @pytest.fixture(scope="module")
@@ -178,7 +178,7 @@ def test_precomputed_mean_step_gives_the_same_alignment(clips, partition, contac
 
 
 def test_precompute_mean_steps_on_builtin_database():
-    from motionsplice.builtin_database import build_builtin_database
+    from motionsplice.data.builtin.database import build_builtin_database
 
     db = build_builtin_database()
     table = ta.precompute_mean_steps(db)
@@ -191,8 +191,8 @@ def test_precompute_mean_steps_on_builtin_database():
 
 
 def test_character_frame_trajectory_matches_clip_character_frame(clips, partition):
-    from motionsplice import quat
-    from motionsplice.clip import character_frame
+    from motionsplice.core import quat
+    from motionsplice.core.clip import character_frame
 
     for name in ("16_21", "16_35"):
         clip = clips[name]

@@ -3,13 +3,20 @@
 Conventions everywhere: right-handed, Y up, metres, seconds; quaternions (x, y, z, w).
 """
 
-from .body_partition import BodyPartition, canonical_joint_names, partition_skeleton
-from .bvh import load_bvh, save_bvh
-from .clip import Clip
-from .database import MotionDatabase, load_database, load_manifest
-from .errors import BVHError, ManifestError, MotionDataError, MotionspliceError, RequestError, UnreachableTargetError
-from .footsteps import FootContacts, detect_foot_contacts
-from .skeleton import Skeleton
+from motionsplice.core.body_partition import BodyPartition, canonical_joint_names, partition_skeleton
+from motionsplice.core.bvh import load_bvh, save_bvh
+from motionsplice.core.clip import Clip
+from motionsplice.core.footsteps import FootContacts, detect_foot_contacts
+from motionsplice.core.skeleton import Skeleton
+from motionsplice.data.database import MotionDatabase, load_database, load_manifest
+from motionsplice.errors import (
+    BVHError,
+    ManifestError,
+    MotionDataError,
+    MotionspliceError,
+    RequestError,
+    UnreachableTargetError,
+)
 
 __all__ = [
     "BVHError",

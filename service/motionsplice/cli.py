@@ -20,7 +20,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import MotionspliceError
+from motionsplice.errors import MotionspliceError
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ def _info_arguments(parser: argparse.ArgumentParser) -> None:
 
 def guess_unit_m(file_height: float) -> tuple[float, str]:
     """Metres per file unit from a rig's rest height in file units, with the reason."""
-    from .bvh import CMU_UNIT_M
+    from motionsplice.core.bvh import CMU_UNIT_M
 
     if 0.5 <= file_height <= 3.0:
         return 1.0, "metres"
@@ -83,9 +83,9 @@ def bvh_summary(
     frames: Sequence[int] | None = None,
 ) -> dict:
     """Joints, frames, fps, duration, height and foot contacts of one BVH file."""
-    from .body_partition import canonical_joint_names, partition_skeleton, partition_summary
-    from .bvh import load_bvh
-    from .footsteps import detect_foot_contacts
+    from motionsplice.core.body_partition import canonical_joint_names, partition_skeleton, partition_summary
+    from motionsplice.core.bvh import load_bvh
+    from motionsplice.core.footsteps import detect_foot_contacts
 
     unit = "given"
     if scale is None and height_m is None:
@@ -172,7 +172,7 @@ def _info(args: argparse.Namespace) -> int:
         else:
             _print_bvh(info)
         return 0
-    from .database import load_database
+    from motionsplice.data.database import load_database
 
     summary = load_database(path, root=args.root).summary()
     if args.json:
@@ -186,14 +186,14 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _serve_arguments(parser: argparse.ArgumentParser) -> None:
-    from .server.__main__ import add_serve_arguments
+    from motionsplice.server.__main__ import add_serve_arguments
 
     add_serve_arguments(parser)
 
 
 @subcommand("serve", "run the HTTP/websocket service (MOTIONSPLICE_* settings: docs/protocol.md)", _serve_arguments)
 def _serve(args: argparse.Namespace) -> int:
-    from .server.__main__ import serve
+    from motionsplice.server.__main__ import serve
 
     serve(args.host, args.port, args.data, args.workers)
     return 0
@@ -224,7 +224,7 @@ def _splice_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _xyz(text: str, what: str) -> tuple[float, float, float]:
-    from .errors import RequestError
+    from motionsplice.errors import RequestError
 
     parts = text.split(",")
     try:
@@ -240,8 +240,8 @@ def parse_hand_spec(spec: str | None, hand: str):
     """'reach:0.45,1.3,2.0@1.5' -> HandTask('reach', target, contact_time_s=1.5); None -> None."""
     import numpy as np
 
-    from .errors import RequestError
-    from .splicer import HandTask
+    from motionsplice.errors import RequestError
+    from motionsplice.method.splicer import HandTask
 
     if spec is None:
         return None
@@ -263,9 +263,9 @@ def parse_hand_spec(spec: str | None, hand: str):
     "splice", "splice hand actions onto a locomotion; print the report as JSON, optionally write BVH", _splice_arguments
 )
 def _splice(args: argparse.Namespace) -> int:
-    from .bvh import save_bvh
-    from .database import load_database
-    from .splicer import Splicer, SpliceRequest
+    from motionsplice.core.bvh import save_bvh
+    from motionsplice.data.database import load_database
+    from motionsplice.method.splicer import Splicer, SpliceRequest
 
     request = SpliceRequest(
         locomotion=args.locomotion,
@@ -296,8 +296,8 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
 
 @subcommand("bake", "write a database (built-in by default) as a .npz archive the server loads fast", _bake_arguments)
 def _bake(args: argparse.Namespace) -> int:
-    from .database import load_database
-    from .database_archive import save_database
+    from motionsplice.data.archive import save_database
+    from motionsplice.data.database import load_database
 
     db = load_database(args.data)
     save_database(db, args.out)

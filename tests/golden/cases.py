@@ -113,7 +113,7 @@ FINGERPRINT_STEP = 2
 def library_request(body: dict):
     """The library's request for an API JSON body."""
     import numpy as np
-    from motionsplice.splicer import HandTask, SpliceRequest
+    from motionsplice.method.splicer import HandTask, SpliceRequest
 
     def task(t):
         if t is None:

@@ -22,9 +22,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cmu-dir", default=str(REPO.parent / "shared" / "mocap" / "cmu"))
     args = parser.parse_args()
-    from motionsplice.builtin_database import build_builtin_database
-    from motionsplice.database import load_manifest
-    from motionsplice.splicer import Splicer
+    from motionsplice.data.builtin.database import build_builtin_database
+    from motionsplice.data.database import load_manifest
+    from motionsplice.method.splicer import Splicer
 
     splicers = {
         "builtin": Splicer(build_builtin_database()),

@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ManifestError, RequestError
+from motionsplice.errors import ManifestError, RequestError
+
 from .models import HandTaskModel, SpliceRequestModel
 from .settings import Settings
 
@@ -42,7 +43,7 @@ class Backend:
 
     # -- requests --------------------------------------------------------------------------
     def library_request(self, model: SpliceRequestModel):
-        from ..splicer import HandTask, SpliceRequest
+        from motionsplice.method.splicer import HandTask, SpliceRequest
 
         def task(m: HandTaskModel | None):
             if m is None:
@@ -151,7 +152,7 @@ def load_backend(settings: Settings) -> Backend:
     """Load the database(s) named by settings (built-in when none) and build the splicer once."""
     started = time.perf_counter()
     db = load_database_from(settings.data, settings.data_root)
-    from ..splicer import Splicer
+    from motionsplice.method.splicer import Splicer
 
     splicer = Splicer(db)
     backend = Backend(db=db, splicer=splicer)
@@ -161,7 +162,7 @@ def load_backend(settings: Settings) -> Backend:
 
 def load_database_from(paths: list[str], root: str | None = None):
     """The database named by MOTIONSPLICE_DATA: a TOML manifest, a .npz archive, or the built-in one."""
-    from ..database import load_database
+    from motionsplice.data.database import load_database
 
     if not paths:
         return load_database(None)
@@ -169,7 +170,7 @@ def load_database_from(paths: list[str], root: str | None = None):
         raise ManifestError(f"one database per server process; got {len(paths)} paths: {paths}")
     path = Path(paths[0])
     if path.suffix.lower() == ".npz":
-        from ..database_archive import load_database_archive
+        from motionsplice.data.archive import load_database_archive
 
         return load_database_archive(path)
     return load_database(path, root=root)
@@ -232,7 +233,7 @@ class FrameData:
 
 
 def bvh_bytes(clip) -> bytes:
-    from ..bvh import save_bvh
+    from motionsplice.core.bvh import save_bvh
 
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "splice.bvh"

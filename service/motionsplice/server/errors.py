@@ -10,7 +10,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from ..errors import MotionspliceError, RequestError, UnreachableTargetError
+from motionsplice.errors import MotionspliceError, RequestError, UnreachableTargetError
 
 log = logging.getLogger("motionsplice.server")
 

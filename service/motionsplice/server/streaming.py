@@ -26,7 +26,8 @@ from typing import Any
 from fastapi import WebSocket
 from pydantic import ValidationError
 
-from ..errors import MotionspliceError
+from motionsplice.errors import MotionspliceError
+
 from .backend import FrameData, jsonable
 from .errors import library_error_status, validation_details
 from .logging import stream_id_var

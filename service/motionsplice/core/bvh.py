@@ -22,10 +22,10 @@ import warnings
 
 import numpy as np
 
-from . import quat
-from .clip import Clip
-from .errors import BVHError
-from .skeleton import Skeleton
+from motionsplice.core import quat
+from motionsplice.core.clip import Clip
+from motionsplice.core.skeleton import Skeleton
+from motionsplice.errors import BVHError
 
 CMU_UNIT_M = 0.056444  # cgspeed CMU conversion: one unit is (1/0.45)*2.54 cm
 

@@ -77,9 +77,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import quat
-from .body_partition import BodyPartition
-from .errors import RequestError
+from motionsplice.core import quat
+from motionsplice.core.body_partition import BodyPartition
+from motionsplice.errors import RequestError
 
 WEIGHT_MODES = ("constrained", "free", "additive", "influence")
 DEFAULT_MODE = "constrained"  # the paper's eq. 3

@@ -59,13 +59,19 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from . import quat
-from .action_space import ActionSpace, barycentric_weights, character_frame, hip_joints, to_character_frame
-from .body_partition import BodyPartition
-from .clip import Clip
-from .database import ActionExample
-from .errors import MotionspliceError
-from .skeleton import Skeleton
+from motionsplice.core import quat
+from motionsplice.core.body_partition import BodyPartition
+from motionsplice.core.clip import Clip
+from motionsplice.core.skeleton import Skeleton
+from motionsplice.data.database import ActionExample
+from motionsplice.errors import MotionspliceError
+from motionsplice.method.action_space import (
+    ActionSpace,
+    barycentric_weights,
+    character_frame,
+    hip_joints,
+    to_character_frame,
+)
 
 DEFAULT_METHOD = "secant"
 METHODS = ("pseudo", "ipb", "shift", "secant", "inverse")

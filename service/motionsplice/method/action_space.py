@@ -39,11 +39,11 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import ConvexHull, Delaunay, QhullError
 
-from . import quat
-from .body_partition import BodyPartition
-from .clip import Clip
-from .database import Action, ActionExample
-from .errors import MotionspliceError
+from motionsplice.core import quat
+from motionsplice.core.body_partition import BodyPartition
+from motionsplice.core.clip import Clip
+from motionsplice.data.database import Action, ActionExample
+from motionsplice.errors import MotionspliceError
 
 # relative size below which a hull has no volume (coplanar apexes)
 _FLAT_TOLERANCE = 1e-6

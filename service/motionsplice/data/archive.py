@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import body_partition, clip, database, footsteps, skeleton
-from .errors import ManifestError
+from motionsplice.core import body_partition, clip, footsteps, skeleton
+from motionsplice.data import database
+from motionsplice.errors import ManifestError
 
 FORMAT = "motionsplice-database/1"
 

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .body_partition import BodyPartition
-from .clip import Clip
-from .errors import ManifestError, MotionspliceError, RequestError
-from .footsteps import FootContacts
-from .skeleton import Skeleton
+from motionsplice.core.body_partition import BodyPartition
+from motionsplice.core.clip import Clip
+from motionsplice.core.footsteps import FootContacts
+from motionsplice.core.skeleton import Skeleton
+from motionsplice.errors import ManifestError, MotionspliceError, RequestError
 
 HANDS = ("left", "right")
 ACTION_KINDS = ("reach", "punch", "knock", "drink", "other")
@@ -203,8 +203,8 @@ class _Source:
 
 
 def _load_source(entry: dict, where: str, base: Path, manifest: dict, fps: float) -> _Source:
-    from .body_partition import PartitionError, canonical_joint_names
-    from .bvh import load_bvh
+    from motionsplice.core.body_partition import PartitionError, canonical_joint_names
+    from motionsplice.core.bvh import load_bvh
 
     file = _typed(entry, "file", str, where, required=True)
     path = base / file
@@ -266,8 +266,8 @@ def ground_speed_mps(clip: Clip, loopable: bool) -> float:
 
 
 def _build_locomotion(entry: dict, where: str, src: _Source, partition: BodyPartition, fps: float) -> Locomotion:
-    from .clip import close_cycle, find_cycle
-    from .footsteps import detect_cycle_contacts, detect_foot_contacts
+    from motionsplice.core.clip import close_cycle, find_cycle
+    from motionsplice.core.footsteps import detect_cycle_contacts, detect_foot_contacts
 
     loop = _typed(entry, "loop", bool, where, False)
     cycle = _frame_list(entry, "cycle", where, 2)
@@ -306,7 +306,7 @@ def detect_apex_frames(
     """
     from scipy.signal import find_peaks
 
-    from .footsteps import joint_speeds
+    from motionsplice.core.footsteps import joint_speeds
 
     pos = clip.global_positions()
     hand_j, shoulder_j = partition.hand(hand), partition.shoulder(hand)
@@ -343,7 +343,7 @@ def split_examples(
     Consecutive apexes are separated where the hand is slowest between them (its rest between
     two repetitions); each example spans at most window_s before and after its apex.
     """
-    from .footsteps import joint_speeds
+    from motionsplice.core.footsteps import joint_speeds
 
     apexes = np.sort(np.asarray(apex_frames, dtype=np.int64))
     speed = joint_speeds(clip.global_positions()[:, partition.hand(hand)], clip.fps)
@@ -413,8 +413,8 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
     Clips are renamed to canonical joint names and resampled to the database rate; loopable
     locomotion is trimmed to a closed cycle; actions are split into one example per apex.
     """
-    from .body_partition import PartitionError, partition_skeleton
-    from .clip import mirror
+    from motionsplice.core.body_partition import PartitionError, partition_skeleton
+    from motionsplice.core.clip import mirror
 
     manifest_path = Path(path)
     name = str(manifest_path)
@@ -527,7 +527,7 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
 def load_database(path: str | os.PathLike | None = None, root: str | os.PathLike | None = None) -> MotionDatabase:
     """The built-in database for None / "builtin", else the manifest at path (see load_manifest)."""
     if path is None or str(path) == "builtin":
-        from .builtin_database import build_builtin_database  # lazy: generating motion is costly
+        from motionsplice.data.builtin.database import build_builtin_database  # lazy: generating motion is costly
 
         return build_builtin_database()
     return load_manifest(path, root=root)

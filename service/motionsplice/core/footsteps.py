@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .body_partition import BodyPartition
-from .clip import Clip, heading_angles, loop_to
-from .errors import MotionspliceError
+from motionsplice.core.body_partition import BodyPartition
+from motionsplice.core.clip import Clip, heading_angles, loop_to
+from motionsplice.errors import MotionspliceError
 
 SIDES = ("left", "right")
 

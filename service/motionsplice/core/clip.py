@@ -8,10 +8,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import quat
-from .errors import MotionDataError, MotionspliceError
-from .kinematics import forward_kinematics
-from .skeleton import Skeleton
+from motionsplice.core import quat
+from motionsplice.core.kinematics import forward_kinematics
+from motionsplice.core.skeleton import Skeleton
+from motionsplice.errors import MotionDataError, MotionspliceError
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,8 +40,7 @@ class Clip:
             raise MotionDataError(f"root_pos must be (F, 3), got {root_pos.shape}")
         if local_rot.shape != (frames, self.skeleton.num_joints, 4):
             raise MotionDataError(
-                f"local_rot must be (F={frames}, J={self.skeleton.num_joints}, 4), "
-                f"got {local_rot.shape}"
+                f"local_rot must be (F={frames}, J={self.skeleton.num_joints}, 4), got {local_rot.shape}"
             )
         if not self.fps > 0:
             raise MotionDataError("fps must be positive")
@@ -166,7 +165,7 @@ class Clip:
 def _partition_for(clip: Clip, partition):
     if partition is not None:
         return partition
-    from .body_partition import partition_skeleton  # lazy: body_partition sits above clip
+    from motionsplice.core.body_partition import partition_skeleton  # lazy: body_partition sits above clip
 
     return partition_skeleton(clip.skeleton)
 
@@ -178,7 +177,7 @@ def heading_angles(clip: Clip, partition=None) -> np.ndarray:
     rig (the root's own axes are not: rigs disagree on rest orientation). Frames where the
     hips are degenerate fall back to the root's yaw.
     """
-    from .errors import MotionspliceError
+    from motionsplice.errors import MotionspliceError
 
     part = _partition_for(clip, partition)
     if part.left_hip < 0 or part.right_hip < 0:
@@ -217,7 +216,7 @@ def place(clip: Clip, position, heading_deg: float, partition=None) -> Clip:
 
     position: (3,) ground point (its y lifts the whole clip, e.g. onto a floor); heading 0 = +Z.
     """
-    from .errors import RequestError
+    from motionsplice.errors import RequestError
 
     target = np.asarray(position, dtype=float).reshape(-1)
     if target.shape != (3,) or not np.all(np.isfinite(target)):
@@ -233,14 +232,12 @@ def place(clip: Clip, position, heading_deg: float, partition=None) -> Clip:
 
 def scale(clip: Clip, factor: float) -> Clip:
     """Uniform scale of the rig and its translations (rotations are unchanged)."""
-    from .errors import RequestError
+    from motionsplice.errors import RequestError
 
     if not (np.isfinite(factor) and factor > 0):
         raise RequestError(f"scale factor must be positive, got {factor!r}")
     lt = None if clip.local_translation is None else clip.local_translation * factor
-    return replace(
-        clip, skeleton=clip.skeleton.scaled(factor), root_pos=clip.root_pos * factor, local_translation=lt
-    )
+    return replace(clip, skeleton=clip.skeleton.scaled(factor), root_pos=clip.root_pos * factor, local_translation=lt)
 
 
 def scale_to_height(clip: Clip, height_m: float) -> Clip:
@@ -291,7 +288,7 @@ def mirror(clip: Clip, name_map=None) -> Clip:
     images. name_map (name -> counterpart) defaults to `mirror_name_map`; it must be a
     symmetric pairing.
     """
-    from .errors import RequestError
+    from motionsplice.errors import RequestError
 
     sk = clip.skeleton
     mapping = mirror_name_map(sk) if name_map is None else dict(name_map)
@@ -337,7 +334,7 @@ def find_cycle(clip: Clip, contacts, partition=None, search_frames: int = 3) -> 
     and velocity best match the first frame's. The chosen (first, last) minimise that mismatch.
     Raises MotionspliceError if no foot has two contacts.
     """
-    from .errors import MotionspliceError
+    from motionsplice.errors import MotionspliceError
 
     part = _partition_for(clip, partition)
     feats = _pose_features(clip, part)
@@ -381,7 +378,7 @@ def close_cycle(clip: Clip, partition=None, blend_frames: int | None = None) -> 
     is split in half between the two ends and faded out with cubic Hermite ramps over
     blend_frames at each end (default 0.15 s), so looping has neither a pop nor a kink.
     """
-    from .errors import RequestError
+    from motionsplice.errors import RequestError
 
     frames = clip.num_frames
     if frames < 4:
@@ -433,7 +430,7 @@ def loop_to(clip: Clip, duration_s: float, partition=None, blend_frames: int | N
     change (a veering walk keeps curving) and shifted by its displacement; the seam is
     blended (`close_cycle`). The result has round(duration_s * fps) + 1 frames.
     """
-    from .errors import RequestError
+    from motionsplice.errors import RequestError
 
     if not (np.isfinite(duration_s) and duration_s >= 0):
         raise RequestError(f"duration_s must be a non-negative number, got {duration_s!r}")

@@ -49,11 +49,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import quat
-from .body_partition import BodyPartition
-from .clip import Clip, heading_angles
-from .errors import RequestError
-from .footsteps import FootContacts, hand_path_between_contacts, hand_relative_to_root, path_length
+from motionsplice.core import quat
+from motionsplice.core.body_partition import BodyPartition
+from motionsplice.core.clip import Clip, heading_angles
+from motionsplice.core.footsteps import FootContacts, hand_path_between_contacts, hand_relative_to_root, path_length
+from motionsplice.errors import RequestError
 
 HANDS = ("left", "right")
 HAND_FRAMES = ("character", "root")

@@ -24,8 +24,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from . import quat
-from .errors import RequestError
+from motionsplice.core import quat
+from motionsplice.errors import RequestError
 
 DEFAULT_EASE_S = 0.3  # long enough to hide the swing->action change, short enough not to lag
 DEFAULT_GESTURE_START_S = 0.5

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import quat
-from .skeleton import Skeleton
+from motionsplice.core import quat
+from motionsplice.core.skeleton import Skeleton
 
 # Canonical CMU MotionBuilder joint names in the order of the CMU files.
 JOINT_NAMES = (

@@ -55,8 +55,12 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import quat
-from ._procedural import (
+from motionsplice.core import quat
+from motionsplice.core.body_partition import BodyPartition, partition_skeleton
+from motionsplice.core.clip import Clip
+from motionsplice.core.footsteps import FootContacts
+from motionsplice.core.skeleton import Skeleton
+from motionsplice.data.builtin.procedural import (
     TRUNK_JOINTS,
     axis_angle,
     build_skeleton,
@@ -70,12 +74,8 @@ from ._procedural import (
     trunk_local_rotations,
     two_bone_ik,
 )
-from .body_partition import BodyPartition, partition_skeleton
-from .clip import Clip
-from .database import Action, ActionExample, Locomotion, MotionDatabase, TwoHandedSample
-from .errors import RequestError
-from .footsteps import FootContacts
-from .skeleton import Skeleton
+from motionsplice.data.database import Action, ActionExample, Locomotion, MotionDatabase, TwoHandedSample
+from motionsplice.errors import RequestError
 
 FPS = 60.0
 HANDS = ("left", "right")

@@ -52,13 +52,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from . import quat
-from .action_space import ActionSpace, DegenerateActionSpaceError, closest_points_on_triangles, to_character_frame
-from .clip import Clip, heading_angles, transformed
-from .database import ActionExample, MotionDatabase
-from .errors import RequestError, UnreachableTargetError
-from .kinematics import forward_kinematics
-from .layered_interpolation import (
+from motionsplice.core import quat
+from motionsplice.core.clip import Clip, heading_angles, transformed
+from motionsplice.core.kinematics import forward_kinematics
+from motionsplice.data.database import ActionExample, MotionDatabase
+from motionsplice.errors import RequestError, UnreachableTargetError
+from motionsplice.method.action_space import (
+    ActionSpace,
+    DegenerateActionSpaceError,
+    closest_points_on_triangles,
+    to_character_frame,
+)
+from motionsplice.method.layered_interpolation import (
     RECOMMENDED_MODE,
     TrunkWeights,
     fit_trunk_weights,
@@ -66,7 +71,7 @@ from .layered_interpolation import (
     layer_trunk,
     trunk_deviation,
 )
-from .pseudo_blending import (
+from motionsplice.method.pseudo_blending import (
     BlendContext,
     ExampleStack,
     IPBResult,
@@ -76,9 +81,9 @@ from .pseudo_blending import (
     time_normalize,
     touch_up_arm,
 )
-from .retargeting import MAX_HEIGHT_M, MIN_HEIGHT_M, height_scale, scale_database
-from .spatial_alignment import UpperBodyAlignment, apply_alignment, base_joint, precompute_alignments
-from .splice_on_action import (
+from motionsplice.method.retargeting import MAX_HEIGHT_M, MIN_HEIGHT_M, height_scale, scale_database
+from motionsplice.method.spatial_alignment import UpperBodyAlignment, apply_alignment, base_joint, precompute_alignments
+from motionsplice.method.splice_on_action import (
     DEFAULT_EASE_S,
     ActionSchedule,
     action_local_times,
@@ -87,7 +92,7 @@ from .splice_on_action import (
     reachable_contact_frame,
     schedule_action,
 )
-from .time_alignment import TimeAlignment, action_hand_path_m, locomotion_hand_swing, time_scale
+from motionsplice.method.time_alignment import TimeAlignment, action_hand_path_m, locomotion_hand_swing, time_scale
 
 HANDS = ("left", "right")
 MAX_DURATION_S = 60.0
@@ -200,7 +205,7 @@ class Splicer:
         self.partition = db.partition
         if getattr(self.partition, "left_hip", -1) < 0 or getattr(self.partition, "right_hip", -1) < 0:
             # clip operations (loop, place, character frame) need the hips: take the full partition
-            from .body_partition import partition_skeleton
+            from motionsplice.core.body_partition import partition_skeleton
 
             self.partition = partition_skeleton(db.skeleton)
             db = replace(db, partition=self.partition)

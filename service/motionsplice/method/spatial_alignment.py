@@ -53,10 +53,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import quat
-from .body_partition import BodyPartition
-from .clip import Clip
-from .errors import RequestError
+from motionsplice.core import quat
+from motionsplice.core.body_partition import BodyPartition
+from motionsplice.core.clip import Clip
+from motionsplice.errors import RequestError
 
 ALIGNMENT_MODES = ("pair", "per_frame")
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import MotionspliceError
-from .skeleton import Skeleton
+from motionsplice.core.skeleton import Skeleton
+from motionsplice.errors import MotionspliceError
 
 
 class PartitionError(MotionspliceError):

@@ -18,9 +18,9 @@ import numpy as np
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
-from .clip import Clip
-from .database import MotionDatabase
-from .errors import RequestError
+from motionsplice.core.clip import Clip
+from motionsplice.data.database import MotionDatabase
+from motionsplice.errors import RequestError
 
 MIN_HEIGHT_M = 0.5
 MAX_HEIGHT_M = 2.5
