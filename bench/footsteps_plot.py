@@ -23,7 +23,7 @@ import numpy as np
 from motionsplice.core.body_partition import canonical_joint_names, partition_skeleton
 from motionsplice.core.bvh import CMU_UNIT_M, load_bvh
 from motionsplice.core.footsteps import detect_foot_contacts, foot_signals
-from motionsplice.data.database import load_manifest
+from motionsplice.data.manifest import load_manifest
 
 HERE = Path(__file__).resolve().parent
 CMU_DIR = Path(os.environ.get("MOTIONSPLICE_CMU_DIR", HERE.parents[1] / "shared" / "mocap" / "cmu"))

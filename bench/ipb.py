@@ -311,7 +311,7 @@ def main() -> None:
     if not args.no_cmu:
         cmu_dir = Path(os.environ.get("MOTIONSPLICE_CMU_DIR", HERE.parent.parent / "shared" / "mocap" / "cmu"))
         if (cmu_dir / "143_23.bvh").is_file():
-            from motionsplice.data.database import load_manifest
+            from motionsplice.data.manifest import load_manifest
 
             db = load_manifest(MANIFEST, root=cmu_dir)
             bench_database(db, "cmu", args.targets, args.seed, args.min_examples, spaces, skipped)

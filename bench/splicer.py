@@ -168,7 +168,7 @@ def main() -> None:
     out["accuracy_walk_left_reach"] = acc = accuracy_sweep(splicer)
     cmu = _cmu_dir()
     if (cmu / "16_21.bvh").is_file():
-        from motionsplice.data.database import load_manifest
+        from motionsplice.data.manifest import load_manifest
 
         c0 = time.perf_counter()
         cmu_splicer = Splicer(load_manifest(ROOT / "tests" / "data" / "cmu_manifest.toml", root=cmu))

@@ -12,7 +12,9 @@ import pytest
 from motionsplice import cli
 from motionsplice.core.body_partition import CANONICAL_NAMES
 from motionsplice.core.clip import heading_angles, loop_to
-from motionsplice.data.database import MotionDatabase, detect_apex_frames, load_database, load_manifest
+from motionsplice.data.database import MotionDatabase
+from motionsplice.data.manifest import detect_apex_frames, load_manifest
+from motionsplice.data.sources import load_database
 from motionsplice.errors import ManifestError, RequestError
 
 MANIFEST = Path(__file__).resolve().parent / "data" / "cmu_manifest.toml"

@@ -39,7 +39,7 @@ def builtin_splicer():
 
 @pytest.fixture(scope="module")
 def cmu_splicer(cmu_dir):
-    from motionsplice.data.database import load_manifest
+    from motionsplice.data.manifest import load_manifest
     from motionsplice.method.splicer import Splicer
 
     return Splicer(load_manifest(REPO / "tests" / "data" / "cmu_manifest.toml", root=cmu_dir))

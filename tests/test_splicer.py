@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from motionsplice.core.bvh import load_bvh
 from motionsplice.data.builtin.database import build_builtin_database
-from motionsplice.data.database import load_manifest
+from motionsplice.data.manifest import load_manifest
 from motionsplice.errors import RequestError, UnreachableTargetError
 from motionsplice.method.action_space import from_character_frame
 from motionsplice.method.retargeting import common_reachable

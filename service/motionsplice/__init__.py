@@ -8,7 +8,9 @@ from motionsplice.core.bvh import load_bvh, save_bvh
 from motionsplice.core.clip import Clip
 from motionsplice.core.footsteps import FootContacts, detect_foot_contacts
 from motionsplice.core.skeleton import Skeleton
-from motionsplice.data.database import MotionDatabase, load_database, load_manifest
+from motionsplice.data.database import MotionDatabase
+from motionsplice.data.manifest import load_manifest
+from motionsplice.data.sources import load_database
 from motionsplice.errors import (
     BVHError,
     ManifestError,

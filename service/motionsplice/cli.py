@@ -172,7 +172,7 @@ def _info(args: argparse.Namespace) -> int:
         else:
             _print_bvh(info)
         return 0
-    from motionsplice.data.database import load_database
+    from motionsplice.data.sources import load_database
 
     summary = load_database(path, root=args.root).summary()
     if args.json:
@@ -264,7 +264,7 @@ def parse_hand_spec(spec: str | None, hand: str):
 )
 def _splice(args: argparse.Namespace) -> int:
     from motionsplice.core.bvh import save_bvh
-    from motionsplice.data.database import load_database
+    from motionsplice.data.sources import load_database
     from motionsplice.method.splicer import Splicer, SpliceRequest
 
     request = SpliceRequest(
@@ -297,7 +297,7 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
 @subcommand("bake", "write a database (built-in by default) as a .npz archive the server loads fast", _bake_arguments)
 def _bake(args: argparse.Namespace) -> int:
     from motionsplice.data.archive import save_database
-    from motionsplice.data.database import load_database
+    from motionsplice.data.sources import load_database
 
     db = load_database(args.data)
     save_database(db, args.out)

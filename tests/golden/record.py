@@ -23,7 +23,7 @@ def main() -> None:
     parser.add_argument("--cmu-dir", default=str(REPO.parent / "shared" / "mocap" / "cmu"))
     args = parser.parse_args()
     from motionsplice.data.builtin.database import build_builtin_database
-    from motionsplice.data.database import load_manifest
+    from motionsplice.data.manifest import load_manifest
     from motionsplice.method.splicer import Splicer
 
     splicers = {

@@ -161,19 +161,12 @@ def load_backend(settings: Settings) -> Backend:
 
 
 def load_database_from(paths: list[str], root: str | None = None):
-    """The database named by MOTIONSPLICE_DATA: a TOML manifest, a .npz archive, or the built-in one."""
-    from motionsplice.data.database import load_database
+    """The database named by MOTIONSPLICE_DATA (see `data.sources.load_database`)."""
+    from motionsplice.data.sources import load_database
 
-    if not paths:
-        return load_database(None)
     if len(paths) > 1:
         raise ManifestError(f"one database per server process; got {len(paths)} paths: {paths}")
-    path = Path(paths[0])
-    if path.suffix.lower() == ".npz":
-        from motionsplice.data.archive import load_database_archive
-
-        return load_database_archive(path)
-    return load_database(path, root=root)
+    return load_database(paths[0] if paths else None, root=root)
 
 
 BackendLoader = Callable[[Settings], Backend]

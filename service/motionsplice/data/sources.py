@@ -1,0 +1,31 @@
+"""Where a database comes from: the one dispatch the CLI and the server use."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from motionsplice.data.database import MotionDatabase
+
+BUILTIN = "builtin"
+
+
+def load_database(source: str | os.PathLike | None = None, root: str | os.PathLike | None = None) -> MotionDatabase:
+    """The database a source names.
+
+    None or "builtin": the built-in, generated database; a path ending in .npz: an archive
+    written by `motionsplice bake` (`archive.save_database`); any other path: a TOML manifest,
+    whose clip paths are relative to root when given (`manifest.load_manifest`).
+    """
+    if source is None or str(source) == BUILTIN:
+        from motionsplice.data.builtin import database as builtin  # lazy: generating motion is the slow part
+
+        return builtin.build_builtin_database()
+    path = Path(source)
+    if path.suffix.lower() == ".npz":
+        from motionsplice.data.archive import load_database_archive
+
+        return load_database_archive(path)
+    from motionsplice.data.manifest import load_manifest
+
+    return load_manifest(path, root=root)
