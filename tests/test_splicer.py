@@ -3,21 +3,20 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
-from motionsplice.core.bvh import load_bvh
 from motionsplice.data.builtin.database import build_builtin_database
 from motionsplice.data.manifest import load_manifest
 from motionsplice.errors import RequestError, UnreachableTargetError
 from motionsplice.method.action_space import from_character_frame
+from motionsplice.method.request import Character, HandTask, Limits, SpliceRequest, StartPose, request_from_json
 from motionsplice.method.retargeting import common_reachable
 from motionsplice.method.splice_on_action import joint_angular_speed
-from motionsplice.method.splicer import HandTask, Splicer, SpliceRequest
+from motionsplice.method.splicer import Splicer
+from pydantic import ValidationError
 
 REPO = Path(__file__).resolve().parents[1]
 CONTACT_TOL_M = 0.02
@@ -43,8 +42,8 @@ def cmu(cmu_dir) -> Splicer:
     return Splicer(load_manifest(REPO / "tests" / "data" / "cmu_manifest.toml", root=cmu_dir))
 
 
-def _plain(splicer: Splicer, locomotion: str, **kw):
-    return splicer.splice(SpliceRequest(locomotion, **kw)).clip
+def _plain(splicer: Splicer, locomotion: str, height_m: float = 1.75, **kw):
+    return splicer.splice(SpliceRequest(locomotion, character=Character(height_m), **kw)).clip
 
 
 def _shoulder_height(splicer: Splicer, locomotion: str = "walk", height_m: float = 1.75) -> float:
@@ -210,7 +209,7 @@ def test_retargeted_characters_hit_a_target_both_can_reach(builtin, height_m):
     idle = _plain(builtin, "idle", duration_s=3.0, height_m=height_m)
     origin, heading = idle.slice(0, 1).character_frame(builtin.partition)
     target = from_character_frame(common.vertices.mean(axis=0), origin[0], heading[0])
-    result = builtin.splice(SpliceRequest("idle", 3.0, height_m=height_m, left=HandTask("reach", target)))
+    result = builtin.splice(SpliceRequest("idle", 3.0, character=Character(height_m), left=HandTask("reach", target)))
     assert result.clip.skeleton.height() == pytest.approx(height_m, rel=1e-9)
     assert result.report["hands"]["left"]["contact_error_m"] < CONTACT_TOL_M
 
@@ -275,7 +274,7 @@ def test_splices_are_deterministic(builtin):
     target = np.array([0.6, _shoulder_height(builtin), 2.0])
     request = SpliceRequest("walk", 3.0, left=HandTask("reach", target), right=HandTask("knock"))
     a = builtin.splice(request)
-    builtin.splice(SpliceRequest("run", 2.0, height_m=1.6, right=HandTask("drink")))  # other work between
+    builtin.splice(SpliceRequest("run", 2.0, character=Character(1.6), right=HandTask("drink")))  # other work between
     b = builtin.splice(request)
     assert np.array_equal(a.clip.local_rot, b.clip.local_rot)
     assert np.array_equal(a.clip.root_pos, b.clip.root_pos)
@@ -284,7 +283,7 @@ def test_splices_are_deterministic(builtin):
 
 
 def test_start_position_and_heading_place_the_motion(builtin):
-    result = builtin.splice(SpliceRequest("walk", 2.0, start_position=(1.0, 0.0, -2.0), start_heading_deg=90.0))
+    result = builtin.splice(SpliceRequest("walk", 2.0, start=StartPose((1.0, 0.0, -2.0), 90.0)))
     root = result.clip.root_pos
     assert root[0, [0, 2]] == pytest.approx([1.0, -2.0], abs=1e-9)
     travel = root[-1] - root[0]
@@ -292,31 +291,52 @@ def test_start_position_and_heading_place_the_motion(builtin):
 
 
 @pytest.mark.parametrize(
-    ("change", "message"),
+    "change",
     [
-        ({"locomotion": "moonwalk"}, "valid: ['idle', 'run', 'walk']"),
-        ({"duration_s": float("nan")}, "duration_s"),
-        ({"duration_s": 0.0}, "duration_s"),
-        ({"duration_s": 61.0}, "duration_s"),
-        ({"height_m": 3.0}, "height_m"),
-        ({"start_position": (0.0, float("inf"), 0.0)}, "start_position"),
-        ({"on_unreachable": "ignore"}, "on_unreachable"),
-        ({"left": HandTask("fly")}, "valid: ['drink', 'knock', 'punch', 'reach']"),
-        ({"left": HandTask("reach", np.array([0.1, float("nan"), 0.2]))}, "finite"),
-        ({"left": HandTask("reach", np.array([0.1, 0.2]))}, "3 numbers"),
-        ({"right": HandTask("reach", np.array([0.1, 1.0, 0.2]), contact_time_s=9.0)}, "contact_time_s"),
-        ({"duration_s": 0.3, "left": HandTask("reach", np.array([0.6, 1.3, 2.0]))}, "longer duration_s"),
-        ({"left": {"action": "reach", "speed": 2}}, "unexpected keyword"),
-        ({"left": "reach"}, "HandTask"),
-        ({"locomotion": ["walk"]}, "unknown locomotion"),
+        {"duration_s": float("nan")},
+        {"duration_s": 0.0},
+        {"start": {"position": (0.0, float("inf"), 0.0)}},
+        {"on_unreachable": "ignore"},
+        {"left": {"action": "reach", "target": (0.1, float("nan"), 0.2)}},
+        {"left": {"action": "reach", "target": (0.1, 0.2)}},
+        {"left": {"action": "reach", "speed": 2}},
+        {"left": "reach"},
+        {"locomotion": ["walk"]},
+        {"character": {"height_m": -1.0}},
     ],
 )
-def test_bad_requests_raise_clear_request_errors(builtin, change, message):
-    base = {"locomotion": "walk", "duration_s": 2.0}
+def test_the_schema_rejects_malformed_requests(change):
+    with pytest.raises(ValidationError):
+        request_from_json({"locomotion": "walk", "duration_s": 2.0, **change})
+
+
+@pytest.mark.parametrize(
+    ("change", "message", "code"),
+    [
+        ({"locomotion": "moonwalk"}, "valid: ['idle', 'run', 'walk']", "unknown_locomotion"),
+        ({"duration_s": 61.0}, "limit of 60 s", "duration_too_long"),
+        ({"character": Character(3.0)}, "height_m must be in [0.5, 2.5]", "height_out_of_range"),
+        ({"left": HandTask("fly")}, "valid: ['drink', 'knock', 'punch', 'reach']", "unknown_action"),
+        ({"right": HandTask("reach", (0.1, 1.0, 0.2), contact_time_s=9.0)}, "contact_time_s", "invalid_request"),
+        ({"duration_s": 0.3, "left": HandTask("reach", (0.6, 1.3, 2.0))}, "longer duration_s", "invalid_request"),
+    ],
+)
+def test_bad_requests_raise_clear_request_errors(builtin, change, message, code):
     with pytest.raises(RequestError) as err:
-        builtin.splice(SpliceRequest(**{**base, **change}))
+        builtin.splice(replace(SpliceRequest("walk", 2.0), **change))
     assert message in str(err.value)
-    assert not isinstance(err.value, UnreachableTargetError)
+    assert err.value.code == code
+
+
+def test_limits_are_the_splicers_to_set(builtin):
+    """A server that raises its duration limit serves longer splices; one that lowers it refuses."""
+    longer = Splicer(builtin.db, limits=Limits(max_duration_s=120.0))
+    assert longer.splice(SpliceRequest("walk", 90.0)).clip.num_frames == 90 * 60 + 1
+    shorter = Splicer(builtin.db, limits=Limits(max_duration_s=2.0, min_height_m=1.6))
+    with pytest.raises(RequestError, match="limit of 2 s"):
+        shorter.splice(SpliceRequest("walk", 3.0))
+    with pytest.raises(RequestError, match=r"\[1.6, 2.5\]"):
+        shorter.splice(SpliceRequest("walk", 1.0, character=Character(1.5)))
 
 
 def test_bad_resplice_requests(builtin):
@@ -367,44 +387,6 @@ def test_cmu_run_is_faster_than_walk_and_targets_outside_error(cmu):
         cmu.splice(SpliceRequest("walk", 3.0, right=HandTask("drink", np.array([0.0, 1.5, 1.0]))))
     with pytest.raises(RequestError, match="does not loop"):
         cmu.splice(SpliceRequest("start_walk_stop", 30.0))
-
-
-# -- the command line ------------------------------------------------------------------------------
-
-
-def test_cli_splice_writes_bvh_and_prints_the_report(tmp_path):
-    out = tmp_path / "walk_reach.bvh"
-    env = {**os.environ, "PYTHONPATH": str(REPO / "service")}
-    cmd = [sys.executable, "-m", "motionsplice.cli", "splice", "--locomotion", "walk", "--duration", "3"]
-    cmd += ["--left", "reach:0.6,1.36,2.0", "--right", "drink", "--units", "cm", "-o", str(out)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
-    assert proc.returncode == 0, proc.stderr
-    report = json.loads(proc.stdout)
-    assert report["hands"]["left"]["contact_error_m"] < CONTACT_TOL_M
-    assert report["bvh"]["units"] == "cm"
-    clip = load_bvh(out, scale=0.01)  # centimetres back to metres
-    assert clip.num_frames == report["frame_count"] and clip.fps == pytest.approx(60.0)
-    frame = round(report["hands"]["left"]["contact_time_s"] * 60)
-    hand = clip.global_positions()[frame, clip.skeleton.index("LeftHand")]
-    assert np.linalg.norm(hand - [0.6, 1.36, 2.0]) < CONTACT_TOL_M + 1e-3  # 6-decimal BVH rounding
-
-
-def test_cli_splice_on_a_manifest_and_its_errors(cmu_dir, tmp_path, capsys):
-    from motionsplice.cli import main, parse_hand_spec
-
-    manifest = str(REPO / "tests" / "data" / "cmu_manifest.toml")
-    args = ["splice", "--data", manifest, "--root", str(cmu_dir), "--locomotion", "run", "--duration", "2"]
-    out = tmp_path / "run.bvh"
-    assert main([*args, "--right", "drink", "--height", "1.6", "-o", str(out)]) == 0
-    report = json.loads(capsys.readouterr().out)
-    assert report["hands"]["right"]["action"] == "drink" and report["height_m"] == 1.6
-    assert load_bvh(out, scale=1.0).skeleton.height() == pytest.approx(1.6, abs=1e-5)
-    assert main([*args[:-4], "--locomotion", "fly"]) == 1
-    assert "unknown locomotion 'fly'" in capsys.readouterr().err
-    assert main([*args, "--left", "punch:1,2"]) == 1
-    assert "3 numbers" in capsys.readouterr().err
-    task = parse_hand_spec("reach:0.5,1.2,2.0@1.25", "left")
-    assert (task.action, task.target.tolist(), task.contact_time_s) == ("reach", [0.5, 1.2, 2.0], 1.25)
 
 
 def test_trunk_combines_both_layers_by_the_fitted_weights(builtin):

@@ -38,9 +38,19 @@ class ManifestError(MotionspliceError):
 
 
 class RequestError(MotionspliceError):
-    """A splice request the library cannot honour (unknown clip, bad hand, bad duration...)."""
+    """A splice request the library cannot honour (unknown clip, bad hand, bad duration...).
+
+    code: a finer code than the class's, for clients to switch on (e.g. "unknown_locomotion");
+    details: JSON-ready facts that go with it (e.g. the valid choices, the limit).
+    """
 
     code = "invalid_request"
+
+    def __init__(self, message: str, *, code: str | None = None, details: dict | None = None):
+        super().__init__(message)
+        if code is not None:
+            self.code = code
+        self.details = details
 
 
 class UnreachableTargetError(RequestError):
@@ -51,7 +61,14 @@ class UnreachableTargetError(RequestError):
     def __init__(self, hand: str, target, nearest, distance_m: float):
         super().__init__(
             f"{hand} target {list(map(float, target))} is outside the {hand} hand's action space; "
-            f"nearest reachable point {list(map(float, nearest))} is {distance_m:.3f} m away"
+            f"nearest reachable point {list(map(float, nearest))} is {distance_m:.3f} m away "
+            '(send "on_unreachable": "clamp" to aim at it instead)',
+            details={
+                "hand": hand,
+                "target": [float(v) for v in target],
+                "nearest": [float(v) for v in nearest],
+                "distance_m": float(distance_m),
+            },
         )
         self.hand = hand
         self.target = target

@@ -112,26 +112,9 @@ FINGERPRINT_STEP = 2
 
 def library_request(body: dict):
     """The library's request for an API JSON body."""
-    import numpy as np
-    from motionsplice.method.splicer import HandTask, SpliceRequest
+    from motionsplice.method.request import request_from_json
 
-    def task(t):
-        if t is None:
-            return None
-        target = None if t.get("target") is None else np.asarray(t["target"], dtype=float)
-        return HandTask(t.get("action", "reach"), target, t.get("contact_time_s"), t.get("start_time_s"))
-
-    start = body.get("start", {})
-    return SpliceRequest(
-        body["locomotion"],
-        body.get("duration_s", 4.0),
-        tuple(start.get("position", (0.0, 0.0, 0.0))),
-        start.get("heading_deg", 0.0),
-        body.get("character", {}).get("height_m", 1.75),
-        task(body.get("left")),
-        task(body.get("right")),
-        body.get("on_unreachable", "error"),
-    )
+    return request_from_json(body)
 
 
 def run_case(splicer, case: dict):

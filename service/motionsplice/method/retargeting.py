@@ -22,14 +22,10 @@ from motionsplice.core.clip import Clip
 from motionsplice.data.database import MotionDatabase
 from motionsplice.errors import RequestError
 
-MIN_HEIGHT_M = 0.5
-MAX_HEIGHT_M = 2.5
-
-
 def height_scale(skeleton_height_m: float, height_m: float) -> float:
     """Uniform factor that turns a rig of `skeleton_height_m` into one of `height_m`."""
-    if not (np.isfinite(height_m) and MIN_HEIGHT_M <= height_m <= MAX_HEIGHT_M):
-        raise RequestError(f"height_m must be in [{MIN_HEIGHT_M}, {MAX_HEIGHT_M}] m, got {height_m}")
+    if not (np.isfinite(height_m) and height_m > 0):
+        raise RequestError(f"height_m must be a positive number of metres, got {height_m}")
     if not (np.isfinite(skeleton_height_m) and skeleton_height_m > 0):
         raise RequestError(f"the database skeleton has no usable height ({skeleton_height_m})")
     return float(height_m) / float(skeleton_height_m)

@@ -81,7 +81,8 @@ from motionsplice.method.pseudo_blending import (
     time_normalize,
     touch_up_arm,
 )
-from motionsplice.method.retargeting import MAX_HEIGHT_M, MIN_HEIGHT_M, height_scale, scale_database
+from motionsplice.method.request import HandTask, Limits, SpliceRequest, check_request, parse_target
+from motionsplice.method.retargeting import height_scale, scale_database
 from motionsplice.method.spatial_alignment import UpperBodyAlignment, apply_alignment, base_joint, precompute_alignments
 from motionsplice.method.splice_on_action import (
     DEFAULT_EASE_S,
@@ -95,8 +96,6 @@ from motionsplice.method.splice_on_action import (
 from motionsplice.method.time_alignment import TimeAlignment, action_hand_path_m, locomotion_hand_swing, time_scale
 
 HANDS = ("left", "right")
-MAX_DURATION_S = 60.0
-ON_UNREACHABLE = ("error", "clamp")
 RESPLICE_CROSSFADE_S = 0.2
 BLEND_MAX_ITERATIONS = 12  # the IK touch-up finishes what blending leaves; bounded cost
 TOUCH_UP_MAX_DEG = 15.0  # per joint: a correction that keeps the pose the blend's, not a new motion
@@ -105,32 +104,6 @@ CLAMP_INSET_M = 0.03  # a clamped target sits this far inside the reachable hull
 CONTACT_MARGIN_M = 0.08  # how deep inside the aligned hull the target should sit at contact
 _VIEW_CACHE = 16  # heights kept
 _PLACED_CACHE = 32  # placed locomotion clips kept
-
-
-@dataclass
-class HandTask:
-    """One hand's job. target: world (3,), metres, or None for a gesture (drink, punch...).
-
-    contact_time_s: optional requested contact (apex) time, seconds from the clip start;
-    start_time_s:   optional start time for a gesture without target (default 0.5 s).
-    """
-
-    action: str
-    target: np.ndarray | None = None
-    contact_time_s: float | None = None
-    start_time_s: float | None = None
-
-
-@dataclass
-class SpliceRequest:
-    locomotion: str
-    duration_s: float = 4.0
-    start_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    start_heading_deg: float = 0.0  # 0 = facing +Z
-    height_m: float = 1.75
-    left: HandTask | None = None
-    right: HandTask | None = None
-    on_unreachable: str = "error"  # "error" | "clamp"
 
 
 @dataclass
@@ -198,10 +171,12 @@ class Splicer:
         ease_s: float = DEFAULT_EASE_S,
         blend_method: str | None = None,
         trunk_mode: str = RECOMMENDED_MODE,
+        limits: Limits | None = None,
     ):
         if not db.locomotion:
             raise RequestError(f"database {db.name!r} has no locomotion clips")
         self.db = db
+        self.limits = Limits() if limits is None else limits
         self.partition = db.partition
         if getattr(self.partition, "left_hip", -1) < 0 or getattr(self.partition, "right_hip", -1) < 0:
             # clip operations (loop, place, character frame) need the hips: take the full partition
@@ -329,7 +304,7 @@ class Splicer:
         return view
 
     def _placed_locomotion(self, view: _View, request: SpliceRequest) -> Clip:
-        key = (view.factor, request.locomotion, request.duration_s, request.start_position, request.start_heading_deg)
+        key = (view.factor, request.locomotion, request.duration_s, request.start.position, request.start.heading_deg)
         with self._lock:
             clip = self._placed.get(key)
             if clip is not None:
@@ -350,8 +325,8 @@ class Splicer:
         # +-5 degrees or more in a gait cycle, which would send a walk off the requested line
         reference = self._reference_heading(view, request.locomotion)
         origin0 = src.root_pos[0] * np.array([1.0, 0.0, 1.0])
-        target = np.asarray(request.start_position, dtype=float)
-        clip = transformed(src, np.radians(request.start_heading_deg) - reference, origin0, target - origin0)
+        target = np.asarray(request.start.position, dtype=float)
+        clip = transformed(src, np.radians(request.start.heading_deg) - reference, origin0, target - origin0)
         with self._lock:
             self._placed[key] = clip
             while len(self._placed) > _PLACED_CACHE:
@@ -391,59 +366,24 @@ class Splicer:
             raise RequestError(f"hand must be 'left' or 'right', got {hand!r}")
 
     def validate(self, request: SpliceRequest) -> SpliceRequest:
-        """A normalised copy of the request (tuples of floats, arrays for targets), or RequestError."""
-        if not isinstance(request, SpliceRequest):
-            raise RequestError(f"expected a SpliceRequest, got {type(request).__name__}")
-        if not isinstance(request.locomotion, str) or request.locomotion not in self.db.locomotion:
-            raise RequestError(f"unknown locomotion {request.locomotion!r}; valid: {self.locomotion_ids}")
-        duration = _finite_float(request.duration_s, "duration_s")
-        if not 0.0 < duration <= MAX_DURATION_S:
-            raise RequestError(f"duration_s must be in (0, {MAX_DURATION_S:g}] s, got {duration}")
-        position = _finite_vector(request.start_position, "start_position")
-        heading = _finite_float(request.start_heading_deg, "start_heading_deg")
-        height = _finite_float(request.height_m, "height_m")
-        if not MIN_HEIGHT_M <= height <= MAX_HEIGHT_M:
-            raise RequestError(f"height_m must be in [{MIN_HEIGHT_M}, {MAX_HEIGHT_M}] m, got {height}")
-        if request.on_unreachable not in ON_UNREACHABLE:
-            raise RequestError(f"on_unreachable must be one of {ON_UNREACHABLE}, got {request.on_unreachable!r}")
-        tasks = {}
+        """The request if this database and the limits can serve it, else RequestError naming why."""
+        check_request(request, self.limits)
+        if request.locomotion not in self.db.locomotion:
+            raise RequestError(
+                f"unknown locomotion {request.locomotion!r}; valid: {self.locomotion_ids}",
+                code="unknown_locomotion",
+                details={"known": self.locomotion_ids},
+            )
         for hand in HANDS:
-            task = getattr(request, hand)
-            if task is None:
-                tasks[hand] = None
-                continue
-            if isinstance(task, dict):
-                try:
-                    task = HandTask(**task)
-                except TypeError as err:
-                    raise RequestError(f"{hand}: {err}") from None
-            if not isinstance(task, HandTask):
-                raise RequestError(f"{hand} must be a HandTask or None")
-            valid = self.action_ids(hand)
-            if not isinstance(task.action, str) or task.action not in valid:
-                raise RequestError(f"unknown {hand} action {task.action!r}; valid: {valid}")
-            target = None if task.target is None else np.array(_finite_vector(task.target, f"{hand} target"))
-            contact = None
-            if task.contact_time_s is not None:
-                contact = _finite_float(task.contact_time_s, f"{hand} contact_time_s")
-                if not 0.0 <= contact <= duration:
-                    raise RequestError(f"{hand} contact_time_s must be in [0, {duration}] s, got {contact}")
-            start = None
-            if task.start_time_s is not None:
-                start = _finite_float(task.start_time_s, f"{hand} start_time_s")
-                if not 0.0 <= start <= duration:
-                    raise RequestError(f"{hand} start_time_s must be in [0, {duration}] s, got {start}")
-            tasks[hand] = HandTask(task.action, target, contact, start)
-        return SpliceRequest(
-            locomotion=request.locomotion,
-            duration_s=duration,
-            start_position=position,
-            start_heading_deg=heading,
-            height_m=height,
-            left=tasks["left"],
-            right=tasks["right"],
-            on_unreachable=request.on_unreachable,
-        )
+            task = request.task(hand)
+            if task is not None and task.action not in self.db.actions.get(hand, {}):
+                valid = self.action_ids(hand)
+                raise RequestError(
+                    f"unknown {hand} action {task.action!r}; valid: {valid}",
+                    code="unknown_action",
+                    details={"known": valid},
+                )
+        return request
 
     # -- the pipeline --------------------------------------------------------------------------
     def splice(self, request: SpliceRequest) -> SpliceResult:
@@ -451,12 +391,12 @@ class Splicer:
         started = time.perf_counter()
         timing = {"time_alignment": 0.0, "layered": 0.0, "blending": 0.0}
         req = self.validate(request)
-        view = self._view(req.height_m)
+        view = self._view(req.character.height_m)
         base = self._placed_locomotion(view, req)
         times = base.times_s
         trunk = self._trunk
         base_trunk = base.local_rot[:, trunk]
-        plans = [self._plan(view, req, hand) for hand in HANDS if getattr(req, hand) is not None]
+        plans = [self._plan(view, req, hand) for hand in HANDS if req.task(hand) is not None]
 
         # time alignment (Sec. 3.3): the first hand's action at the locomotion's hand speed sets
         # the time scale of both; then each action is scheduled (Sec. 4.2)
@@ -539,7 +479,7 @@ class Splicer:
         """
         self._check_hand(hand)
         req = self.validate(request)
-        task = getattr(req, hand)
+        task = req.task(hand)
         if task is None:  # a hand without a task gets a reach (what a target update asks for)
             if "reach" not in self.db.actions.get(hand, {}):
                 raise RequestError(f"the request has no {hand} hand task and the database no {hand} reach")
@@ -548,7 +488,7 @@ class Splicer:
         from_frame = int(from_frame)
         if not 0 <= from_frame < frames:
             raise RequestError(f"from_frame must be in [0, {frames - 1}], got {from_frame}")
-        new_task = replace(task, target=None if target is None else np.array(_finite_vector(target, "target")))
+        new_task = replace(task, target=None if target is None else parse_target(target))
         new_req = replace(req, **{hand: new_task})
         fresh = self.splice(new_req)
         if fresh.clip.num_frames != frames:
@@ -579,7 +519,7 @@ class Splicer:
 
     # -- stages --------------------------------------------------------------------------------
     def _plan(self, view: _View, req: SpliceRequest, hand: str) -> _HandPlan:
-        task: HandTask = getattr(req, hand)
+        task: HandTask = req.task(hand)
         model = view.actions[(hand, task.action)]
         if task.target is not None and model.space is None:
             raise RequestError(
@@ -590,7 +530,8 @@ class Splicer:
         space = view.aligned_spaces[(req.locomotion, hand, task.action)]
         if task.target is not None and space is None:
             raise RequestError(f"{hand} action {task.action!r} has no usable goal hull on {req.locomotion!r}")
-        return _HandPlan(hand, task, model, alignment, space, target=task.target)
+        target = None if task.target is None else np.asarray(task.target, dtype=float)
+        return _HandPlan(hand, task, model, alignment, space, target=target)
 
     def _frame_at(self, base: Clip, time_s: float) -> int:
         return int(np.clip(round(time_s * base.fps), 0, base.num_frames - 1))
@@ -869,7 +810,7 @@ class Splicer:
             "frame_count": int(clip.num_frames),
             "locomotion": req.locomotion,
             "duration_s": float(req.duration_s),
-            "height_m": float(req.height_m),
+            "height_m": float(req.character.height_m),
             "hands": hands,
             "time_alignment": alignment.to_dict(),
         }
@@ -887,29 +828,4 @@ class Splicer:
             info["contact_error_m"] = float(np.linalg.norm(pos - np.asarray(info["aimed_target"])))
 
 
-# -- small helpers ---------------------------------------------------------------------------------
-
-
-def _finite_float(value, name: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise RequestError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(out):
-        raise RequestError(f"{name} must be finite, got {out}")
-    return out
-
-
-def _finite_vector(value, name: str) -> tuple[float, float, float]:
-    try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise RequestError(f"{name} must be 3 numbers, got {value!r}") from None
-    if arr.shape != (3,):
-        raise RequestError(f"{name} must be 3 numbers, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise RequestError(f"{name} must be finite, got {arr.tolist()}")
-    return (float(arr[0]), float(arr[1]), float(arr[2]))
-
-
-__all__ = ["HandTask", "SpliceRequest", "SpliceResult", "Splicer"]
+__all__ = ["HandTask", "Limits", "SpliceRequest", "SpliceResult", "Splicer"]
