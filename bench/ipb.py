@@ -126,7 +126,8 @@ def robustness(space, evaluator, example, partition, hand: str, count: int, seed
     """The default solver on `count` uniform interior targets for each of several seeds (extra
     evidence beside the fixed seed): per seed converged and mean iterations, and every miss with
     its distance from the shoulder (example 0's rest pose, character frame) and the best blend."""
-    from motionsplice.method.action_space import clip_character_frame, to_character_frame
+    from motionsplice.core.clip import to_character_frame
+    from motionsplice.method.action_space import clip_character_frame
 
     origin, heading = clip_character_frame(example.clip, 0, partition)
     upper_arm = int(example.clip.skeleton.parents[example.clip.skeleton.parents[partition.hand(hand)]])
@@ -165,7 +166,8 @@ def robustness(space, evaluator, example, partition, hand: str, count: int, seed
 
 def touch_up_summary(space, stack, partition, hand: str, rows: list, max_angle_deg: float = 10.0) -> dict:
     """What the bounded two-bone touch-up does after the default solver, per target of a set."""
-    from motionsplice.method.action_space import clip_character_frame, from_character_frame
+    from motionsplice.core.clip import from_character_frame
+    from motionsplice.method.action_space import clip_character_frame
 
     before, after, limited = [], [], []
     for row in rows:

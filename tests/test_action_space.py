@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from motionsplice.core import quat
 from motionsplice.core.body_partition import partition_skeleton
-from motionsplice.core.clip import Clip
+from motionsplice.core.clip import Clip, from_character_frame, to_character_frame
 from motionsplice.core.clip import character_frame as clip_frames
+from motionsplice.core.clip import character_frame_from_hips as character_frame
 from motionsplice.data.database import ActionExample
 from motionsplice.errors import MotionspliceError
 from motionsplice.method.action_space import (
@@ -21,11 +22,8 @@ from motionsplice.method.action_space import (
     DegenerateActionSpaceError,
     apex_hand_position,
     barycentric_weights,
-    character_frame,
     clip_character_frame,
     closest_points_on_triangles,
-    from_character_frame,
-    to_character_frame,
 )
 from scipy.optimize import minimize
 from scipy.signal import find_peaks

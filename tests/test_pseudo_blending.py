@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from motionsplice.core import quat
 from motionsplice.core.body_partition import BodyPartition, partition_skeleton
-from motionsplice.core.clip import Clip
+from motionsplice.core.clip import Clip, from_character_frame
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.data.database import ActionExample
 from motionsplice.method import pseudo_blending as pb
-from motionsplice.method.action_space import ActionSpace, clip_character_frame, from_character_frame
+from motionsplice.method.action_space import ActionSpace, clip_character_frame
 
 TARGET_COUNT = 20
 # "Interior": blends cannot reach all the way to the hull's faces (the blended hand bulges off

@@ -15,9 +15,11 @@ def _cube(lo, hi):
     return np.array(list(itertools.product(*zip(lo, hi, strict=True))), dtype=float)
 
 
-def test_height_scale_and_bounds():
+def test_height_scale_needs_positive_heights():
+    """The bounds a server accepts are its Limits' (tests/test_splicer.py); the scale needs a height."""
     assert height_scale(1.75, 1.5) == pytest.approx(1.5 / 1.75)
-    for bad in (0.1, 3.0, float("nan"), float("inf")):
+    assert height_scale(1.75, 3.0) == pytest.approx(3.0 / 1.75)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(RequestError):
             height_scale(1.75, bad)
 

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from motionsplice.core.clip import from_character_frame
 from motionsplice.data.builtin.database import build_builtin_database
 from motionsplice.data.manifest import load_manifest
 from motionsplice.errors import RequestError, UnreachableTargetError
-from motionsplice.method.action_space import from_character_frame
 from motionsplice.method.request import Character, HandTask, Limits, SpliceRequest, StartPose, request_from_json
 from motionsplice.method.retargeting import common_reachable
 from motionsplice.method.splice_on_action import joint_angular_speed

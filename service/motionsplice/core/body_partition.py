@@ -381,3 +381,17 @@ def partition_summary(skeleton: Skeleton, partition: BodyPartition) -> dict[str,
         j = getattr(partition, k)
         out[k] = skeleton.names[j] if j >= 0 else ""
     return out
+
+
+def hip_joints(partition: BodyPartition, parents: np.ndarray) -> tuple[int, int]:
+    """(left, right) thigh joints, whose positions are the hip joint centres.
+
+    Uses the partition's hips when it names them, else the foot's grandparent (foot -> knee -> hip).
+    """
+    left = getattr(partition, "left_hip", -1)
+    right = getattr(partition, "right_hip", -1)
+    if left is None or left < 0:
+        left = int(parents[parents[partition.left_foot]])
+    if right is None or right < 0:
+        right = int(parents[parents[partition.right_foot]])
+    return int(left), int(right)

@@ -170,35 +170,65 @@ def _partition_for(clip: Clip, partition):
     return partition_skeleton(clip.skeleton)
 
 
-def heading_angles(clip: Clip, partition=None) -> np.ndarray:
-    """(F,) unwrapped heading yaw (radians, 0 = +Z, +pi/2 = +X) from the hips' left-right axis.
+def heading_from_hips(left_hip: np.ndarray, right_hip: np.ndarray) -> np.ndarray:
+    """Yaw (radians, 0 = +Z, +pi/2 = +X) of the body's forward: (left hip - right hip) x up, on the ground.
 
-    Forward = (left hip - right hip) x up, on the ground. The hip axis is well defined on any
-    rig (the root's own axes are not: rigs disagree on rest orientation). Frames where the
-    hips are degenerate fall back to the root's yaw.
+    The hip axis is well defined on any rig (the root's own axes are not: rigs disagree on rest
+    orientation). Broadcasts over leading axes.
     """
+    left = np.asarray(left_hip, dtype=float) - np.asarray(right_hip, dtype=float)
+    forward = np.cross(left, np.array([0.0, 1.0, 0.0]))
+    return np.arctan2(forward[..., 0], forward[..., 2])
+
+
+def character_frame_from_hips(root_pos, left_hip, right_hip) -> tuple[np.ndarray, np.ndarray]:
+    """The character frame of poses given by positions: (origin (..., 3), heading (..., 4)).
+
+    origin is the root's ground projection (y = 0), heading the yaw-only rotation whose +Z is the
+    body's forward and +X its left (`heading_from_hips`). The one definition of the frame that
+    targets and action spaces are expressed in (DESIGN.md Sec. 2).
+    """
+    origin = np.asarray(root_pos, dtype=float) * np.array([1.0, 0.0, 1.0])
+    return origin, quat.from_yaw(heading_from_hips(left_hip, right_hip))
+
+
+def to_character_frame(points: np.ndarray, origin: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """World points (..., 3) expressed in the character frame (origin, heading)."""
+    return quat.rotate(quat.conj(heading), np.asarray(points, dtype=float) - origin)
+
+
+def from_character_frame(points: np.ndarray, origin: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Character-frame points (..., 3) back to world coordinates."""
+    return quat.rotate(heading, np.asarray(points, dtype=float)) + origin
+
+
+def heading_angles(clip: Clip, partition=None, positions: np.ndarray | None = None) -> np.ndarray:
+    """(F,) unwrapped heading yaw (radians, 0 = +Z, +pi/2 = +X) from the hips (`heading_from_hips`).
+
+    positions: the clip's (F, J, 3) world positions when the caller has them (saves an FK pass).
+    Frames where the hips are degenerate fall back to the root's yaw.
+    """
+    from motionsplice.core.body_partition import hip_joints
     from motionsplice.errors import MotionspliceError
 
     part = _partition_for(clip, partition)
     if part.left_hip < 0 or part.right_hip < 0:
         raise MotionspliceError("partition has no hip joints; cannot derive the heading")
-    pos = clip.global_positions()
-    left = pos[:, part.left_hip] - pos[:, part.right_hip]
-    forward = np.cross(left, np.array([0.0, 1.0, 0.0]))
-    ground = np.hypot(forward[:, 0], forward[:, 2])
-    angle = np.arctan2(forward[:, 0], forward[:, 2])
-    degenerate = ground < 1e-6
+    pos = clip.global_positions() if positions is None else positions
+    left, right = hip_joints(part, clip.skeleton.parents)
+    across = pos[:, left] - pos[:, right]
+    angle = heading_from_hips(pos[:, left], pos[:, right])
+    degenerate = np.hypot(across[:, 0], across[:, 2]) < 1e-6
     if np.any(degenerate):
         fwd_root = quat.rotate(clip.local_rot[:, 0], np.array([0.0, 0.0, 1.0]))
         angle = np.where(degenerate, np.arctan2(fwd_root[:, 0], fwd_root[:, 2]), angle)
     return np.unwrap(angle)
 
 
-def character_frame(clip: Clip, partition=None) -> tuple[np.ndarray, np.ndarray]:
-    """(origin (F, 3) with y = 0 under the root, heading (F, 4) yaw-only quaternion)."""
-    origin = clip.root_pos.copy()
-    origin[:, 1] = 0.0
-    return origin, quat.from_yaw(heading_angles(clip, partition))
+def character_frame(clip: Clip, partition=None, positions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame of a clip: (origin (F, 3) with y = 0 under the root, heading (F, 4) yaw-only)."""
+    origin = clip.root_pos * np.array([1.0, 0.0, 1.0])
+    return origin, quat.from_yaw(heading_angles(clip, partition, positions))
 
 
 def transformed(clip: Clip, yaw_rad: float, pivot, translation) -> Clip:

@@ -6,6 +6,10 @@ and positions as `(3, J, F)`, with the joints permuted so that each level is one
 slice; each step is then a few dozen elementwise operations on contiguous `(n, F)` rows.
 Same maths as `quat.mul` / `quat.rotate`, several times faster than applying them joint by
 joint to `(F, J, 4)` slices.
+
+`pose_positions` is the fast path beside it for ONE pose of a dozen joints (the hand's chain,
+evaluated many times by the blending solvers): plain float arithmetic, which beats numpy's
+per-call overhead there by about 20x.
 """
 
 from __future__ import annotations
@@ -76,3 +80,49 @@ def forward_kinematics(
     if not rotations:
         return positions, None
     return positions, np.ascontiguousarray(world[:, slot].transpose(2, 1, 0))
+
+
+def _mul_f(a, b) -> tuple[float, float, float, float]:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def _rotate_f(q, v) -> tuple[float, float, float]:
+    x, y, z, w = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + (y * tz - z * ty),
+        vy + w * ty + (z * tx - x * tz),
+        vz + w * tz + (x * ty - y * tx),
+    )
+
+
+def pose_positions(
+    parent_slots: list[int],
+    offsets: list[tuple[float, float, float]],
+    local_rot: list[list[float]],
+    root_pos,
+    root_rot,
+) -> list[tuple[float, float, float]]:
+    """World positions of one pose of n joints in topological order (slot 0 is the root).
+
+    parent_slots[i]: slot of joint i's parent (unused for slot 0); offsets[i]: its rest offset;
+    local_rot[i]: its local rotation (x, y, z, w), slot 0's replaced by root_rot; all plain floats.
+    """
+    g_rot = [tuple(float(x) for x in root_rot)]
+    g_pos = [tuple(float(x) for x in root_pos)]
+    for s in range(1, len(local_rot)):
+        p = parent_slots[s]
+        rotated = _rotate_f(g_rot[p], offsets[s])
+        g_pos.append((g_pos[p][0] + rotated[0], g_pos[p][1] + rotated[1], g_pos[p][2] + rotated[2]))
+        g_rot.append(_mul_f(g_rot[p], local_rot[s]))
+    return g_pos

@@ -2,12 +2,8 @@
 
 API (stable; the splicer and the server use it):
 
-- ``character_frame(root_pos, left_hip, right_hip) -> (origin (3,), heading (4,))`` (the same
-  definition as ``clip.character_frame``, for single poses without a clip's FK): origin at the
-  root's ground projection (y = 0), heading the yaw-only rotation whose +Z is the body's forward
-  (perpendicular to the hip line, +X is the body's left). ``clip_character_frame(clip, frame,
-  partition)`` does it for one frame of a clip; ``to_character_frame`` / ``from_character_frame``
-  convert points (..., 3) between world and that frame.
+- The character frame is `core.clip`'s (origin at the root's ground projection, yaw-only heading,
+  +Z forward, +X left); ``clip_character_frame(clip, frame, partition)`` gives it for one frame.
 - ``apex_hand_position(example, partition, hand)``: the hand joint's position at the example's apex
   frame, in that frame's character frame: one vertex.
 - ``ActionSpace.from_examples(examples, partition, hand)`` / ``ActionSpace.from_action(action,
@@ -40,8 +36,8 @@ import numpy as np
 from scipy.spatial import ConvexHull, Delaunay, QhullError
 
 from motionsplice.core import quat
-from motionsplice.core.body_partition import BodyPartition
-from motionsplice.core.clip import Clip
+from motionsplice.core.body_partition import BodyPartition, hip_joints
+from motionsplice.core.clip import Clip, character_frame_from_hips, to_character_frame
 from motionsplice.data.database import Action, ActionExample
 from motionsplice.errors import MotionspliceError
 
@@ -58,49 +54,11 @@ class DegenerateActionSpaceError(MotionspliceError):
 # -- the character frame ---------------------------------------------------------------------------
 
 
-def character_frame(root_pos: np.ndarray, left_hip: np.ndarray, right_hip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Origin (3,) at the root's ground projection and yaw-only heading quaternion (4,).
-
-    The heading comes from the hips: forward = left x up, with left = left_hip - right_hip
-    projected on the ground, so the frame's +X is the body's left and +Z its front.
-    """
-    root_pos = np.asarray(root_pos, dtype=float)
-    left = np.asarray(left_hip, dtype=float) - np.asarray(right_hip, dtype=float)
-    forward = np.cross(left, np.array([0.0, 1.0, 0.0]))
-    origin = root_pos * np.array([1.0, 0.0, 1.0])
-    heading = quat.from_yaw(np.arctan2(forward[..., 0], forward[..., 2]))
-    return origin, heading
-
-
-def to_character_frame(points: np.ndarray, origin: np.ndarray, heading: np.ndarray) -> np.ndarray:
-    """World points (..., 3) expressed in the character frame (origin, heading)."""
-    return quat.rotate(quat.conj(heading), np.asarray(points, dtype=float) - origin)
-
-
-def from_character_frame(points: np.ndarray, origin: np.ndarray, heading: np.ndarray) -> np.ndarray:
-    """Character-frame points (..., 3) back to world coordinates."""
-    return quat.rotate(heading, np.asarray(points, dtype=float)) + origin
-
-
-def hip_joints(partition: BodyPartition, parents: np.ndarray) -> tuple[int, int]:
-    """(left, right) thigh joints, whose positions are the hip joint centres.
-
-    Uses the partition's hips when it names them, else the foot's grandparent (foot -> knee -> hip).
-    """
-    left = getattr(partition, "left_hip", -1)
-    right = getattr(partition, "right_hip", -1)
-    if left is None or left < 0:
-        left = int(parents[parents[partition.left_foot]])
-    if right is None or right < 0:
-        right = int(parents[parents[partition.right_foot]])
-    return int(left), int(right)
-
-
 def clip_character_frame(clip: Clip, frame: int, partition: BodyPartition) -> tuple[np.ndarray, np.ndarray]:
     """The character frame (origin, heading) of one frame of a clip."""
     pos = clip.slice(frame, frame + 1).global_positions()[0]
     left, right = hip_joints(partition, clip.skeleton.parents)
-    return character_frame(clip.root_pos[frame], pos[left], pos[right])
+    return character_frame_from_hips(clip.root_pos[frame], pos[left], pos[right])
 
 
 def apex_hand_position(example: ActionExample, partition: BodyPartition, hand: str) -> np.ndarray:
@@ -113,7 +71,7 @@ def apex_hand_position(example: ActionExample, partition: BodyPartition, hand: s
     frame = example.apex_frame
     pos = clip.slice(frame, frame + 1).global_positions()[0]
     left, right = hip_joints(partition, clip.skeleton.parents)
-    origin, heading = character_frame(clip.root_pos[frame], pos[left], pos[right])
+    origin, heading = character_frame_from_hips(clip.root_pos[frame], pos[left], pos[right])
     return to_character_frame(pos[partition.hand(hand)], origin, heading)
 
 

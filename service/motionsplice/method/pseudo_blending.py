@@ -51,7 +51,6 @@ one vertex lowers its own weight, so each correction falls short and it stalls);
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -60,18 +59,13 @@ import numpy as np
 from scipy.optimize import minimize
 
 from motionsplice.core import quat
-from motionsplice.core.body_partition import BodyPartition
-from motionsplice.core.clip import Clip
+from motionsplice.core.body_partition import BodyPartition, hip_joints
+from motionsplice.core.clip import Clip, character_frame_from_hips, to_character_frame
+from motionsplice.core.kinematics import pose_positions
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.data.database import ActionExample
 from motionsplice.errors import MotionspliceError
-from motionsplice.method.action_space import (
-    ActionSpace,
-    barycentric_weights,
-    character_frame,
-    hip_joints,
-    to_character_frame,
-)
+from motionsplice.method.action_space import ActionSpace, barycentric_weights
 
 DEFAULT_METHOD = "secant"
 METHODS = ("pseudo", "ipb", "shift", "secant", "inverse")
@@ -268,37 +262,11 @@ def context_from_clip(
     root_rot = clip.local_rot[frame, 0]
     if in_character_frame:
         left, right = hip_joints(partition, clip.skeleton.parents)
-        origin, heading = character_frame(root_pos, pos[left], pos[right])
+        origin, heading = character_frame_from_hips(root_pos, pos[left], pos[right])
         root_pos = to_character_frame(root_pos, origin, heading)
         root_rot = quat.mul(quat.conj(heading), root_rot)
     trunk = clip.local_rot[frame, partition.trunk].copy() if use_clip_trunk else None
     return BlendContext(root_pos=np.array(root_pos), root_rot=np.array(root_rot), trunk_rot=trunk)
-
-
-def _mul_f(a, b) -> tuple[float, float, float, float]:
-    """Hamilton product of two (x, y, z, w) float tuples (quat.mul without numpy overhead)."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    )
-
-
-def _rotate_f(q, v) -> tuple[float, float, float]:
-    """Vector v rotated by unit quaternion q, both float tuples (quat.rotate without numpy)."""
-    x, y, z, w = q
-    vx, vy, vz = v
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    return (
-        vx + w * tx + (y * tz - z * ty),
-        vy + w * ty + (z * tx - x * tz),
-        vz + w * tz + (x * ty - y * tx),
-    )
 
 
 class ApexEvaluator:
@@ -368,24 +336,14 @@ class ApexEvaluator:
         else:
             root_pos = self._ctx_root_pos
             root_rot = self._ctx_root_rot
-        # a dozen single joints: plain float arithmetic beats numpy's per-call overhead ~20x
-        local = rot.tolist()
-        g_rot = [tuple(float(x) for x in root_rot)]
-        g_pos = [tuple(float(x) for x in root_pos)]
-        for s in range(1, len(local)):
-            p = self._parent_list[s]
-            rotated = _rotate_f(g_rot[p], self._offset_list[s])
-            g_pos.append((g_pos[p][0] + rotated[0], g_pos[p][1] + rotated[1], g_pos[p][2] + rotated[2]))
-            g_rot.append(_mul_f(g_rot[p], local[s]))
-        hand = g_pos[self._hand_slot]
+        positions = pose_positions(self._parent_list, self._offset_list, rot.tolist(), root_pos, root_rot)
+        hand = np.array(positions[self._hand_slot])
         if self.context is not None:
-            return np.array(hand)
-        # the blended body's character frame (as action_space.character_frame): forward = left x up
-        left, right = g_pos[self._hip_slots[0]], g_pos[self._hip_slots[1]]
-        yaw = math.atan2(-(left[2] - right[2]), left[0] - right[0])
-        c, s = math.cos(yaw), math.sin(yaw)
-        dx, dz = hand[0] - g_pos[0][0], hand[2] - g_pos[0][2]
-        return np.array([dx * c - dz * s, hand[1], dx * s + dz * c])
+            return hand
+        # in the blended body's own character frame, like the ActionSpace's vertices
+        left, right = positions[self._hip_slots[0]], positions[self._hip_slots[1]]
+        origin, heading = character_frame_from_hips(np.array(positions[0]), np.array(left), np.array(right))
+        return to_character_frame(hand, origin, heading)
 
 
 def make_apex_evaluator(

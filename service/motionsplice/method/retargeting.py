@@ -22,6 +22,7 @@ from motionsplice.core.clip import Clip
 from motionsplice.data.database import MotionDatabase
 from motionsplice.errors import RequestError
 
+
 def height_scale(skeleton_height_m: float, height_m: float) -> float:
     """Uniform factor that turns a rig of `skeleton_height_m` into one of `height_m`."""
     if not (np.isfinite(height_m) and height_m > 0):

@@ -53,7 +53,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from motionsplice.core import quat
-from motionsplice.core.clip import Clip, heading_angles, transformed
+from motionsplice.core.clip import Clip, heading_angles, to_character_frame, transformed
 from motionsplice.core.kinematics import forward_kinematics
 from motionsplice.data.database import ActionExample, MotionDatabase
 from motionsplice.errors import RequestError, UnreachableTargetError
@@ -61,7 +61,6 @@ from motionsplice.method.action_space import (
     ActionSpace,
     DegenerateActionSpaceError,
     closest_points_on_triangles,
-    to_character_frame,
 )
 from motionsplice.method.layered_interpolation import (
     RECOMMENDED_MODE,

@@ -49,9 +49,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motionsplice.core import quat
 from motionsplice.core.body_partition import BodyPartition
-from motionsplice.core.clip import Clip, heading_angles
+from motionsplice.core.clip import Clip, character_frame, to_character_frame
 from motionsplice.core.footsteps import FootContacts, hand_path_between_contacts, hand_relative_to_root, path_length
 from motionsplice.errors import RequestError
 
@@ -119,18 +118,8 @@ def hand_trajectory(clip: Clip, partition: BodyPartition, hand: str, frame: str 
     if frame != "character":
         raise RequestError(f"unknown hand frame {frame!r}; expected one of {HAND_FRAMES}")
     pos = clip.global_positions()  # one FK pass serves the hand, the hips and the origin
-    origin = clip.root_pos * np.array([1.0, 0.0, 1.0])
-    if partition.left_hip >= 0 and partition.right_hip >= 0:
-        # clip.heading_angles' rule (forward = hip axis x up) on the positions we already have
-        forward = np.cross(pos[:, partition.left_hip] - pos[:, partition.right_hip], np.array([0.0, 1.0, 0.0]))
-        degenerate = np.hypot(forward[:, 0], forward[:, 2]) < 1e-6
-        angle = np.arctan2(forward[:, 0], forward[:, 2])
-        if np.any(degenerate):
-            angle = np.where(degenerate, heading_angles(clip, partition), angle)
-        heading = quat.from_yaw(angle)
-    else:  # a partition without hip joints: the root's own yaw stands in for the hips' heading
-        heading = quat.yaw(clip.local_rot[:, 0])
-    return quat.rotate(quat.conj(heading), pos[:, partition.hand(hand)] - origin)
+    origin, heading = character_frame(clip, partition, positions=pos)
+    return to_character_frame(pos[:, partition.hand(hand)], origin, heading)
 
 
 def locomotion_hand_swing(

@@ -11,6 +11,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from motionsplice.core import quat
+from motionsplice.core.kinematics import forward_kinematics
 from motionsplice.core.skeleton import Skeleton
 
 # Canonical CMU MotionBuilder joint names in the order of the CMU files.
@@ -224,16 +225,11 @@ def two_bone_ik(root, target, len_a: float, len_b: float, pole, max_flex_rad: fl
 
 
 def chain_world(skeleton: Skeleton, root_pos, root_rot, local_rot, joint: int):
-    """World (position, rotation) of one joint, from the root down its chain only (vectorised over P).
-
-    local_rot: (P, J, 4) local rotations; only the chain's joints are read.
-    """
-    pos = np.asarray(root_pos, dtype=float)
-    rot = np.asarray(root_rot, dtype=float)
-    for j in skeleton.chain(joint)[1:]:
-        pos = pos + quat.rotate(rot, skeleton.offsets[j])
-        rot = quat.mul(rot, local_rot[:, j])
-    return pos, rot
+    """World (position, rotation) of one joint of P poses (forward kinematics over the poses)."""
+    local = np.array(local_rot, dtype=float, copy=True)
+    local[:, 0] = root_rot
+    pos, rot = forward_kinematics(skeleton.parents, np.broadcast_to(root_pos, (len(local), 3)), local, skeleton.offsets)
+    return pos[:, joint], rot[:, joint]
 
 
 # -- the trunk model: why a trunk moves ------------------------------------------------------
