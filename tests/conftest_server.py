@@ -7,6 +7,8 @@ Registered from tests/conftest.py via ``pytest_plugins``. Fixtures:
   start_server(**env)  context manager for a server with other settings (env without prefix,
                        e.g. start_server(max_streams="2")); use sparingly, each start costs
                        the database load.
+  serve_app(app)       context manager: a real uvicorn serving an app object in this process
+                       (a thread), for apps built in the test (e.g. with a fake loader)
 
 LiveServer has ``base_url`` ("http://127.0.0.1:PORT"), ``ws_url`` (".../v1/stream"),
 ``api_key`` (None or the key), ``process`` and ``log_lines()`` (server stderr so far).
@@ -114,6 +116,29 @@ def start_server(**settings: str):
         yield wait_ready(server)
     finally:
         stop_server(server)
+
+
+@contextlib.contextmanager
+def serve_app(app, timeout_s: float = 10.0):
+    """Serve `app` with a real uvicorn on 127.0.0.1 in a thread; yields the base URL."""
+    import threading
+
+    import uvicorn
+
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_config=None, lifespan="on"))
+    thread = threading.Thread(target=server.run, name="uvicorn-in-test", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + timeout_s
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError("in-process server did not start")
+        time.sleep(0.01)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout_s)
 
 
 @pytest.fixture(scope="session")

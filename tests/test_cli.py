@@ -48,6 +48,4 @@ def test_cli_splice_on_a_manifest_and_its_errors(cmu_dir, tmp_path, capsys):
     assert main([*args, "--left", "punch:1,2"]) == 1
     assert "3 numbers" in capsys.readouterr().err
     task = parse_hand_spec("reach:0.5,1.2,2.0@1.25", "left")
-    assert (task.action, task.target.tolist(), task.contact_time_s) == ("reach", [0.5, 1.2, 2.0], 1.25)
-
-
+    assert (task.action, list(task.target), task.contact_time_s) == ("reach", [0.5, 1.2, 2.0], 1.25)

@@ -1,21 +1,34 @@
-"""In-process checks of the app's lifecycle and settings (the live-server tests cover the rest):
-readiness before/after a failed load, CORS, structured logs."""
+"""The app's lifecycle and settings: readiness before/after a failed load, CORS, structured logs,
+settings parsing. Apps with a fake loader are served by a real uvicorn in this process
+(conftest_server.serve_app); the rest use live server processes."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import threading
 import time
 
+import httpx
 import pytest
-from fastapi.testclient import TestClient
+import websockets
+from conftest_server import serve_app
 from motionsplice.errors import ManifestError
+from motionsplice.method.request import Limits
 from motionsplice.server.app import create_app
 from motionsplice.server.settings import Settings
+from pydantic import ValidationError
 
 
 def _settings(**kw) -> Settings:
     return Settings(exit_on_load_error=False, rate_limit_per_s=0, **kw)
+
+
+async def _first_stream_message(url: str) -> tuple[dict, int]:
+    async with websockets.connect(url) as ws:
+        message = json.loads(await ws.recv())
+        await ws.wait_closed()
+        return message, ws.close_code
 
 
 def test_ready_only_after_loading_and_api_503_meanwhile():
@@ -25,15 +38,17 @@ def test_ready_only_after_loading_and_api_503_meanwhile():
         release.wait(10)
         raise ManifestError("test loader: released")
 
-    with TestClient(create_app(_settings(), loader=slow_loader)) as client:
-        assert client.get("/healthz").status_code == 200  # alive while loading
-        r = client.get("/readyz")
-        assert r.status_code == 503 and r.json()["error"]["code"] == "not_ready"
-        assert r.headers["retry-after"] == "1"
-        r = client.post("/v1/splices", json={"locomotion": "walk"})
-        assert r.status_code == 503 and r.json()["error"]["code"] == "not_ready"
-        with client.websocket_connect("/v1/stream") as ws:
-            assert json.loads(ws.receive_text())["code"] == "not_ready"
+    try:
+        with serve_app(create_app(_settings(), loader=slow_loader)) as url:
+            assert httpx.get(url + "/healthz").status_code == 200  # alive while loading
+            r = httpx.get(url + "/readyz")
+            assert r.status_code == 503 and r.json()["error"]["code"] == "not_ready"
+            assert r.headers["retry-after"] == "1"
+            r = httpx.post(url + "/v1/splices", json={"locomotion": "walk"})
+            assert r.status_code == 503 and r.json()["error"]["code"] == "not_ready"
+            message, close_code = asyncio.run(_first_stream_message(url.replace("http", "ws") + "/v1/stream"))
+            assert message["code"] == "not_ready" and close_code == 1013
+    finally:
         release.set()
 
 
@@ -41,11 +56,11 @@ def test_a_failed_load_is_reported_not_hidden():
     def broken_loader(settings):
         raise ManifestError("manifest.toml: [[locomotion]] 'walk' has no clip")
 
-    with TestClient(create_app(_settings(), loader=broken_loader)) as client:
+    with serve_app(create_app(_settings(), loader=broken_loader)) as url:
         deadline = time.monotonic() + 5
-        while client.get("/readyz").json()["error"]["code"] == "not_ready" and time.monotonic() < deadline:
+        while httpx.get(url + "/readyz").json()["error"]["code"] == "not_ready" and time.monotonic() < deadline:
             time.sleep(0.02)
-        r = client.get("/readyz")
+        r = httpx.get(url + "/readyz")
         assert r.status_code == 503 and r.json()["error"]["code"] == "load_failed"
         assert "has no clip" in r.json()["error"]["message"]
 
@@ -55,11 +70,9 @@ def test_cors_follows_the_setting(origins):
     def no_database(settings):
         raise ManifestError("not needed: CORS preflights never reach the API")
 
-    app = create_app(_settings(cors_origins=origins), loader=no_database)
-    with TestClient(app) as client:
-        r = client.options(
-            "/v1/clips",
-            headers={"Origin": "https://game.example", "Access-Control-Request-Method": "GET"},
+    with serve_app(create_app(_settings(cors_origins=origins), loader=no_database)) as url:
+        r = httpx.options(
+            url + "/v1/clips", headers={"Origin": "https://game.example", "Access-Control-Request-Method": "GET"}
         )
         if origins:
             assert r.status_code == 200
@@ -68,18 +81,30 @@ def test_cors_follows_the_setting(origins):
             assert "access-control-allow-origin" not in r.headers
 
 
-def test_list_settings_read_json_or_commas(monkeypatch):
+def test_settings_read_lists_paths_and_limits(monkeypatch):
     monkeypatch.setenv("MOTIONSPLICE_CORS_ORIGINS", "https://a.example, https://b.example")
-    monkeypatch.setenv("MOTIONSPLICE_DATA", '["db.toml"]')
+    monkeypatch.setenv("MOTIONSPLICE_DATA", "db.toml")
     settings = Settings()
-    assert settings.cors_origins == ["https://a.example", "https://b.example"] and settings.data == ["db.toml"]
+    assert settings.cors_origins == ["https://a.example", "https://b.example"] and settings.data == "db.toml"
     monkeypatch.setenv("MOTIONSPLICE_CORS_ORIGINS", "")
     assert Settings().cors_origins == []
+    # The limits default to the library's and are the splicer's when set.
+    assert Settings().limits() == Limits()
+    monkeypatch.setenv("MOTIONSPLICE_MAX_DURATION_S", "120")
+    monkeypatch.setenv("MOTIONSPLICE_MIN_HEIGHT_M", "1.0")
+    assert Settings().limits() == Limits(max_duration_s=120.0, min_height_m=1.0)
+    monkeypatch.setenv("MOTIONSPLICE_MIN_HEIGHT_M", "3.0")  # above the 2.5 m maximum
+    with pytest.raises(ValidationError, match="min_height_m"):
+        Settings()
+
+
+def test_a_kubernetes_service_link_in_motionsplice_port_is_named(monkeypatch):
+    monkeypatch.setenv("MOTIONSPLICE_PORT", "tcp://10.0.0.7:80")
+    with pytest.raises(ValidationError, match="enableServiceLinks"):
+        Settings()
 
 
 def test_live_server_logs_are_json_lines_with_request_ids(live_server):
-    import httpx
-
     httpx.get(live_server.base_url + "/v1/clips", headers={"X-Request-ID": "log-check-42"})
     time.sleep(0.2)
     entries = [json.loads(line) for line in live_server.log_lines() if line.startswith("{")]
@@ -94,23 +119,7 @@ def test_serve_loads_a_manifest_given_by_data(cmu_dir):
 
     manifest = REPO / "tests" / "data" / "cmu_manifest.toml"
     with start_server(data=str(manifest), data_root=str(cmu_dir)) as server:
-        import httpx
-
         clips = httpx.get(server.base_url + "/v1/clips").json()
         assert clips["database"] != "builtin" and "walk_veer" in {c["id"] for c in clips["locomotion"]}
         r = httpx.post(server.base_url + "/v1/splices", json={"locomotion": "walk_veer", "duration_s": 1.0}, timeout=60)
         assert r.status_code == 200 and r.json()["report"]["frame_count"] >= 60
-
-
-def test_a_bad_manifest_stops_the_server_with_a_reason(tmp_path):
-    from conftest_server import launch_server, stop_server
-
-    server = launch_server(data=str(tmp_path / "missing.toml"))
-    try:
-        # The loader's failure makes the process shut itself down (TimeoutExpired if it kept running).
-        server.process.wait(timeout=120)
-        lines = [json.loads(line) for line in server.log_lines() if line.startswith("{")]
-        failed = [e for e in lines if e["msg"] == "database load failed"]
-        assert failed and "missing.toml" in failed[0]["error"]
-    finally:
-        stop_server(server)

@@ -36,6 +36,7 @@ def _servers():
             socket_send_buffer_bytes="32768",
         ),
         "rate": launch_server(rate_limit_per_s="0.2", rate_limit_burst="3"),
+        "raised": launch_server(max_duration_s="120", max_height_m="2.6"),
     }
     try:
         yield servers
@@ -52,6 +53,11 @@ def limited_server(_servers):
 @pytest.fixture(scope="module")
 def rate_limited_server(_servers):
     return wait_ready(_servers["rate"])
+
+
+@pytest.fixture(scope="module")
+def raised_server(_servers):
+    return wait_ready(_servers["raised"])
 
 
 def metric(text: str, name: str, **labels) -> float:
@@ -78,6 +84,41 @@ def test_small_body_limit_and_duration_limit(limited_server):
     assert r.status_code == 413 and r.json()["error"]["code"] == "body_too_large"
     r = httpx.post(url, json={"locomotion": "walk", "duration_s": 13})
     assert r.status_code == 422 and r.json()["error"]["details"] == {"max_duration_s": 12.0}
+
+
+def _stream_header_or_error(server, request: dict) -> tuple[str, int | None]:
+    """'header' if the stream started (then stopped at once), else the error code; and the close code."""
+
+    async def stop_at_once(ws, record):
+        await ws.send(json.dumps({"type": "stop"}))
+
+    rec = asyncio.run(run_stream(server.ws_url, start_message(request, pace="asap"), on_frame=stop_at_once))
+    return ("header" if rec.header else rec.errors[0]["code"]), rec.close_code
+
+
+def test_a_lowered_duration_limit_refuses_on_rest_and_websocket_alike(limited_server):
+    # MOTIONSPLICE_MAX_DURATION_S=12: one check (the library's Limits) behind both doors.
+    r = httpx.post(limited_server.base_url + "/v1/splices", json={"locomotion": "walk", "duration_s": 12.5})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "duration_too_long"
+    assert _stream_header_or_error(limited_server, {"locomotion": "walk", "duration_s": 12.5}) == (
+        "duration_too_long",
+        1008,
+    )
+
+
+def test_raised_limits_let_longer_splices_and_taller_characters_through(raised_server, live_server):
+    # MOTIONSPLICE_MAX_DURATION_S=120, MOTIONSPLICE_MAX_HEIGHT_M=2.6 (the defaults are 60 s, 2.5 m).
+    long = {"locomotion": "walk", "duration_s": 90.0}
+    tall = {"locomotion": "walk", "duration_s": 1.0, "character": {"height_m": 2.55}}
+    for body, code in ((long, "duration_too_long"), (tall, "height_out_of_range")):
+        refused = httpx.post(live_server.base_url + "/v1/splices", json=body, timeout=120)
+        assert refused.status_code == 422 and refused.json()["error"]["code"] == code
+        r = httpx.post(raised_server.base_url + "/v1/splices", json=body, timeout=120)
+        assert r.status_code == 200, r.text
+        assert _stream_header_or_error(raised_server, body) == ("header", 1000)
+    assert r.json()["report"]["height_m"] == 2.55
+    assert httpx.get(raised_server.base_url + "/v1/skeleton", params={"height": 2.55}).status_code == 200
+    assert httpx.get(live_server.base_url + "/v1/skeleton", params={"height": 2.55}).status_code == 422
 
 
 def test_oversized_websocket_messages_close_1009(limited_server):

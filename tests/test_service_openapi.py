@@ -25,10 +25,13 @@ def test_checked_in_schema_is_current():
 def test_schema_bounds_what_the_api_accepts():
     schema = json.loads(SCHEMA.read_text())
     components = schema["components"]["schemas"]
-    request = components["SpliceRequestModel"]
+    request = components["SpliceRequest"]  # the library's schema, not a copy
     assert request["additionalProperties"] is False and request["required"] == ["locomotion"]
     duration = request["properties"]["duration_s"]
-    assert duration["exclusiveMinimum"] == 0 and duration["maximum"] == 120
+    # Upper bounds are the server's limits (settings, 422 duration_too_long), not the schema's.
+    assert duration["exclusiveMinimum"] == 0 and "maximum" not in duration
+    assert "maximum" not in components["Character"]["properties"]["height_m"]
+    assert components["StartMessage"]["properties"]["request"] == {"$ref": "#/components/schemas/SpliceRequest"}
     position = components["StartPose"]["properties"]["position"]
     assert position["minItems"] == position["maxItems"] == 3
     assert schema["paths"]["/v1/splices"]["post"]["security"] == [{"HTTPBearer": []}]

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from motionsplice.core.clip import Clip
 from motionsplice.core.skeleton import Skeleton
+from motionsplice.errors import RequestError
+from motionsplice.method.request import Limits
 from service_ws_helpers import reachable_targets
 
 FAR_AWAY = [60.0, 1.0, 1.0]
@@ -79,10 +81,22 @@ def test_skeleton_scales_with_height(client):
     assert tall["height_m"] == pytest.approx(2.0, abs=1e-3)
 
 
-@pytest.mark.parametrize("height", ["0.1", "9", "nan", "inf", "tall"])
-def test_skeleton_rejects_bad_heights(client, height):
-    r = client.get("/v1/skeleton", params={"height": height})
+@pytest.mark.parametrize("height", ["nan", "inf", "tall"])
+@pytest.mark.parametrize("path", ["/v1/skeleton", "/v1/action-spaces/left"])
+def test_heights_that_are_not_numbers_are_422(client, path, height):
+    r = client.get(path, params={"height": height})
     assert r.status_code == 422 and error_of(r)["code"] == "validation_error"
+
+
+@pytest.mark.parametrize("height", ["0.1", "9"])
+@pytest.mark.parametrize("path", ["/v1/skeleton", "/v1/action-spaces/left"])
+def test_heights_outside_the_limits_are_422_with_the_library_message(client, path, height):
+    r = client.get(path, params={"height": height})
+    assert r.status_code == 422 and error_of(r)["code"] == "height_out_of_range"
+    with pytest.raises(RequestError) as library:  # the very message the splicer gives
+        Limits().check_height(float(height))
+    assert error_of(r)["message"] == str(library.value)
+    assert error_of(r)["details"] == {"min_height_m": 0.5, "max_height_m": 2.5}
 
 
 def test_clips_list_locomotion_and_actions(client):
@@ -243,7 +257,6 @@ def test_non_finite_targets_are_422(client, literal):
 @pytest.mark.parametrize(
     "patch",
     [
-        {"duration_s": 1e9},
         {"duration_s": 0},
         {"duration_s": -1},
         {"duration_s": "long"},
@@ -251,7 +264,8 @@ def test_non_finite_targets_are_422(client, literal):
         {"left": {"action": "reach", "target": [1, 2, 3, 4]}},
         {"left": {"action": "reach", "target": ["a", 2, 3]}},
         {"start": {"position": [0, 0, 0], "heading_deg": 1e6}},
-        {"character": {"height_m": 7}},
+        {"character": {"height_m": 0}},
+        {"left": {"action": "reach", "pad": 1}},
         {"on_unreachable": "ignore"},
         {"middle": {"action": "reach"}},
         {"locomotion": "../../etc/passwd"},
@@ -262,10 +276,20 @@ def test_invalid_requests_are_422(client, patch):
     assert r.status_code == 422 and error_of(r)["code"] == "validation_error", r.text
 
 
-def test_duration_above_the_server_limit(client):
-    r = client.post("/v1/splices", json={"locomotion": "walk", "duration_s": 100})
-    assert r.status_code == 422 and error_of(r)["code"] == "duration_too_long"
-    assert error_of(r)["details"]["max_duration_s"] == 60
+@pytest.mark.parametrize(
+    ("patch", "code", "details"),
+    [
+        ({"duration_s": 100}, "duration_too_long", {"max_duration_s": 60}),
+        ({"duration_s": 1e9}, "duration_too_long", {"max_duration_s": 60}),
+        ({"character": {"height_m": 7}}, "height_out_of_range", {"min_height_m": 0.5, "max_height_m": 2.5}),
+        ({"character": {"height_m": 0.3}}, "height_out_of_range", {"min_height_m": 0.5, "max_height_m": 2.5}),
+    ],
+)
+def test_requests_beyond_the_server_limits(client, patch, code, details):
+    # Schema-valid, refused by the library's Limits (the server's settings; defaults here).
+    r = client.post("/v1/splices", json={"locomotion": "walk", **patch})
+    assert r.status_code == 422 and error_of(r)["code"] == code
+    assert error_of(r)["details"] == details
 
 
 def test_unreachable_target_error_and_clamp(client):

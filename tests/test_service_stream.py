@@ -226,8 +226,10 @@ BAD_STARTS = [
     ('{"type": "start", "request": {"locomotion": "walk"}, "encoding": "xml"}', 1008, "validation_error"),
     ('{"type": "start", "request": {"locomotion": "walk"}, "pace": "slow"}', 1008, "validation_error"),
     ('{"type": "start", "request": {"locomotion": "walk", "left": {"target": [NaN, 1, 1]}}}', 1008, "validation_error"),
-    ('{"type": "start", "request": {"locomotion": "walk", "duration_s": 1e9}}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk", "duration_s": 0}}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk", "duration_s": 1e9}}', 1008, "duration_too_long"),
     ('{"type": "start", "request": {"locomotion": "walk", "duration_s": 100}}', 1008, "duration_too_long"),
+    ('{"type": "start", "request": {"locomotion": "walk", "character": {"height_m": 7}}}', 1008, "height_out_of_range"),
     ('{"type": "start", "request": {"locomotion": "moonwalk"}}', 1008, "unknown_locomotion"),
     (
         '{"type": "start", "request": {"locomotion": "walk", "left": {"target": [60, 1, 1]}}}',

@@ -1,12 +1,14 @@
 """Small pure pieces of the web layer: signed splice ids, the bounded cache, the outbound
-queue's latest-wins rule, the rate limiter."""
+queue's latest-wins rule, the token bucket and rate limiter, the error -> status/close map."""
 
 from __future__ import annotations
 
 import asyncio
 
 import pytest
-from motionsplice.server.app import RateLimiter
+from motionsplice.errors import ManifestError, MotionspliceError, RequestError, UnreachableTargetError
+from motionsplice.server.errors import service_error
+from motionsplice.server.security import RateLimiter, TokenBucket
 from motionsplice.server.splice_ids import BoundedCache, InvalidSpliceId, decode_id, encode_id
 from motionsplice.server.streaming import OutboundQueue, Outgoing
 
@@ -87,3 +89,26 @@ def test_rate_limiter_bursts_then_refills():
     assert 0 < wait <= 0.002
     assert limiter.allow("other") == 0.0  # per client
     assert RateLimiter(0, 1).allow("c") == 0.0  # rate 0 disables it
+
+
+def test_token_bucket_takes_bursts_then_says_how_long_to_wait():
+    bucket = TokenBucket(rate_per_s=2.0, burst=2, now=0.0)
+    assert [bucket.take(now=0.0) for _ in range(2)] == [0.0, 0.0]
+    assert bucket.take(now=0.0) == pytest.approx(0.5)  # one token per 0.5 s
+    assert bucket.take(now=0.5) == 0.0
+    assert bucket.take(now=10.0) == 0.0 and bucket.tokens == pytest.approx(1.0)  # refills up to the burst
+
+
+@pytest.mark.parametrize(
+    ("error", "status", "close_code", "code"),
+    [
+        (RequestError("bad", code="unknown_locomotion", details={"known": ["walk"]}), 422, 1008, "unknown_locomotion"),
+        (UnreachableTargetError("left", [9, 9, 9], [0.5, 1.2, 0.4], 9.0), 422, 1008, "target_unreachable"),
+        (ManifestError("broken"), 500, 1011, "manifest_invalid"),
+        (MotionspliceError("bug"), 500, 1011, "motionsplice_error"),
+    ],
+)
+def test_library_errors_map_to_one_status_and_close_code(error, status, close_code, code):
+    mapped = service_error(error)
+    assert (mapped.status, mapped.close_code, mapped.code, mapped.message) == (status, close_code, code, str(error))
+    assert mapped.details == getattr(error, "details", None)

@@ -23,6 +23,8 @@ spec:
         runAsUser: 10001
         fsGroup: 10001
       terminationGracePeriodSeconds: 30
+      # The Service named motionsplice would inject MOTIONSPLICE_PORT=tcp://...: not a setting.
+      enableServiceLinks: false
       containers:
         - name: motionsplice
           image: motionsplice:latest

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -195,7 +196,7 @@ def _serve_arguments(parser: argparse.ArgumentParser) -> None:
 def _serve(args: argparse.Namespace) -> int:
     from motionsplice.server.__main__ import serve
 
-    serve(args.host, args.port, args.data, args.workers)
+    serve(args.host, args.port, args.data, args.workers)  # ServeError: see main()
     return 0
 
 
@@ -205,14 +206,14 @@ def _serve(args: argparse.Namespace) -> int:
 def _splice_arguments(parser: argparse.ArgumentParser) -> None:
     hand_help = "ACTION[:X,Y,Z][@CONTACT_S]: an action id, optionally a world target (metres) and a contact time"
     parser.add_argument("--locomotion", required=True, help="locomotion id (see `motionsplice info`)")
-    parser.add_argument("--duration", type=float, default=4.0, help="seconds (default 4)")
+    parser.add_argument("--duration", type=float, default=None, help="seconds (default 4)")
     parser.add_argument("--left", default=None, metavar="SPEC", help="left hand: " + hand_help)
     parser.add_argument("--right", default=None, metavar="SPEC", help="right hand: " + hand_help)
     parser.add_argument("--data", default=None, help="a .toml manifest or .npz archive (default: built-in database)")
     parser.add_argument("--root", default=None, help="manifest: folder its clip paths are relative to")
-    parser.add_argument("--height", type=float, default=1.75, help="character height in metres (default 1.75)")
-    parser.add_argument("--start", default="0,0,0", metavar="X,Y,Z", help="start position, metres (default 0,0,0)")
-    parser.add_argument("--heading", type=float, default=0.0, help="start heading, degrees; 0 faces +Z")
+    parser.add_argument("--height", type=float, default=None, help="character height in metres (default 1.75)")
+    parser.add_argument("--start", default=None, metavar="X,Y,Z", help="start position, metres (default 0,0,0)")
+    parser.add_argument("--heading", type=float, default=None, help="start heading, degrees; 0 faces +Z")
     parser.add_argument("--clamp", action="store_true", help="clamp unreachable targets instead of failing")
     parser.add_argument(
         "--units",
@@ -238,10 +239,8 @@ def _xyz(text: str, what: str) -> tuple[float, float, float]:
 
 def parse_hand_spec(spec: str | None, hand: str):
     """'reach:0.45,1.3,2.0@1.5' -> HandTask('reach', target, contact_time_s=1.5); None -> None."""
-    import numpy as np
-
     from motionsplice.errors import RequestError
-    from motionsplice.method.splicer import HandTask
+    from motionsplice.method.request import HandTask
 
     if spec is None:
         return None
@@ -255,8 +254,41 @@ def parse_hand_spec(spec: str | None, hand: str):
     action, _, target = spec.partition(":")
     if not action:
         raise RequestError(f"--{hand}: missing action id in {spec!r}")
-    xyz = np.array(_xyz(target, f"--{hand} target")) if target else None
-    return HandTask(action, xyz, contact_time_s=contact)
+    xyz = _xyz(target, f"--{hand} target") if target else None
+    return _validated(HandTask, f"--{hand}", action=action, target=xyz, contact_time_s=contact)
+
+
+def _validated(cls, what: str, **fields):
+    """cls(**fields) with only the fields given (None: the schema's default); RequestError naming what is wrong."""
+    from pydantic import ValidationError
+
+    from motionsplice.errors import RequestError
+
+    try:
+        return cls(**{k: v for k, v in fields.items() if v is not None})
+    except ValidationError as e:
+        problems = "; ".join(f"{'.'.join(map(str, err['loc'])) or what}: {err['msg']}" for err in e.errors())
+        raise RequestError(f"{what}: {problems}") from None
+
+
+def splice_request_from_args(args: argparse.Namespace):
+    """The library's SpliceRequest from the command line (unset options keep the schema's defaults)."""
+    from motionsplice.method.request import Character, SpliceRequest, StartPose
+
+    start = _validated(
+        StartPose, "--start/--heading", position=args.start and _xyz(args.start, "--start"), heading_deg=args.heading
+    )
+    return _validated(
+        SpliceRequest,
+        "request",
+        locomotion=args.locomotion,
+        duration_s=args.duration,
+        start=start,
+        character=_validated(Character, "--height", height_m=args.height),
+        left=parse_hand_spec(args.left, "left"),
+        right=parse_hand_spec(args.right, "right"),
+        on_unreachable="clamp" if args.clamp else "error",
+    )
 
 
 @subcommand(
@@ -265,18 +297,9 @@ def parse_hand_spec(spec: str | None, hand: str):
 def _splice(args: argparse.Namespace) -> int:
     from motionsplice.core.bvh import save_bvh
     from motionsplice.data.sources import load_database
-    from motionsplice.method.splicer import Splicer, SpliceRequest
+    from motionsplice.method.splicer import Splicer
 
-    request = SpliceRequest(
-        locomotion=args.locomotion,
-        duration_s=args.duration,
-        start_position=_xyz(args.start, "--start"),
-        start_heading_deg=args.heading,
-        height_m=args.height,
-        left=parse_hand_spec(args.left, "left"),
-        right=parse_hand_spec(args.right, "right"),
-        on_unreachable="clamp" if args.clamp else "error",
-    )
+    request = splice_request_from_args(args)
     db = load_database(args.data, root=args.root)
     result = Splicer(db).splice(request)
     if args.output:
@@ -318,14 +341,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# 128 + SIGPIPE: what a shell reports for a tool whose reader went away (`| head`)
+EXIT_BROKEN_PIPE = 141
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run a subcommand; errors become one line on stderr and an exit code, never a traceback."""
+    from motionsplice.server.__main__ import ServeError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "run", None):
         parser.print_help()
         return 2
     try:
-        return int(args.run(args) or 0)
+        code = int(args.run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return code
+    except BrokenPipeError:
+        # Nothing more to say to a reader that left. Point stdout at /dev/null so the
+        # interpreter's final flush does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
+    except ServeError as err:
+        print(f"motionsplice {args.command}: error: {err}", file=sys.stderr)
+        return err.exit_code
     except MotionspliceError as err:
         print(f"motionsplice {args.command}: error: {err}", file=sys.stderr)
         return 1

@@ -1,4 +1,11 @@
-"""HTTP error mapping: every error leaves as ``{"error": {"code", "message", "details"}}``."""
+"""Errors of the web layer, and the one map from an error to its HTTP status and close code.
+
+Every error leaves REST as ``{"error": {"code", "message", "details"}}`` with an HTTP status,
+and a websocket as ``{"type": "error", "code", "message", "details"?}`` then a close code.
+`ServiceError` carries both, so a condition that both sides report (not ready, unauthorized,
+rate limited, a library error) is described once; `service_error` turns a library error into
+one (`LIBRARY_ERRORS`). REST handlers and the stream read the same objects.
+"""
 
 from __future__ import annotations
 
@@ -10,44 +17,112 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from motionsplice.errors import MotionspliceError, RequestError, UnreachableTargetError
+from motionsplice.errors import MotionspliceError, RequestError
 
 log = logging.getLogger("motionsplice.server")
 
+# Websocket close codes (RFC 6455 Sec. 7.4.1) the server uses; docs/protocol.md lists when.
+CLOSE_NORMAL = 1000
+CLOSE_UNSUPPORTED = 1003
+CLOSE_POLICY = 1008
+CLOSE_TOO_BIG = 1009
+CLOSE_INTERNAL = 1011
+CLOSE_TRY_AGAIN = 1013
 
-class ApiError(Exception):
-    """An error the web layer raises on purpose, with its HTTP status."""
+# Library error class -> (HTTP status, close code); the most specific class listed wins.
+LIBRARY_ERRORS: dict[type[MotionspliceError], tuple[int, int]] = {
+    RequestError: (422, CLOSE_POLICY),  # a request the library cannot honour: the client's to fix
+    MotionspliceError: (500, CLOSE_INTERNAL),  # anything else the library raised: our bug
+}
 
-    def __init__(self, status: int, code: str, message: str, details: Any = None, headers=None):
+
+class ServiceError(Exception):
+    """An error the service reports on purpose: code, message, HTTP status and close code.
+
+    status is used when it ends a REST request, close_code when it ends a stream.
+    """
+
+    def __init__(
+        self,
+        code: str,
+        message: str,
+        *,
+        status: int = 422,
+        close_code: int = CLOSE_POLICY,
+        details: Any = None,
+        headers: dict[str, str] | None = None,
+    ):
         super().__init__(message)
-        self.status = status
         self.code = code
         self.message = message
+        self.status = status
+        self.close_code = close_code
         self.details = details
         self.headers = headers
 
+    @property
+    def is_server_fault(self) -> bool:
+        return self.status >= 500 and self.status != 503
 
+
+def service_error(exc: MotionspliceError) -> ServiceError:
+    """The library error as the service reports it (status and close code from LIBRARY_ERRORS)."""
+    for cls in type(exc).__mro__:
+        if cls in LIBRARY_ERRORS:
+            status, close_code = LIBRARY_ERRORS[cls]
+            break
+    else:  # pragma: no cover - MotionspliceError is in the table
+        status, close_code = 500, CLOSE_INTERNAL
+    return ServiceError(
+        getattr(exc, "code", "internal_error"),
+        str(exc),
+        status=status,
+        close_code=close_code,
+        details=getattr(exc, "details", None),
+    )
+
+
+# -- the conditions both REST and streams report ------------------------------------------------
+def not_ready() -> ServiceError:
+    return ServiceError(
+        "not_ready", "databases are still loading", status=503, close_code=CLOSE_TRY_AGAIN, headers={"Retry-After": "1"}
+    )
+
+
+def load_failed(reason: str) -> ServiceError:
+    return ServiceError("load_failed", f"database failed to load: {reason}", status=503, close_code=CLOSE_TRY_AGAIN)
+
+
+def unauthorized(message: str) -> ServiceError:
+    return ServiceError(
+        "unauthorized", message, status=401, close_code=CLOSE_POLICY, headers={"WWW-Authenticate": "Bearer"}
+    )
+
+
+def rate_limited(wait_s: float) -> ServiceError:
+    return ServiceError(
+        "rate_limited",
+        "too many requests",
+        status=429,
+        close_code=CLOSE_POLICY,
+        details={"retry_after_s": round(wait_s, 3)},
+        headers={"Retry-After": str(max(1, int(wait_s + 0.999)))},
+    )
+
+
+def body_too_large(limit: int) -> ServiceError:
+    return ServiceError("body_too_large", f"request body exceeds {limit} bytes", status=413, close_code=CLOSE_TOO_BIG)
+
+
+# -- REST ----------------------------------------------------------------------------------------
 def error_payload(code: str, message: str, details: Any = None) -> dict:
     return {"error": {"code": code, "message": message, "details": details}}
 
 
-def error_response(status: int, code: str, message: str, details: Any = None, headers=None) -> JSONResponse:
-    return JSONResponse(error_payload(code, message, details), status_code=status, headers=headers)
-
-
-def library_error_status(exc: MotionspliceError) -> tuple[int, str, Any]:
-    """(HTTP status, code, details) of a library error; shared with the websocket layer."""
-    if isinstance(exc, UnreachableTargetError):
-        details = {
-            "hand": exc.hand,
-            "target": [float(v) for v in exc.target],
-            "nearest": [float(v) for v in exc.nearest],
-            "distance_m": float(exc.distance_m),
-        }
-        return 422, exc.code, details
-    if isinstance(exc, RequestError):
-        return 422, getattr(exc, "code", "invalid_request"), None
-    return 500, getattr(exc, "code", "internal_error"), None
+def error_response(error: ServiceError) -> JSONResponse:
+    return JSONResponse(
+        error_payload(error.code, error.message, error.details), status_code=error.status, headers=error.headers
+    )
 
 
 def _json_safe(value: Any) -> Any:
@@ -63,7 +138,7 @@ def _json_safe(value: Any) -> Any:
     return str(value)
 
 
-def validation_details(errors: list[dict]) -> list[dict]:
+def validation_details(errors: list[dict] | tuple[dict, ...]) -> list[dict]:
     return [
         {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
         | ({"input": _json_safe(e["input"])} if "input" in e else {})
@@ -72,30 +147,35 @@ def validation_details(errors: list[dict]) -> list[dict]:
 
 
 def install_error_handlers(app: FastAPI) -> None:
-    @app.exception_handler(ApiError)
-    async def _api_error(request: Request, exc: ApiError):
-        return error_response(exc.status, exc.code, exc.message, exc.details, exc.headers)
+    """Every error leaves the REST API in the one error shape."""
+
+    @app.exception_handler(ServiceError)
+    async def _service(request: Request, exc: ServiceError) -> JSONResponse:
+        return error_response(exc)
 
     @app.exception_handler(RequestValidationError)
-    async def _validation(request: Request, exc: RequestValidationError):
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = exc.errors()
+        details = validation_details(errors)
         if any(e.get("type") == "json_invalid" for e in errors):
-            return error_response(400, "invalid_json", "request body is not valid JSON", validation_details(errors))
-        return error_response(422, "validation_error", "request failed validation", validation_details(errors))
+            return error_response(
+                ServiceError("invalid_json", "request body is not valid JSON", status=400, details=details)
+            )
+        return error_response(ServiceError("validation_error", "request failed validation", details=details))
 
     @app.exception_handler(MotionspliceError)
-    async def _library(request: Request, exc: MotionspliceError):
-        status, code, details = library_error_status(exc)
-        if status >= 500:
+    async def _library(request: Request, exc: MotionspliceError) -> JSONResponse:
+        error = service_error(exc)
+        if error.is_server_fault:
             log.exception("library error", exc_info=exc)
-        return error_response(status, code, str(exc), details)
+        return error_response(error)
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException):
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         code = {404: "not_found", 405: "method_not_allowed", 413: "body_too_large"}.get(exc.status_code, "http_error")
-        return error_response(exc.status_code, code, str(exc.detail), None, getattr(exc, "headers", None))
+        return error_response(ServiceError(code, str(exc.detail), status=exc.status_code, headers=exc.headers))
 
     @app.exception_handler(Exception)
-    async def _unexpected(request: Request, exc: Exception):
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error", exc_info=exc)
-        return error_response(500, "internal_error", "internal server error")
+        return error_response(ServiceError("internal_error", "internal server error", status=500))

@@ -1,7 +1,8 @@
-"""Pydantic models of everything the API accepts and returns (the OpenAPI schema is made from them).
+"""Pydantic models of the API's other messages and of its answers (the OpenAPI schema is made from them).
 
-Every float the API accepts is finite (NaN/inf -> 422); vectors are exactly three numbers;
-enums are closed. Units: metres, seconds, degrees; Y up, the character faces +Z.
+The splice request itself is the library's (`motionsplice.method.request.SpliceRequest`, a
+pydantic dataclass): the REST body and the stream's start message validate with it, so the
+API has one request schema and the splicer one set of limits.
 """
 
 from __future__ import annotations
@@ -11,17 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict
 
-from .settings import DURATION_CEILING_S
-
-# Far beyond any scene a client could mean, small enough that squaring cannot overflow.
-COORD_LIMIT_M = 1.0e4
-
-# Strict: numbers only (no true/false or "1.5" coerced into a float); NaN/inf rejected.
-FiniteFloat = Annotated[float, Strict(), Field(allow_inf_nan=False)]
-Coordinate = Annotated[float, Strict(), Field(allow_inf_nan=False, ge=-COORD_LIMIT_M, le=COORD_LIMIT_M)]
-Vec3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
-TimeInClip = Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=DURATION_CEILING_S)]
-ClipId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+from motionsplice.method.request import SpliceRequest, Vec3
 
 
 class Hand(StrEnum):
@@ -43,44 +34,7 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-# -- requests --------------------------------------------------------------------------------
-class StartPose(_Strict):
-    position: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="World start, metres")
-    heading_deg: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=-360.0, le=360.0)] = Field(
-        default=0.0, description="Yaw about +Y; 0 faces +Z"
-    )
-
-
-class Character(_Strict):
-    height_m: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.5, le=2.5)] = 1.75
-
-
-class HandTaskModel(_Strict):
-    action: ClipId = Field(
-        default="reach", description="Action id for this hand (see GET /v1/clips)", examples=["reach", "drink"]
-    )
-    target: Vec3 | None = Field(default=None, description="World target of the hand, metres")
-    contact_time_s: TimeInClip | None = Field(
-        default=None, description="Requested contact (apex) time, s from the clip start; default: when passing"
-    )
-    start_time_s: TimeInClip | None = Field(
-        default=None, description="Start of a gesture without target (drink, punch...), s from the clip start"
-    )
-
-
-class SpliceRequestModel(_Strict):
-    locomotion: ClipId = Field(
-        description="Locomotion clip id: idle, walk, run, or a manifest id (GET /v1/clips)",
-        examples=["walk", "run", "idle"],
-    )
-    duration_s: Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=DURATION_CEILING_S)] = 4.0
-    start: StartPose = Field(default_factory=StartPose)
-    character: Character = Field(default_factory=Character)
-    left: HandTaskModel | None = None
-    right: HandTaskModel | None = None
-    on_unreachable: Literal["error", "clamp"] = "error"
-
-
+# -- websocket client messages ----------------------------------------------------------------
 # Applied updates per stream; each is a re-splice, and a resume replays them all.
 MAX_UPDATES_PER_STREAM = 128
 
@@ -100,7 +54,7 @@ class Resume(_Strict):
 
 class StartMessage(_Strict):
     type: Literal["start"]
-    request: SpliceRequestModel
+    request: SpliceRequest
     encoding: Encoding = Encoding.json
     pace: Pace = Pace.realtime
     positions: Annotated[bool, Strict()] = False

@@ -1,29 +1,38 @@
 """Service settings, read from environment variables (prefix ``MOTIONSPLICE_``).
 
-Every field below is one variable, e.g. ``max_streams`` is ``MOTIONSPLICE_MAX_STREAMS``. List
-values (``data``, ``cors_origins``) take JSON (``'["a.toml", "b.toml"]'``) or a comma-separated
+Every field below is one variable, e.g. ``max_streams`` is ``MOTIONSPLICE_MAX_STREAMS``. The
+list value ``cors_origins`` takes JSON (``'["https://a", "https://b"]'``) or a comma-separated
 string. docs/protocol.md lists them all with their defaults.
+
+The request limits (``max_duration_s``, ``min_height_m``, ``max_height_m``) default to the
+library's `Limits()`; `Settings.limits()` gives the `Limits` the splicer enforces, so a raised
+or lowered limit holds for REST, websocket and query parameters alike.
 """
 
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
+from typing import Annotated, Self
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-# The schema's own ceiling on a request's duration; max_duration_s may only lower it.
-DURATION_CEILING_S = 120.0
+from motionsplice.method.request import Limits
+
+_LIBRARY_LIMITS = Limits()
 
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="MOTIONSPLICE_", extra="ignore")
 
+    # -- network (`motionsplice serve`; its --host/--port flags win) ----------------------
+    host: str = Field(default="127.0.0.1", description="Interface `motionsplice serve` binds.")
+    port: int = Field(default=8000, ge=0, le=65535, description="TCP port `motionsplice serve` listens on.")
+
     # -- data --------------------------------------------------------------------------
-    data: Annotated[list[str], NoDecode] = Field(
-        default_factory=list,
-        description="Database manifest paths (TOML); empty means the built-in database.",
+    data: str | None = Field(
+        default=None,
+        description="The database: a TOML manifest or a .npz archive (`motionsplice bake`); unset: built-in.",
     )
 
     data_root: str | None = Field(
@@ -46,7 +55,15 @@ class Settings(BaseSettings):
     )
 
     # -- limits --------------------------------------------------------------------------
-    max_duration_s: float = Field(default=60.0, gt=0, le=DURATION_CEILING_S)
+    max_duration_s: float = Field(
+        default=_LIBRARY_LIMITS.max_duration_s, gt=0, allow_inf_nan=False, description="Longest splice, s."
+    )
+    min_height_m: float = Field(
+        default=_LIBRARY_LIMITS.min_height_m, gt=0, allow_inf_nan=False, description="Shortest character, m."
+    )
+    max_height_m: float = Field(
+        default=_LIBRARY_LIMITS.max_height_m, gt=0, allow_inf_nan=False, description="Tallest character, m."
+    )
     max_body_bytes: int = Field(default=64 * 1024, ge=1024, description="HTTP request bodies; 413 above.")
     max_ws_message_bytes: int = Field(
         default=256 * 1024, ge=1024, description="Client websocket messages; close 1009 above."
@@ -93,11 +110,40 @@ class Settings(BaseSettings):
         description="Listen at once (/healthz up, /readyz 503 while loading). `serve --workers N>1` sets it "
         "false, so a worker only accepts connections once it is ready.",
     )
-    exit_on_load_error: bool = Field(default=True, description="Shut the process down when the databases fail to load.")
+    exit_on_load_error: bool = Field(
+        default=True, description="Shut the process down (`serve`: exit code 3) when the database fails to load."
+    )
     log_level: str = Field(default="INFO")
     log_json: bool = Field(default=True, description="JSON log lines (false: plain text).")
 
-    @field_validator("data", "cors_origins", mode="before")
+    viewer_dir: str | None = Field(
+        default=None, description="Folder of the viewer page (default: the repository's viewer/)."
+    )
+
+    def limits(self) -> Limits:
+        """The request limits the splicer enforces for this server."""
+        return Limits(
+            max_duration_s=self.max_duration_s, min_height_m=self.min_height_m, max_height_m=self.max_height_m
+        )
+
+    @model_validator(mode="after")
+    def _limits_are_consistent(self) -> Self:
+        self.limits()  # ValueError (a settings error) when e.g. min_height_m > max_height_m
+        return self
+
+    @field_validator("port", mode="before")
+    @classmethod
+    def _port_number(cls, value):
+        # Kubernetes sets MOTIONSPLICE_PORT=tcp://10.0.0.7:80 in pods when a Service is named
+        # motionsplice ("service links"); say so instead of pydantic's "not a valid integer".
+        if isinstance(value, str) and "://" in value:
+            raise ValueError(
+                f"MOTIONSPLICE_PORT={value!r} is a Kubernetes service link, not a port: "
+                "set enableServiceLinks: false in the pod spec (docker/k8s/deployment.yaml does)"
+            )
+        return value
+
+    @field_validator("cors_origins", mode="before")
     @classmethod
     def _split_list(cls, value):
         # Accept a JSON list or "a,b" from the environment, or a real list from code.

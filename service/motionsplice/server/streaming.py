@@ -1,6 +1,8 @@
 """The websocket stream `/v1/stream` (protocol: docs/protocol.md).
 
-One `StreamSession` per connection runs five small tasks:
+A stream has two phases. Opening (`open_stream`): take the start message, splice (and replay a
+resume's updates), and build the frames; any error there closes with a reason. Then one
+`StreamSession` per connection runs five small tasks:
   producer  decides which frame goes out when (realtime: at its time; asap: as fast as taken)
   sender    the only writer to the socket; takes messages from a bounded outbound queue
   reader    client messages: update / stop; anything malformed ends the stream with a reason
@@ -20,26 +22,36 @@ import math
 import time
 import uuid
 from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from fastapi import WebSocket
 from pydantic import ValidationError
 
 from motionsplice.errors import MotionspliceError
+from motionsplice.method.request import HandTask, SpliceRequest
+from motionsplice.method.splicer import SpliceResult
 
-from .backend import FrameData, jsonable
-from .errors import library_error_status, validation_details
-from .logging import stream_id_var
-from .models import (
-    MAX_UPDATES_PER_STREAM,
-    Encoding,
-    HandTaskModel,
-    Pace,
-    SpliceRequestModel,
-    StartMessage,
-    UpdateMessage,
+from .errors import (
+    CLOSE_INTERNAL,
+    CLOSE_NORMAL,
+    CLOSE_POLICY,
+    CLOSE_TOO_BIG,
+    CLOSE_TRY_AGAIN,
+    CLOSE_UNSUPPORTED,
+    ServiceError,
+    rate_limited,
+    service_error,
+    unauthorized,
+    validation_details,
 )
+from .frames import FrameData, dumps
+from .logging import stream_id_var
+from .models import MAX_UPDATES_PER_STREAM, Encoding, Pace, StartMessage, UpdateMessage
+from .security import TokenBucket, client_key, websocket_authorized
+from .settings import Settings
+from .state import ServiceState
 
 log = logging.getLogger("motionsplice.server.stream")
 
@@ -47,24 +59,12 @@ START_TIMEOUT_S = 10.0
 # Realtime keeps at most this many frames queued: a newer frame replaces the oldest.
 REALTIME_QUEUE_FRAMES = 2
 CONTROL_SEND_TIMEOUT_S = 1.0
-
-CLOSE_NORMAL = 1000
-CLOSE_UNSUPPORTED = 1003
-CLOSE_POLICY = 1008
-CLOSE_TOO_BIG = 1009
-CLOSE_INTERNAL = 1011
-CLOSE_TRY_AGAIN = 1013
+CLOSE_ABNORMAL = 1006  # never sent: what a stream counts as when the client vanished
 
 
-class CloseStream(Exception):
-    """End the stream with an error message and a close code."""
-
-    def __init__(self, close_code: int, code: str, message: str, details: Any = None):
-        super().__init__(message)
-        self.close_code = close_code
-        self.code = code
-        self.message = message
-        self.details = details
+def stream_error(close_code: int, code: str, message: str, details: Any = None) -> ServiceError:
+    """An error only a stream has (no REST status)."""
+    return ServiceError(code, message, close_code=close_code, details=details)
 
 
 class ClientGone(Exception):
@@ -86,16 +86,11 @@ class OutboundQueue:
     capacity: int
     items: deque = field(default_factory=deque)
     frames: int = 0
-
-    def __post_init__(self):
-        self._changed = asyncio.Event()
-
-    def _notify(self):
-        self._changed.set()
+    _changed: asyncio.Event = field(default_factory=asyncio.Event, repr=False)
 
     def put_control(self, item: Outgoing) -> None:
         self.items.append(item)
-        self._notify()
+        self._changed.set()
 
     def put_frame_dropping_oldest(self, item: Outgoing) -> int:
         """Queue a frame; if full, drop the oldest queued frame first. Returns frames dropped."""
@@ -109,7 +104,7 @@ class OutboundQueue:
                     break
         self.items.append(item)
         self.frames += 1
-        self._notify()
+        self._changed.set()
         return dropped
 
     async def put_frame_waiting(self, item: Outgoing) -> None:
@@ -118,7 +113,7 @@ class OutboundQueue:
             await self._changed.wait()
         self.items.append(item)
         self.frames += 1
-        self._notify()
+        self._changed.set()
 
     async def get(self) -> Outgoing:
         while not self.items:
@@ -127,103 +122,133 @@ class OutboundQueue:
         item = self.items.popleft()
         if item.kind == "frame":
             self.frames -= 1
-        self._notify()
+        self._changed.set()
         return item
 
 
-def _dumps(payload: dict) -> str:
-    return json.dumps(jsonable(payload), separators=(",", ":"), allow_nan=False)
+def with_target(request: SpliceRequest, hand: str, target: Any) -> SpliceRequest:
+    """The request after an update (what `Splicer.resplice` splices): later re-splices start
+    from every target moved so far; a hand without a task gets a reach."""
+    task = request.task(hand) or HandTask()
+    return replace(request, **{hand: replace(task, target=target)})
 
 
-def with_target(model: SpliceRequestModel, hand: str, target: list[float]) -> SpliceRequestModel:
-    """The request after an update: later re-splices start from every target moved so far."""
-    task = getattr(model, hand)
-    return model.model_copy(update={hand: HandTaskModel(action=task.action if task else "reach", target=target)})
+# -- receiving ---------------------------------------------------------------------------------
+async def receive_json(ws: WebSocket, settings: Settings) -> dict:
+    """The next client message as a JSON object with a string type, or the stream's end."""
+    message = await ws.receive()
+    if message["type"] == "websocket.disconnect":
+        raise ClientGone()
+    if message.get("bytes") is not None:
+        raise stream_error(CLOSE_UNSUPPORTED, "binary_not_supported", "client messages must be text JSON")
+    text = message.get("text") or ""
+    if len(text.encode()) > settings.max_ws_message_bytes:
+        limit = settings.max_ws_message_bytes
+        raise stream_error(CLOSE_TOO_BIG, "message_too_big", f"messages are limited to {limit} bytes")
+    try:
+        data = json.loads(text)
+    except ValueError:
+        raise stream_error(CLOSE_UNSUPPORTED, "invalid_json", "message is not valid JSON") from None
+    if not isinstance(data, dict) or not isinstance(data.get("type"), str):
+        raise stream_error(CLOSE_POLICY, "invalid_message", "a message is a JSON object with a string 'type'")
+    return data
 
 
-class TokenBucket:
-    def __init__(self, rate_per_s: float, burst: float):
-        self.rate = rate_per_s
-        self.burst = burst
-        self.tokens = burst
-        self.last = time.monotonic()
-
-    def take(self) -> bool:
-        now = time.monotonic()
-        self.tokens = min(self.burst, self.tokens + (now - self.last) * self.rate)
-        self.last = now
-        if self.tokens >= 1:
-            self.tokens -= 1
-            return True
-        return False
+async def receive_start(ws: WebSocket, settings: Settings) -> StartMessage:
+    try:
+        data = await asyncio.wait_for(receive_json(ws, settings), START_TIMEOUT_S)
+    except TimeoutError:
+        raise stream_error(CLOSE_POLICY, "start_timeout", f"no start message within {START_TIMEOUT_S} s") from None
+    if data["type"] != "start":
+        raise stream_error(CLOSE_POLICY, "expected_start", f"the first message must be 'start', got {data['type']!r}")
+    try:
+        return StartMessage.model_validate(data)
+    except ValidationError as e:
+        details = validation_details(e.errors())
+        raise stream_error(CLOSE_POLICY, "validation_error", "start message failed validation", details) from None
 
 
+async def compute_or_close(state: ServiceState, kind: str, fn: Callable[..., Any], *args: Any) -> Any:
+    """A computation whose library error ends the stream with that error's close code."""
+    try:
+        return await state.compute(kind, fn, *args)
+    except MotionspliceError as e:
+        raise service_error(e) from e
+
+
+# -- opening -------------------------------------------------------------------------------------
+@dataclass
+class OpenedStream:
+    """What a stream starts from: its start message, the splice (with a resume's updates) and frames."""
+
+    start: StartMessage
+    request: SpliceRequest  # the start request with every replayed update's target
+    result: SpliceResult
+    frames: FrameData
+    from_seq: int
+    updates_applied: int
+
+
+async def open_stream(ws: WebSocket, state: ServiceState) -> OpenedStream:
+    start = await receive_start(ws, state.settings)
+    backend = state.require_backend()
+    request = start.request
+    try:
+        result = await state.cached_splice(request)
+    except MotionspliceError as e:
+        raise service_error(e) from e
+    applied = 0
+    if start.resume is not None:
+        # Splices are deterministic: replaying the acknowledged updates rebuilds the same frames.
+        for update in sorted(start.resume.updates, key=lambda u: u.at_seq):
+            if update.at_seq >= result.clip.num_frames:
+                raise stream_error(CLOSE_POLICY, "invalid_resume", f"update at_seq {update.at_seq} is past the end")
+            hand = update.hand.value
+            result = await compute_or_close(
+                state, "resplice", backend.resplice, request, result, update.at_seq, hand, update.target
+            )
+            request = with_target(request, hand, update.target)
+            applied += 1
+    frames = await state.compute("format", FrameData, result.clip, start.positions)
+    from_seq = min(start.resume.from_seq, frames.count) if start.resume else 0
+    return OpenedStream(start, request, result, frames, from_seq, applied)
+
+
+# -- the running stream ----------------------------------------------------------------------------
 class StreamSession:
-    def __init__(self, websocket: WebSocket, state, stream_id: str):
-        self.ws = websocket
+    """One open stream: its five tasks and what they share."""
+
+    def __init__(self, ws: WebSocket, state: ServiceState, stream_id: str, opened: OpenedStream):
+        settings = state.settings
+        self.ws = ws
         self.state = state
-        self.settings = state.settings
+        self.settings = settings
         self.metrics = state.metrics
+        self.backend = state.require_backend()
         self.stream_id = stream_id
         self.loop = asyncio.get_running_loop()
+        self.start = opened.start
+        self.request = opened.request  # the request with every applied update's target
+        self.result = opened.result
+        self.frames = opened.frames
+        self.from_seq = opened.from_seq
+        self.next_seq = opened.from_seq
+        self.updates_applied = opened.updates_applied
         self.frames_sent = 0
         self.frames_dropped = 0
-        self.updates_applied = 0
+        realtime = self.start.pace == Pace.realtime
+        self.out = OutboundQueue(REALTIME_QUEUE_FRAMES if realtime else settings.stream_queue_frames)
         self.stop_event = asyncio.Event()
         self.installed = asyncio.Event()
         self.pending_from: int | None = None  # frame a computing update starts at; producer waits
-        self.next_seq = 0
         self.sending_since: float | None = None
-        self.update_requests: asyncio.Queue = asyncio.Queue(maxsize=8)
-        self.update_bucket = TokenBucket(self.settings.max_updates_per_s, 2 * self.settings.max_updates_per_s)
+        self.update_requests: asyncio.Queue[UpdateMessage] = asyncio.Queue(maxsize=8)
+        self.update_bucket = TokenBucket(settings.max_updates_per_s, 2 * settings.max_updates_per_s)
 
-    # -- receiving ----------------------------------------------------------------------------
-    async def receive_json(self) -> dict:
-        message = await self.ws.receive()
-        if message["type"] == "websocket.disconnect":
-            raise ClientGone()
-        if message.get("bytes") is not None:
-            raise CloseStream(CLOSE_UNSUPPORTED, "binary_not_supported", "client messages must be text JSON")
-        text = message.get("text") or ""
-        if len(text.encode()) > self.settings.max_ws_message_bytes:
-            raise CloseStream(
-                CLOSE_TOO_BIG, "message_too_big", f"messages are limited to {self.settings.max_ws_message_bytes} bytes"
-            )
-        try:
-            data = json.loads(text)
-        except ValueError:
-            raise CloseStream(CLOSE_UNSUPPORTED, "invalid_json", "message is not valid JSON") from None
-        if not isinstance(data, dict) or not isinstance(data.get("type"), str):
-            raise CloseStream(CLOSE_POLICY, "invalid_message", "a message is a JSON object with a string 'type'")
-        return data
-
-    async def receive_start(self) -> StartMessage:
-        try:
-            data = await asyncio.wait_for(self.receive_json(), START_TIMEOUT_S)
-        except TimeoutError:
-            raise CloseStream(CLOSE_POLICY, "start_timeout", f"no start message within {START_TIMEOUT_S} s") from None
-        if data["type"] != "start":
-            raise CloseStream(
-                CLOSE_POLICY, "expected_start", f"the first message must be 'start', got {data['type']!r}"
-            )
-        try:
-            start = StartMessage.model_validate(data)
-        except ValidationError as e:
-            raise CloseStream(
-                CLOSE_POLICY, "validation_error", "start message failed validation", validation_details(e.errors())
-            ) from None
-        if start.request.duration_s > self.settings.max_duration_s:
-            raise CloseStream(
-                CLOSE_POLICY,
-                "duration_too_long",
-                f"duration_s {start.request.duration_s} exceeds this server's limit "
-                f"of {self.settings.max_duration_s} s",
-            )
-        return start
-
+    # -- reading ------------------------------------------------------------------------------
     async def read_loop(self) -> None:
         while True:
-            data = await self.receive_json()
+            data = await receive_json(self.ws, self.settings)
             kind = data["type"]
             if kind == "stop":
                 self.stop_event.set()
@@ -231,49 +256,21 @@ class StreamSession:
                 try:
                     update = UpdateMessage.model_validate(data)
                 except ValidationError as e:
-                    raise CloseStream(
-                        CLOSE_POLICY, "validation_error", "update failed validation", validation_details(e.errors())
-                    ) from None
-                if not self.update_bucket.take() or self.update_requests.full():
-                    raise CloseStream(CLOSE_POLICY, "rate_limited", "too many updates")
+                    details = validation_details(e.errors())
+                    raise stream_error(CLOSE_POLICY, "validation_error", "update failed validation", details) from None
+                if self.update_bucket.take() > 0 or self.update_requests.full():
+                    raise stream_error(CLOSE_POLICY, "rate_limited", "too many updates")
                 self.update_requests.put_nowait(update)
             elif kind == "start":
-                raise CloseStream(CLOSE_POLICY, "unexpected_start", "the stream has already started")
+                raise stream_error(CLOSE_POLICY, "unexpected_start", "the stream has already started")
             else:
-                raise CloseStream(CLOSE_POLICY, "unknown_type", f"unknown message type {kind!r}")
+                raise stream_error(CLOSE_POLICY, "unknown_type", f"unknown message type {kind!r}")
 
-    # -- computing ------------------------------------------------------------------------------
-    async def _splice(self, kind: str, fn, *args):
-        try:
-            return await self.state.compute(kind, fn, *args)
-        except MotionspliceError as e:
-            status, code, details = library_error_status(e)
-            if status >= 500:
-                raise CloseStream(CLOSE_INTERNAL, code, str(e)) from e
-            raise CloseStream(CLOSE_POLICY, code, str(e), details) from None
-
-    async def prepare(self, start: StartMessage):
-        backend = self.state.backend
-        self.model = start.request  # the request with every applied update's target
-        result = await self.state.cached_splice(start.request, self._splice)
-        if start.resume is not None:
-            # Splices are deterministic: replaying the acknowledged updates rebuilds the same frames.
-            for update in sorted(start.resume.updates, key=lambda u: u.at_seq):
-                if update.at_seq >= result.clip.num_frames:
-                    raise CloseStream(CLOSE_POLICY, "invalid_resume", f"update at_seq {update.at_seq} is past the end")
-                result = await self._splice(
-                    "resplice", backend.resplice, self.model, result, update.at_seq, update.hand.value, update.target
-                )
-                self.model = with_target(self.model, update.hand.value, update.target)
-                self.updates_applied += 1
-        frames = await self.state.compute("format", FrameData, result.clip, start.positions)
-        return result, frames
-
+    # -- updating -------------------------------------------------------------------------------
     async def update_loop(self) -> None:
-        backend = self.state.backend
         lead = math.ceil(self.settings.update_lead_s * self.frames.fps)
         while True:
-            update: UpdateMessage = await self.update_requests.get()
+            update = await self.update_requests.get()
             hand = update.hand.value
             from_frame = self.next_seq + lead
             ack = {"type": "ack", "seq": from_frame, "hand": hand, "target": update.target}
@@ -288,20 +285,19 @@ class StreamSession:
             self.installed.clear()
             try:
                 new = await self.state.compute(
-                    "resplice", backend.resplice, self.model, self.result, from_frame, hand, update.target
+                    "resplice", self.backend.resplice, self.request, self.result, from_frame, hand, update.target
                 )
                 frames = await self.state.compute("format", FrameData, new.clip, self.start.positions)
             except MotionspliceError as e:
-                status, code, _ = library_error_status(e)
-                if status >= 500:
-                    raise CloseStream(CLOSE_INTERNAL, code, str(e)) from e
+                error = service_error(e)
+                if error.close_code == CLOSE_INTERNAL:
+                    raise error from e
                 # An unreachable or invalid target leaves the current motion playing.
-                self._ack(
-                    ack, False, False if code == "target_unreachable" else None, {"code": code, "message": str(e)}
-                )
+                reachable = False if error.code == "target_unreachable" else None
+                self._ack(ack, False, reachable, {"code": error.code, "message": error.message})
             else:
                 self.result, self.frames = new, frames
-                self.model = with_target(self.model, hand, update.target)
+                self.request = with_target(self.request, hand, update.target)
                 self.updates_applied += 1
                 hand_report = (new.report.get("hands") or {}).get(hand) or {}
                 self._ack(ack, True, hand_report.get("reachable"))
@@ -309,14 +305,14 @@ class StreamSession:
                 self.pending_from = None
                 self.installed.set()
 
-    def _ack(self, ack: dict, applied: bool, reachable, error: dict | None = None) -> None:
+    def _ack(self, ack: dict, applied: bool, reachable: bool | None, error: dict | None = None) -> None:
         message = {**ack, "applied": applied, "reachable": reachable}
         if error is not None:
             message["error"] = error
-        self.out.put_control(Outgoing("control", _dumps(message)))
+        self.out.put_control(Outgoing("control", dumps(message)))
 
     # -- sending --------------------------------------------------------------------------------
-    def encode(self, seq: int):
+    def encode(self, seq: int) -> str | bytes:
         if self.start.encoding == Encoding.binary:
             return self.frames.binary(seq)
         return self.frames.json_text(seq)
@@ -349,26 +345,22 @@ class StreamSession:
             self.next_seq = seq
         self.out.put_control(Outgoing("end"))
 
+    def end_message(self) -> dict:
+        return {
+            "type": "end",
+            "reason": "stopped" if self.stop_event.is_set() else "complete",
+            "report": self.result.report,
+            "frames_sent": self.frames_sent,
+            "frames_dropped": self.frames_dropped,
+            "updates_applied": self.updates_applied,
+        }
+
     async def send_loop(self) -> None:
         sent_counter = self.metrics.frames_sent.labels(self.start.encoding.value)
         while True:
             item = await self.out.get()
             if item.kind == "end":
-                reason = "stopped" if self.stop_event.is_set() else "complete"
-                item = Outgoing(
-                    "control",
-                    _dumps(
-                        {
-                            "type": "end",
-                            "reason": reason,
-                            "report": self.result.report,
-                            "frames_sent": self.frames_sent,
-                            "frames_dropped": self.frames_dropped,
-                            "updates_applied": self.updates_applied,
-                        }
-                    ),
-                )
-                await self._send(item)
+                await self._send(Outgoing("control", dumps(self.end_message())))
                 return
             await self._send(item)
             if item.kind == "frame":
@@ -394,21 +386,29 @@ class StreamSession:
             await asyncio.sleep(min(0.25, limit / 4))
             since = self.sending_since
             if since is not None and self.loop.time() - since > limit:
-                raise CloseStream(CLOSE_TRY_AGAIN, "client_too_slow", f"the client accepted no message for {limit} s")
+                raise stream_error(CLOSE_TRY_AGAIN, "client_too_slow", f"the client accepted no message for {limit} s")
+
+    def header(self) -> dict:
+        frames = self.frames
+        return {
+            "type": "header",
+            "stream_id": self.stream_id,
+            "fps": frames.fps,
+            "frame_count": frames.count,
+            "from_seq": self.from_seq,
+            "skeleton": self.backend.skeleton_json(frames.skeleton),
+            "encoding": self.start.encoding.value,
+            "pace": self.start.pace.value,
+            "positions": bool(self.start.positions),
+            "layout": frames.binary_layout(),
+        }
 
     # -- the whole stream -----------------------------------------------------------------------
     async def run(self) -> int:
-        """Serve the stream; returns the close code."""
+        """Send the header, then run the tasks until the end message is out; returns the close code."""
         tasks: list[asyncio.Task] = []
         try:
-            self.start = await self.receive_start()
-            self.result, self.frames = await self.prepare(self.start)
-            resume = self.start.resume
-            self.from_seq = min(resume.from_seq, self.frames.count) if resume else 0
-            self.next_seq = self.from_seq
-            capacity = REALTIME_QUEUE_FRAMES if self.start.pace == Pace.realtime else self.settings.stream_queue_frames
-            self.out = OutboundQueue(capacity)
-            await self._send_control(self.header())
+            await send_control(self.ws, self.header())
             tasks = [
                 asyncio.create_task(coro)
                 for coro in (self.send_loop(), self.read_loop(), self.update_loop(), self.produce(), self.watchdog())
@@ -422,107 +422,92 @@ class StreamSession:
                         raise task.exception()
                 if sender in done:
                     break
-            await self._cancel(tasks)
-            await self._close(CLOSE_NORMAL, "")
+            await _cancel(tasks)
+            await close(self.ws, CLOSE_NORMAL, "")
             return CLOSE_NORMAL
-        except ClientGone:
-            await self._cancel(tasks)
-            return 1006
-        except CloseStream as e:
-            await self._cancel(tasks)
-            return await self.fail(e)
-        except Exception as e:
-            log.exception("stream failed")
-            await self._cancel(tasks)
-            return await self.fail(CloseStream(CLOSE_INTERNAL, "internal_error", f"internal error: {type(e).__name__}"))
-
-    def header(self) -> dict:
-        frames = self.frames
-        return {
-            "type": "header",
-            "stream_id": self.stream_id,
-            "fps": frames.fps,
-            "frame_count": frames.count,
-            "from_seq": self.from_seq,
-            "skeleton": self.state.backend.skeleton_json(frames.skeleton),
-            "encoding": self.start.encoding.value,
-            "pace": self.start.pace.value,
-            "positions": bool(self.start.positions),
-            "layout": frames.binary_layout(),
-        }
-
-    async def _cancel(self, tasks) -> None:
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            # Cancelled, or its error was already handled by run().
-            with contextlib.suppress(BaseException):
-                await task
-
-    async def _send_control(self, payload: dict) -> None:
-        try:
-            await asyncio.wait_for(self.ws.send_text(_dumps(payload)), CONTROL_SEND_TIMEOUT_S)
-        except TimeoutError:
-            raise CloseStream(CLOSE_TRY_AGAIN, "client_too_slow", "the client does not read") from None
-        except Exception as e:
-            raise ClientGone() from e
-
-    async def _close(self, code: int, reason: str) -> None:
-        # The peer may be gone or not reading; uvicorn closes the transport when we return anyway.
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(self.ws.close(code, reason[:120]), CONTROL_SEND_TIMEOUT_S)
-
-    async def fail(self, error: CloseStream) -> int:
-        self.metrics.ws_errors.labels(error.code).inc()
-        log.info("stream error", extra={"code": error.code, "close_code": error.close_code, "error": error.message})
-        payload = {"type": "error", "code": error.code, "message": error.message}
-        if error.details is not None:
-            payload["details"] = error.details
-        with contextlib.suppress(Exception):  # still close below
-            await asyncio.wait_for(self.ws.send_text(_dumps(payload)), CONTROL_SEND_TIMEOUT_S)
-        await self._close(error.close_code, error.code)
-        return error.close_code
+        finally:
+            await _cancel(tasks)
 
 
-async def _reject(websocket: WebSocket, state, close_code: int, code: str, message: str) -> int:
-    state.metrics.ws_errors.labels(code).inc()
-    with contextlib.suppress(Exception):  # the client may have left already
-        await websocket.send_text(_dumps({"type": "error", "code": code, "message": message}))
-        await websocket.close(close_code, code)
-    return close_code
+async def _cancel(tasks: list[asyncio.Task]) -> None:
+    for task in tasks:
+        task.cancel()
+    for task in tasks:
+        # Cancelled, or its error was already handled by run().
+        with contextlib.suppress(BaseException):
+            await task
 
 
-async def stream_endpoint(websocket: WebSocket, state) -> None:
-    from .app import bearer_token, client_key, key_matches
+async def send_control(ws: WebSocket, payload: dict) -> None:
+    try:
+        await asyncio.wait_for(ws.send_text(dumps(payload)), CONTROL_SEND_TIMEOUT_S)
+    except TimeoutError:
+        raise stream_error(CLOSE_TRY_AGAIN, "client_too_slow", "the client does not read") from None
+    except Exception as e:
+        raise ClientGone() from e
 
+
+async def close(ws: WebSocket, code: int, reason: str) -> None:
+    # The peer may be gone or not reading; uvicorn closes the transport when we return anyway.
+    with contextlib.suppress(Exception):
+        await asyncio.wait_for(ws.close(code, reason[:120]), CONTROL_SEND_TIMEOUT_S)
+
+
+async def fail(ws: WebSocket, state: ServiceState, error: ServiceError) -> int:
+    """Send the error message (if the client still takes it), close with its code; returns the code."""
+    state.metrics.ws_errors.labels(error.code).inc()
+    log.info("stream error", extra={"code": error.code, "close_code": error.close_code, "error": error.message})
+    payload = {"type": "error", "code": error.code, "message": error.message}
+    if error.details is not None:
+        payload["details"] = error.details
+    with contextlib.suppress(Exception):  # still close below
+        await asyncio.wait_for(ws.send_text(dumps(payload)), CONTROL_SEND_TIMEOUT_S)
+    await close(ws, error.close_code, error.code)
+    return error.close_code
+
+
+def admission_error(ws: WebSocket, state: ServiceState) -> ServiceError | None:
+    """Why this connection may not stream (key, rate, readiness, capacity), or None."""
+    settings = state.settings
+    if not websocket_authorized(settings.api_key, ws.headers, ws.query_params.get("token")):
+        return unauthorized("missing or wrong API key")
+    wait_s = state.rate.allow(client_key(ws.scope))
+    if wait_s > 0:
+        return rate_limited(wait_s)
+    unavailable = state.unavailable()
+    if unavailable is not None:
+        return unavailable
+    if state.active_streams >= settings.max_streams:
+        return stream_error(CLOSE_TRY_AGAIN, "server_full", f"{settings.max_streams} streams already open")
+    return None
+
+
+async def serve_stream(ws: WebSocket, state: ServiceState) -> None:
+    """Accept, admit, open and run one stream; every outcome is counted by its close code."""
     stream_id = uuid.uuid4().hex[:12]
     token = stream_id_var.set(stream_id)
-    settings = state.settings
-    close_code = 1006
+    close_code = CLOSE_ABNORMAL
+    session: StreamSession | None = None
+    started = time.perf_counter()
     try:
-        await websocket.accept()
-        if settings.api_key is not None and not key_matches(
-            settings.api_key, bearer_token(websocket.headers, websocket.query_params.get("token"))
-        ):
-            close_code = await _reject(websocket, state, CLOSE_POLICY, "unauthorized", "missing or wrong API key")
-            return
-        if state.rate.allow(client_key(websocket.scope)) > 0:
-            close_code = await _reject(websocket, state, CLOSE_POLICY, "rate_limited", "too many requests")
-            return
-        if state.backend is None:
-            close_code = await _reject(websocket, state, CLOSE_TRY_AGAIN, "not_ready", "databases are still loading")
-            return
-        if state.active_streams >= settings.max_streams:
-            close_code = await _reject(
-                websocket, state, CLOSE_TRY_AGAIN, "server_full", f"{settings.max_streams} streams already open"
-            )
+        await ws.accept()
+        refusal = admission_error(ws, state)
+        if refusal is not None:
+            close_code = await fail(ws, state, refusal)
             return
         state.active_streams += 1
         state.metrics.active_streams.inc()
-        started = time.perf_counter()
-        session = StreamSession(websocket, state, stream_id)
         try:
+            session = StreamSession(ws, state, stream_id, await open_stream(ws, state))
             close_code = await session.run()
+        except ClientGone:
+            close_code = CLOSE_ABNORMAL
+        except ServiceError as e:
+            close_code = await fail(ws, state, e)
+        except Exception as e:
+            log.exception("stream failed")
+            internal = stream_error(CLOSE_INTERNAL, "internal_error", f"internal error: {type(e).__name__}")
+            close_code = await fail(ws, state, internal)
         finally:
             state.active_streams -= 1
             state.metrics.active_streams.dec()
@@ -530,8 +515,8 @@ async def stream_endpoint(websocket: WebSocket, state) -> None:
                 "stream ended",
                 extra={
                     "close_code": close_code,
-                    "frames_sent": session.frames_sent,
-                    "frames_dropped": session.frames_dropped,
+                    "frames_sent": session.frames_sent if session else 0,
+                    "frames_dropped": session.frames_dropped if session else 0,
                     "duration_s": round(time.perf_counter() - started, 3),
                 },
             )

@@ -1,0 +1,176 @@
+"""Pure-ASGI middlewares, one job each (pure ASGI: streaming bodies are never buffered).
+
+Order of the whole stack, outermost first (`install_middleware`; Starlette adds its own two
+around ours, so ours always run after its error page and before its exception handlers):
+
+    ServerErrorMiddleware   Starlette: a 500 for anything unhandled
+    RequestIdMiddleware     X-Request-ID in (if sane) or made up; on every response and log line
+    AccessLogMiddleware     one log line and the route metrics per request, rejections included
+    CORSMiddleware          only with MOTIONSPLICE_CORS_ORIGINS; before the limits, so a 429/413
+                            still carries CORS headers a browser can read
+    RateLimitMiddleware     per-client token bucket on /v1 (429 with Retry-After)
+    BodySizeLimitMiddleware 413 over MOTIONSPLICE_MAX_BODY_BYTES, by Content-Length or while reading
+    ExceptionMiddleware     Starlette: our error handlers (server/errors.py)
+    router                  the routes (server/routes/)
+
+Websocket connections pass through untouched: the stream checks its own key, rate and sizes.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import time
+import uuid
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from .errors import body_too_large, error_response, rate_limited
+from .logging import request_id_var
+from .metrics import Metrics
+from .security import RateLimiter, client_key
+from .state import ServiceState
+
+log = logging.getLogger("motionsplice.server")
+
+_REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+
+
+def _header(scope: Scope, name: bytes) -> str | None:
+    for key, value in scope.get("headers", []):
+        if key.lower() == name:
+            return value.decode("latin-1")
+    return None
+
+
+class RequestIdMiddleware:
+    """Takes the client's X-Request-ID when it is sane, else makes one; echoes it on the response."""
+
+    def __init__(self, app: ASGIApp):
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        given = _header(scope, b"x-request-id") or ""
+        request_id = given if _REQUEST_ID.match(given) else uuid.uuid4().hex[:16]
+        token = request_id_var.set(request_id)
+
+        async def send_with_id(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []), (b"x-request-id", request_id.encode())]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        finally:
+            request_id_var.reset(token)
+
+
+class AccessLogMiddleware:
+    """One structured log line and the per-route-template metrics for each request."""
+
+    def __init__(self, app: ASGIApp, metrics: Metrics):
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        started = time.perf_counter()
+        status = 500  # if the app fails before answering, ServerErrorMiddleware sends a 500
+
+        async def send_noting_status(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_noting_status)
+        finally:
+            elapsed = time.perf_counter() - started
+            # the route template (/v1/splices/{splice_id}), never the path: bounded label values
+            template = getattr(scope.get("route"), "path", None) or "unmatched"
+            labels = (template, scope["method"], str(status))
+            self.metrics.http_requests.labels(*labels).inc()
+            self.metrics.http_latency.labels(*labels).observe(elapsed)
+            log.info(
+                "request",
+                extra={
+                    "method": scope["method"],
+                    "route": template,
+                    "status": status,
+                    "duration_ms": round(elapsed * 1000, 2),
+                    "client": client_key(scope),
+                },
+            )
+
+
+class RateLimitMiddleware:
+    """429 for a client over its token bucket on /v1 (probes and metrics are never limited)."""
+
+    def __init__(self, app: ASGIApp, limiter: RateLimiter, prefix: str = "/v1/"):
+        self.app = app
+        self.limiter = limiter
+        self.prefix = prefix
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["path"].startswith(self.prefix):
+            wait_s = self.limiter.allow(client_key(scope))
+            if wait_s > 0:
+                return await error_response(rate_limited(wait_s))(scope, receive, send)
+        await self.app(scope, receive, send)
+
+
+class BodyTooLarge(StarletteHTTPException):
+    """Raised while reading a body without (or with a lying) Content-Length; the app's 413 handler answers."""
+
+    def __init__(self, limit: int):
+        super().__init__(413, body_too_large(limit).message)
+
+
+class BodySizeLimitMiddleware:
+    """413 for bodies over the limit: at once by Content-Length, else as soon as the reading passes it."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int):
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        length = _header(scope, b"content-length")
+        if length is not None and length.isdigit() and int(length) > self.max_bytes:
+            return await error_response(body_too_large(self.max_bytes))(scope, receive, send)
+        seen = 0
+
+        async def receive_limited() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.max_bytes:
+                    raise BodyTooLarge(self.max_bytes)
+            return message
+
+        await self.app(scope, receive_limited, send)
+
+
+def install_middleware(app: FastAPI, state: ServiceState) -> None:
+    """Add ours in the order of the module docstring (add_middleware puts each outside the previous)."""
+    settings = state.settings
+    app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RateLimitMiddleware, limiter=state.rate)
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST"],
+            allow_headers=["Authorization", "Content-Type", "X-Request-ID"],
+        )
+    app.add_middleware(AccessLogMiddleware, metrics=state.metrics)
+    app.add_middleware(RequestIdMiddleware)

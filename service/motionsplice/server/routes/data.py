@@ -1,0 +1,67 @@
+"""What the database offers: the skeleton, the clips, and each hand's action space."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+
+from motionsplice.method.request import Character
+
+from ..errors import ServiceError
+from ..models import ActionSpaceResponse, ClipsResponse, ErrorResponse, Hand, SkeletonResponse
+from ..state import LoadedBackend, State
+from .common import API_DEPENDENCIES, API_PREFIX, ERRORS
+
+router = APIRouter(prefix=API_PREFIX, dependencies=API_DEPENDENCIES, responses=ERRORS, tags=["data"])
+
+# Bounds come from the server's limits (checked below, 422 height_out_of_range), not the schema.
+Height = Annotated[float, Query(allow_inf_nan=False, description="Character height, m (the server's limits bound it)")]
+DEFAULT_HEIGHT_M = Character().height_m
+
+
+@router.get("/skeleton", response_model=SkeletonResponse)
+async def get_skeleton(state: State, backend: LoadedBackend, height: Height = DEFAULT_HEIGHT_M) -> dict:
+    """Joints (name, parent index, offset in metres, body layer) and rest pose at a height."""
+    return backend.skeleton_json(backend.skeleton_at(state.limits.check_height(height)))
+
+
+@router.get("/clips", response_model=ClipsResponse)
+async def get_clips(backend: LoadedBackend) -> dict:
+    """Locomotion clips (id, duration, speed, fps) and per-hand actions (id, kind, examples)."""
+    return backend.clips_json()
+
+
+@router.get(
+    "/action-spaces/{hand}",
+    response_model=ActionSpaceResponse,
+    responses={404: {"model": ErrorResponse, "description": "Unknown action for this hand"}},
+)
+async def get_action_space(
+    hand: Hand,
+    state: State,
+    backend: LoadedBackend,
+    height: Height = DEFAULT_HEIGHT_M,
+    action: Annotated[str, Query(min_length=1, max_length=64)] = "reach",
+    locomotion: Annotated[
+        str | None, Query(min_length=1, max_length=64, description="hull aligned to this locomotion")
+    ] = None,
+) -> dict:
+    """The hand's goal hull in the character frame (+Z forward, +X left, Y up), metres.
+
+    Without `locomotion`: the examples' own apex positions (the database's action space).
+    With it: the hull the splicer tests reachability against on that locomotion."""
+    height = state.limits.check_height(height)
+    if locomotion is not None and not backend.has_locomotion(locomotion):
+        known = sorted(backend.db.locomotion)
+        raise ServiceError("unknown_locomotion", f"no locomotion {locomotion!r}", status=404, details={"known": known})
+    if not backend.has_action(hand.value, action):
+        known = sorted(backend.db.actions.get(hand.value, {}))
+        raise ServiceError(
+            "unknown_action", f"no {hand.value}-hand action {action!r}", status=404, details={"known": known}
+        )
+    space = await state.compute("action_space", backend.action_space, hand.value, action, height, locomotion)
+    body = {**space.to_dict(), "action": action, "height_m": height}
+    if locomotion is not None:
+        body["locomotion"] = locomotion
+    return body
