@@ -4,6 +4,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 VIEWER_STAMP := viewer/node_modules/.installed
+# `make run PORT=8123 HOST=0.0.0.0`; MOTIONSPLICE_HOST / MOTIONSPLICE_PORT in the environment work too.
+HOST ?= $(or $(MOTIONSPLICE_HOST),127.0.0.1)
+PORT ?= $(or $(MOTIONSPLICE_PORT),8000)
 
 .PHONY: setup browser run test lint bench soak openapi clean
 
@@ -27,7 +30,7 @@ browser:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
 run: setup
-	$(BIN)/motionsplice serve --host 127.0.0.1 --port 8000
+	$(BIN)/motionsplice serve --host $(HOST) --port $(PORT)
 
 test: setup browser
 	$(BIN)/ruff check .
