@@ -209,6 +209,11 @@ def test_health_ready_skeleton_clips_action_space(client):
     assert v.shape[1] == 3 and len(space.tetrahedra) > 0
     assert np.all(np.array(space.tetrahedra) < len(v))
     assert client.action_space("right", height=1.5, action="reach").height_m == 1.5
+    assert space.locomotion is None
+    aligned = client.action_space("right", locomotion="walk")
+    assert aligned.locomotion == "walk" and aligned.vertices != client.action_space("right").vertices
+    with pytest.raises(NotFoundError):
+        client.action_space("right", locomotion="moonwalk")
     with pytest.raises(InvalidInputError):
         client.action_space("middle")
 
@@ -292,6 +297,7 @@ def test_async_client_has_the_same_methods(live_server, reference, tmp_path):
             assert len((await c.skeleton(height=1.6)).joints) == len(frames[0].local_rot)
             assert (await c.clips()).action_ids("left")
             assert (await c.action_space("right")).hand == "right"
+            assert (await c.action_space("left", locomotion="walk")).locomotion == "walk"
             report = await c.splice(REQUEST)
             assert report.id == rest.id  # deterministic, self-describing id
             assert (await c.get_splice(report.id)).frame_count == rest.frame_count

@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 from motionsplice.core.bvh import load_bvh
 from motionsplice_client import (
+    Character,
     Frame,
     HandTask,
     InvalidInputError,
     Joint,
     Skeleton,
     SpliceRequest,
+    StartPose,
     StreamProtocolError,
     decode_binary_frame,
     encode_binary_frame,
@@ -162,13 +164,13 @@ def test_forward_kinematics_commutes_with_conversion_on_a_cmu_clip(cmu_clips):
     sk = clip.skeleton
     parents = [int(p) for p in sk.parents]
     rot, root = clip.local_rot[::10], clip.root_pos[::10]
-    world = cq.forward_kinematics(parents, sk.offsets, root, rot)
+    world, _ = cq.forward_kinematics(parents, root, rot, sk.offsets)
     np.testing.assert_allclose(world, clip.global_positions()[::10], atol=1e-9)  # client FK == service FK
     for to_pos, to_quat, to_frame, to_skeleton in (
         (positions_to_unity, quats_to_unity, frame_to_unity, skeleton_to_unity),
         (positions_to_unreal, quats_to_unreal, frame_to_unreal, skeleton_to_unreal),
     ):
-        converted = cq.forward_kinematics(parents, to_pos(sk.offsets), to_pos(root), to_quat(rot))
+        converted, _ = cq.forward_kinematics(parents, to_pos(root), to_quat(rot), to_pos(sk.offsets))
         np.testing.assert_allclose(converted, to_pos(world), atol=1e-7)
         f = to_frame(Frame(0, 0.0, root[0], rot[0], world[0]))
         np.testing.assert_allclose(f.positions, to_pos(world[0]))
@@ -176,7 +178,7 @@ def test_forward_kinematics_commutes_with_conversion_on_a_cmu_clip(cmu_clips):
         # The skeleton converts with the same rule: FK of converted skeleton + frame = converted FK.
         engine_sk = to_skeleton(_client_skeleton(sk))
         offsets = np.array([j.offset for j in engine_sk.joints])
-        fk = cq.forward_kinematics(engine_sk.parents, offsets, f.root_pos, f.local_rot)
+        fk, _ = cq.forward_kinematics(engine_sk.parents, f.root_pos, f.local_rot, offsets)
         np.testing.assert_allclose(fk, f.positions, atol=1e-7)
 
 
@@ -218,7 +220,7 @@ def test_bvh_writer_handles_non_preorder_joint_order(tmp_path):
     rot[2] = Rotation.from_euler("z", -20, degrees=True).as_quat()
     f = Frame(0, 0.0, np.array([0.0, 1.0, 0.0]), rot)
     back = load_bvh(write_bvh(tmp_path / "o.bvh", sk, [f, f], 30.0), scale=0.01)
-    expected = cq.forward_kinematics(sk.parents, np.array([j.offset for j in sk.joints]), f.root_pos, rot)
+    expected, _ = cq.forward_kinematics(sk.parents, f.root_pos, rot, np.array([j.offset for j in sk.joints]))
     got = {n: back.global_positions()[0, i] for i, n in enumerate(back.skeleton.names)}
     for i, j in enumerate(sk.joints):
         np.testing.assert_allclose(got[j.name], expected[i], atol=1e-5)
@@ -234,7 +236,7 @@ def test_bvh_writer_rejects_bad_input(tmp_path):
 
 def test_euler_zyx_matches_scipy():
     q = cq.normalize(RNG.normal(size=(500, 4)))
-    ours = cq.to_euler_zyx_deg(q)
+    ours = cq.to_euler("ZYX", q)
     np.testing.assert_allclose(Rotation.from_euler("ZYX", ours, degrees=True).as_quat() * 0 + 1, 1)
     back = Rotation.from_euler("ZYX", ours, degrees=True)
     assert np.all((Rotation.from_quat(q).inv() * back).magnitude() < 1e-9)
@@ -380,20 +382,44 @@ def test_player_rejects_bad_settings():
 
 
 def test_request_json_shape_and_validation():
-    body = SpliceRequest("walk", 3.0, (1, 0, 2), 90.0, 1.6, left=HandTask("reach", (0.3, 1.2, 1.5))).to_json()
-    assert body == {
+    request = SpliceRequest(
+        "walk", 3, StartPose((1, 0, 2), 90), Character(1.6), left=HandTask("reach", (0.3, 1.2, 1.5), 1.25)
+    )
+    assert request.to_json() == {
         "locomotion": "walk",
         "duration_s": 3.0,
         "start": {"position": [1.0, 0.0, 2.0], "heading_deg": 90.0},
         "character": {"height_m": 1.6},
-        "left": {"action": "reach", "target": [0.3, 1.2, 1.5]},
+        "left": {"action": "reach", "target": [0.3, 1.2, 1.5], "contact_time_s": 1.25, "start_time_s": None},
         "right": None,
         "on_unreachable": "error",
     }
+    # the README's positional form
+    short = SpliceRequest("walk", 4.0, left=HandTask("reach", (0.6, 1.3, 2.6))).to_json()
+    assert short["left"]["target"] == [0.6, 1.3, 2.6] and short["start"] == {"position": [0.0] * 3, "heading_deg": 0.0}
     with pytest.raises(InvalidInputError, match="finite"):
-        SpliceRequest(left=HandTask("reach", (0.3, float("nan"), 1.5))).to_json()
+        SpliceRequest("walk", left=HandTask("reach", (0.3, float("nan"), 1.5))).to_json()
     with pytest.raises(InvalidInputError):
-        SpliceRequest(start_position=(0, 0)).to_json()
+        SpliceRequest("walk", start=StartPose((0, 0))).to_json()
+
+
+def test_quaternions_and_kinematics_agree_with_the_service(cmu_clips):
+    from motionsplice.core import quat as sq
+    from motionsplice.core.kinematics import forward_kinematics
+
+    a, b = cq.normalize(RNG.normal(size=(50, 4))), cq.normalize(RNG.normal(size=(50, 4)))
+    v = RNG.normal(size=(50, 3))
+    np.testing.assert_allclose(cq.mul(a, b), sq.mul(a, b), atol=1e-12)
+    np.testing.assert_allclose(cq.rotate(a, v), sq.rotate(a, v), atol=1e-12)
+    for t in (0.0, 0.3, 1.0):
+        dot = np.abs(np.sum(cq.slerp(a, b, t) * sq.slerp(a, b, t), axis=-1))  # q and -q: one rotation
+        np.testing.assert_allclose(dot, 1.0, atol=1e-9)
+    clip = cmu_clips["16_21"]
+    sk, root, rot = clip.skeleton, clip.root_pos[::20], clip.local_rot[::20]
+    ours = cq.forward_kinematics([int(p) for p in sk.parents], root, rot, sk.offsets)
+    theirs = forward_kinematics(sk.parents, root, rot, sk.offsets)
+    for mine, service in zip(ours, theirs, strict=True):
+        np.testing.assert_allclose(mine, service, atol=1e-9)
 
 
 @pytest.mark.parametrize(

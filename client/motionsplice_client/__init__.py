@@ -4,7 +4,7 @@ Imports nothing from the service package. Needs httpx and websockets; numpy is n
 PosePlayer, the conversions and the BVH writer (frames are numpy arrays when it is present).
 """
 
-from .client import AsyncSpliceClient, RetryPolicy, SpliceClient
+from .client import AsyncSpliceClient, SpliceClient
 from .errors import (
     ApiError,
     AuthError,
@@ -29,6 +29,7 @@ from .frames import Frame, decode_binary_frame, encode_binary_frame, frame_from_
 from .models import (
     ActionInfo,
     ActionSpace,
+    Character,
     ClipCatalog,
     HandReport,
     HandTask,
@@ -37,7 +38,9 @@ from .models import (
     Skeleton,
     SpliceReport,
     SpliceRequest,
+    StartPose,
 )
+from .retry import RetryPolicy
 from .stream import AsyncSpliceStream, SpliceStream, TargetUpdate
 
 __all__ = [
@@ -47,6 +50,7 @@ __all__ = [
     "AsyncSpliceClient",
     "AsyncSpliceStream",
     "AuthError",
+    "Character",
     "ClipCatalog",
     "ConnectionLostError",
     "Frame",
@@ -69,6 +73,7 @@ __all__ = [
     "SpliceReport",
     "SpliceRequest",
     "SpliceStream",
+    "StartPose",
     "StreamBusyError",
     "StreamError",
     "StreamProtocolError",

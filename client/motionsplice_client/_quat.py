@@ -1,4 +1,11 @@
-"""The few quaternion operations the client needs (numpy, (x, y, z, w), vectorised)."""
+"""The few quaternion operations the client needs (numpy, vectorised over leading axes).
+
+Same conventions, names and argument order as the service's `motionsplice.core.quat` and
+`core.kinematics` (the SDK imports nothing from the service, so it keeps this small copy):
+scalar-last (x, y, z, w); `mul(a, b)` applies b first, then a; `rotate(q, v)`;
+`slerp(a, b, t)`; `forward_kinematics(parents, root_pos, local_rot, offsets)`.
+tests/test_client_units.py checks each against the service's.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +17,7 @@ def normalize(q: np.ndarray) -> np.ndarray:
 
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b (apply b first, then a)."""
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
     return np.stack(
@@ -31,8 +39,8 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v + w * t + np.cross(u, t)
 
 
-def slerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:
-    """Spherical interpolation a -> b per row; u outside [0, 1] extrapolates along the arc."""
+def slerp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
+    """Spherical interpolation a -> b per row; t outside [0, 1] extrapolates along the arc."""
     dot = np.sum(a * b, axis=-1)
     sign = np.where(dot < 0.0, -1.0, 1.0)  # shortest arc
     dot = np.minimum(dot * sign, 1.0)
@@ -40,8 +48,8 @@ def slerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:
     sin_theta = np.sin(theta)
     small = sin_theta < 1e-6  # nearly equal: lerp is exact enough and avoids 0/0
     inv = 1.0 / np.where(small, 1.0, sin_theta)
-    wa = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) * inv)
-    wb = np.where(small, u, np.sin(u * theta) * inv) * sign
+    wa = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) * inv)
+    wb = np.where(small, t, np.sin(t * theta) * inv) * sign
     return normalize(wa[..., None] * a + wb[..., None] * b)
 
 
@@ -57,8 +65,14 @@ def to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
-def to_euler_zyx_deg(q: np.ndarray) -> np.ndarray:
-    """Angles (z, y, x) in degrees with R = Rz(z) Ry(y) Rx(x): BVH 'Zrotation Yrotation Xrotation'."""
+def to_euler(order: str, q: np.ndarray) -> np.ndarray:
+    """Quaternions -> intrinsic Euler angles in degrees, in the given axis order.
+
+    Only "ZYX" (what the BVH writer uses): angles (z, y, x) with R = Rz(z) Ry(y) Rx(x), BVH's
+    'Zrotation Yrotation Xrotation'. (The service has every order through scipy.)
+    """
+    if order.upper() != "ZYX":
+        raise ValueError(f"the client converts to ZYX Euler angles only, not {order!r}")
     m = to_matrix(normalize(q))
     y = np.arcsin(np.clip(-m[..., 2, 0], -1.0, 1.0))
     gimbal = np.abs(m[..., 2, 0]) > 1.0 - 1e-9
@@ -68,10 +82,15 @@ def to_euler_zyx_deg(q: np.ndarray) -> np.ndarray:
 
 
 def forward_kinematics(
-    parents: list[int], offsets: np.ndarray, root_pos: np.ndarray, local_rot: np.ndarray
-) -> np.ndarray:
-    """World joint positions (..., J, 3) from local rotations; parents precede children."""
+    parents: list[int], root_pos: np.ndarray, local_rot: np.ndarray, offsets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """World joint positions (..., J, 3) and rotations (..., J, 4); parents precede children.
+
+    root_pos (..., 3), local_rot (..., J, 4), offsets (J, 3) rest offsets in the parent's frame.
+    """
     J = len(parents)
+    local_rot = np.asarray(local_rot, dtype=float)
+    offsets = np.asarray(offsets, dtype=float)
     pos = np.zeros((*local_rot.shape[:-2], J, 3))
     rot = np.zeros_like(local_rot)
     for j, p in enumerate(parents):
@@ -81,4 +100,4 @@ def forward_kinematics(
         else:
             pos[..., j, :] = pos[..., p, :] + rotate(rot[..., p, :], offsets[j])
             rot[..., j, :] = mul(rot[..., p, :], local_rot[..., j, :])
-    return pos
+    return pos, rot

@@ -77,7 +77,7 @@ def write_bvh(
     emit(roots[0], 0)
     root_pos = np.stack([np.asarray(f.root_pos, dtype=float) for f in frames]) * scale
     local_rot = np.stack([np.asarray(f.local_rot, dtype=float) for f in frames])
-    euler = _quat.to_euler_zyx_deg(local_rot[:, order])  # (F, J, 3) z, y, x
+    euler = _quat.to_euler("ZYX", local_rot[:, order])  # (F, J, 3) z, y, x
     table = np.concatenate([root_pos, euler.reshape(len(frames), -1)], axis=1)
     lines += ["MOTION", f"Frames: {len(frames)}", f"Frame Time: {1.0 / float(fps):.8f}"]
     lines.extend(" ".join(fmt.format(v) for v in row) for row in table)

@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import asyncio
 import os
-import random
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlencode, urlsplit, urlunsplit
@@ -27,28 +25,11 @@ from .errors import (
     api_error_from_response,
 )
 from .models import HANDS, ActionSpace, ClipCatalog, Skeleton, SpliceReport, SpliceRequest, request_json
+from .retry import RetryPolicy
 from .stream import AsyncSpliceStream, SpliceStream, StreamOptions
 
 RETRY_STATUSES = frozenset({429, 502, 503, 504})
 SAFE_POST_RETRY_STATUSES = frozenset({429, 503})  # rejected before any work was done
-
-
-@dataclass(frozen=True)
-class RetryPolicy:
-    """How often and how patiently idempotent calls are retried."""
-
-    attempts: int = 3  # total tries, including the first
-    backoff_s: float = 0.2  # first wait; doubles each retry
-    max_backoff_s: float = 2.0
-
-    def delay_s(self, retry_index: int, retry_after: str | None = None) -> float:
-        if retry_after:
-            try:
-                return min(max(float(retry_after), 0.0), self.max_backoff_s)
-            except ValueError:
-                pass
-        base = min(self.max_backoff_s, self.backoff_s * (2**retry_index))
-        return base * (0.5 + 0.5 * random.random())  # jitter spreads synchronised clients
 
 
 def _ws_url(base_url: str, api_key: str | None) -> str:
@@ -120,7 +101,7 @@ class SpliceClient(_Common):
     """Blocking client. Use as a context manager or call ``close()``.
 
     >>> with SpliceClient("http://127.0.0.1:8000") as c:
-    ...     report = c.splice(SpliceRequest("walk", left=HandTask("reach", (0.3, 1.2, 1.5))))
+    ...     report = c.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", (0.6, 1.3, 2.6))))
     """
 
     def __init__(
@@ -178,10 +159,13 @@ class SpliceClient(_Common):
         """``GET /v1/clips``: locomotion clips and actions per hand."""
         return ClipCatalog.from_json(self._get_json("/v1/clips"))
 
-    def action_space(self, hand: str, height: float | None = None, action: str | None = None) -> ActionSpace:
-        """``GET /v1/action-spaces/{hand}``: the hull in the character frame (+Z fwd, +X left)."""
+    def action_space(
+        self, hand: str, height: float | None = None, action: str | None = None, locomotion: str | None = None
+    ) -> ActionSpace:
+        """``GET /v1/action-spaces/{hand}``: the hull in the character frame (+Z fwd, +X left);
+        with ``locomotion``, the hull aligned to it (what the server tests reachability against)."""
         path = f"/v1/action-spaces/{_check_hand(hand)}"
-        return ActionSpace.from_json(self._get_json(path, height=height, action=action))
+        return ActionSpace.from_json(self._get_json(path, height=height, action=action, locomotion=locomotion))
 
     def splice(self, request: SpliceRequest | Mapping[str, Any], include_frames: bool = False) -> SpliceReport:
         """``POST /v1/splices``: the report plus ``id`` (and ``frames`` if asked)."""
@@ -269,9 +253,11 @@ class AsyncSpliceClient(_Common):
     async def clips(self) -> ClipCatalog:
         return ClipCatalog.from_json(await self._get_json("/v1/clips"))
 
-    async def action_space(self, hand: str, height: float | None = None, action: str | None = None) -> ActionSpace:
+    async def action_space(
+        self, hand: str, height: float | None = None, action: str | None = None, locomotion: str | None = None
+    ) -> ActionSpace:
         path = f"/v1/action-spaces/{_check_hand(hand)}"
-        return ActionSpace.from_json(await self._get_json(path, height=height, action=action))
+        return ActionSpace.from_json(await self._get_json(path, height=height, action=action, locomotion=locomotion))
 
     async def splice(self, request: SpliceRequest | Mapping[str, Any], include_frames: bool = False) -> SpliceReport:
         params = {"include": "frames"} if include_frames else None

@@ -7,9 +7,10 @@ never lost. Units are the service's: Y up, metres, seconds, quaternions (x, y, z
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
 
 from .errors import InvalidInputError, StreamProtocolError
 
@@ -27,43 +28,69 @@ def _vec3(value: Sequence[float], what: str) -> list[float]:
     return out
 
 
+class _Body:
+    """A request part whose fields are its JSON keys, with the same names, defaults and nesting
+    as the server's schema (tests/test_client_schema.py compares them with openapi/openapi.json)."""
+
+    # fields holding [x, y, z] in metres: checked before sending
+    _VECTORS: ClassVar[tuple[str, ...]] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        body: dict[str, Any] = {}
+        for f in fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if isinstance(value, _Body):
+                value = value.to_json()
+            elif value is not None and f.name in self._VECTORS:
+                value = _vec3(value, f.name)
+            elif isinstance(value, numbers.Real) and not isinstance(value, bool):
+                value = float(value)  # numpy scalars too (every number in a request is a float)
+            body[f.name] = value
+        return body
+
+
 @dataclass
-class HandTask:
-    """What one hand does: an action id and, for targeted actions, a world target (metres)."""
+class StartPose(_Body):
+    """Where the character starts: a ground point (metres) and a heading (degrees, 0 faces +Z)."""
+
+    position: Sequence[float] = (0.0, 0.0, 0.0)
+    heading_deg: float = 0.0
+
+    _VECTORS: ClassVar[tuple[str, ...]] = ("position",)
+
+
+@dataclass
+class Character(_Body):
+    height_m: float = 1.75  # the server's limits bound it (default 0.5-2.5 m)
+
+
+@dataclass
+class HandTask(_Body):
+    """What one hand does: an action id and, for targeted actions, a world target (metres).
+
+    contact_time_s: when the hand should reach the target (s from the start; default: when the
+    character passes it); start_time_s: when a gesture without target (drink, punch) starts.
+    """
 
     action: str = "reach"
     target: Sequence[float] | None = None
+    contact_time_s: float | None = None
+    start_time_s: float | None = None
 
-    def to_json(self) -> dict[str, Any]:
-        return {"action": self.action, "target": None if self.target is None else _vec3(self.target, "target")}
+    _VECTORS: ClassVar[tuple[str, ...]] = ("target",)
 
 
 @dataclass
-class SpliceRequest:
+class SpliceRequest(_Body):
     """The body of ``POST /v1/splices`` and of a stream's start message."""
 
-    locomotion: str = "walk"
+    locomotion: str
     duration_s: float = 4.0
-    start_position: Sequence[float] = (0.0, 0.0, 0.0)
-    start_heading_deg: float = 0.0  # 0 = facing +Z
-    height_m: float = 1.75
+    start: StartPose = field(default_factory=StartPose)
+    character: Character = field(default_factory=Character)
     left: HandTask | None = None
     right: HandTask | None = None
     on_unreachable: str = "error"  # "error" | "clamp"
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "locomotion": self.locomotion,
-            "duration_s": float(self.duration_s),
-            "start": {
-                "position": _vec3(self.start_position, "start_position"),
-                "heading_deg": float(self.start_heading_deg),
-            },
-            "character": {"height_m": float(self.height_m)},
-            "left": self.left.to_json() if self.left else None,
-            "right": self.right.to_json() if self.right else None,
-            "on_unreachable": self.on_unreachable,
-        }
 
 
 def request_json(request: SpliceRequest | Mapping[str, Any]) -> dict[str, Any]:
@@ -216,6 +243,7 @@ class ActionSpace:
     vertices: list[list[float]]
     tetrahedra: list[list[int]]
     bounds: Any
+    locomotion: str | None = None  # set when the hull is aligned to a locomotion
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @classmethod
@@ -227,6 +255,7 @@ class ActionSpace:
             vertices=list(data.get("vertices", [])),
             tetrahedra=list(data.get("tetrahedra", [])),
             bounds=data.get("bounds"),
+            locomotion=data.get("locomotion"),
             raw=dict(data),
         )
 

@@ -19,7 +19,7 @@ import json
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from websockets.asyncio.client import connect as async_connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus
@@ -38,9 +38,7 @@ from .errors import (
 )
 from .frames import Frame, binary_frame_size, decode_binary_frame, frame_from_json
 from .models import HANDS, Skeleton, SpliceReport, _vec3
-
-if TYPE_CHECKING:
-    from .client import RetryPolicy
+from .retry import RetryPolicy
 
 ENCODINGS = ("json", "binary")
 PACES = ("realtime", "asap")
