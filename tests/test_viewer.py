@@ -43,6 +43,10 @@ def page(browser):
     pg = context.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
+    # A file the page asks for and does not get (e.g. a 404 favicon) is an error too. API answers
+    # (/v1/...) are the page's own business: e.g. a 422 for the hull of an action that has none.
+    pg.on("requestfailed", lambda r: errors.append(f"request failed: {r.url} ({r.failure})"))
+    pg.on("response", lambda r: r.status >= 400 and "/v1/" not in r.url and errors.append(f"HTTP {r.status}: {r.url}"))
     pg.errors = errors
     yield pg
     context.close()
@@ -132,6 +136,16 @@ def test_viewer_shows_hulls_on_request(live_server, page):
     page.wait_for_timeout(800)
     with_hulls = _canvas_pixels(page)
     assert (np.abs(with_hulls - without).max(axis=-1) > 0.1).sum() > 300
+    assert not page.errors, page.errors
+
+
+def test_viewer_page_gets_its_icon(live_server, page):
+    icons = []
+    page.on("response", lambda r: "favicon" in r.url and icons.append((r.status, r.headers.get("content-type"))))
+    page.goto(f"{live_server.base_url}/viewer?autostart=0")
+    page.wait_for_function("window.__viewer && window.__viewer.ready === true", timeout=30_000)
+    page.wait_for_timeout(500)  # the browser asks for the icon after the page
+    assert icons and icons[0][0] == 200 and icons[0][1].startswith("image/svg+xml"), icons
     assert not page.errors, page.errors
 
 
