@@ -101,7 +101,7 @@ class SpliceClient(_Common):
     """Blocking client. Use as a context manager or call ``close()``.
 
     >>> with SpliceClient("http://127.0.0.1:8000") as c:
-    ...     report = c.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", (0.6, 1.3, 2.6))))
+    ...     report = c.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", (0.45, 1.3, 2.6))))
     """
 
     def __init__(
