@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from fastapi import APIRouter, WebSocket
 
-from ..state import get_state
+from ..openapi import STREAM_PATH
+from ..state import State
 from ..streaming import serve_stream
 
 router = APIRouter()
 
 
-@router.websocket("/v1/stream")
-async def stream(websocket: WebSocket) -> None:
-    await serve_stream(websocket, get_state(websocket))
+@router.websocket(STREAM_PATH)
+async def stream(websocket: WebSocket, state: State) -> None:
+    await serve_stream(websocket, state)

@@ -52,7 +52,7 @@ async def viewer_file(name: str, state: State) -> FileResponse:
 @router.get("/viewer/vendor/three/{path:path}")
 async def three_file(path: str, state: State) -> FileResponse:
     """three.js as installed by `npm ci` in the viewer folder (the page imports it as modules)."""
-    three = viewer_root(state) / "node_modules" / "three"
+    three = (viewer_root(state) / "node_modules" / "three").resolve()  # node_modules may be a link
     file = (three / path).resolve()
     if not file.is_relative_to(three) or not file.is_file():
         raise _not_found(path)
