@@ -361,7 +361,9 @@ def find_cycle(clip: Clip, contacts, partition=None, search_frames: int = 3) -> 
 
     Candidates are consecutive contact starts of one foot (a stride); each end is refined
     within +-search_frames to the frame whose pose (joint positions in the character frame)
-    and velocity best match the first frame's. The chosen (first, last) minimise that mismatch.
+    and velocity best match the first frame's. The chosen (first, last) minimise that mismatch,
+    plus a penalty for a cycle that holds a burst of joint acceleration (capture noise such as
+    16_35's first frames, whose neck spins at 700 deg/s): looped, it would hitch every cycle.
     Raises MotionspliceError if no foot has two contacts.
     """
     from motionsplice.errors import MotionspliceError
@@ -369,21 +371,44 @@ def find_cycle(clip: Clip, contacts, partition=None, search_frames: int = 3) -> 
     part = _partition_for(clip, partition)
     feats = _pose_features(clip, part)
     vel = np.gradient(feats, axis=0) * clip.fps
+    bursts = _trunk_bursts(clip, part)
     best: tuple[float, int, int] | None = None
     for intervals in (contacts.left, contacts.right):
         starts = np.asarray(intervals, dtype=np.int64).reshape(-1, 2)[:, 0]
         for a, b in itertools.pairwise(starts):
             for end in range(max(b - search_frames, a + 2), min(b + search_frames, clip.num_frames - 1) + 1):
                 # 1 m/s of velocity mismatch costs as much as 0.1 m of pose mismatch
+                burst = float(bursts[a : end + 1].max())
                 cost = float(
                     np.mean(np.linalg.norm(feats[end] - feats[a], axis=-1))
                     + 0.1 * np.mean(np.linalg.norm(vel[end] - vel[a], axis=-1))
+                    + BURST_COST_M * max(0.0, burst - BURST_RATIO)
                 )
                 if best is None or cost < best[0]:
                     best = (cost, int(a), int(end))
     if best is None:
         raise MotionspliceError("no foot has two contacts: cannot find a gait cycle")
     return best[1], best[2]
+
+
+# A frame where a trunk joint (spine, neck, head) turns more than BURST_RATIO times its median
+# speed in the clip is a burst; each ratio point above it costs a cycle as much as BURST_COST_M of
+# pose mismatch.
+BURST_RATIO = 4.0
+BURST_COST_M = 0.02
+
+
+def _trunk_bursts(clip: Clip, partition) -> np.ndarray:
+    """(F,) per frame the largest trunk-joint angular speed over that joint's median speed."""
+    out = np.zeros(clip.num_frames)
+    trunk = np.asarray(partition.trunk, dtype=np.int64)
+    if clip.num_frames < 3 or not len(trunk):
+        return out
+    rot = clip.local_rot[:, trunk]
+    speed = quat.angle_between(rot[1:], rot[:-1]) * clip.fps  # (F-1, T)
+    ratio = speed / np.maximum(np.median(speed, axis=0), 1e-6)
+    out[1:] = ratio.max(axis=1)
+    return out
 
 
 def _seam_ramps(count: int, blend: int) -> tuple[np.ndarray, np.ndarray]:

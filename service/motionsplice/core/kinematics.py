@@ -7,22 +7,34 @@ slice; each step is then a few dozen elementwise operations on contiguous `(n, F
 Same maths as `quat.mul` / `quat.rotate`, several times faster than applying them joint by
 joint to `(F, J, 4)` slices.
 
-`pose_positions` is the fast path beside it for ONE pose of a dozen joints (the hand's chain,
+`pose_transforms` is the fast path beside it for ONE pose of a dozen joints (the hand's chain,
 evaluated many times by the blending solvers): plain float arithmetic, which beats numpy's
 per-call overhead there by about 20x.
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 
 def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
     """Joint indices grouped by depth (root first), each group in ascending order."""
+    return list(_levels(tuple(int(p) for p in parents))[0])
+
+
+@lru_cache(maxsize=64)
+def _levels(parents: tuple[int, ...]) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+    """(levels, level-major joint order, joint -> slot in that order) of a hierarchy, computed once."""
     depth = np.zeros(len(parents), dtype=np.int64)
     for j in range(1, len(parents)):
         depth[j] = depth[parents[j]] + 1
-    return [np.flatnonzero(depth == d) for d in range(int(depth.max(initial=0)) + 1)]
+    levels = tuple(np.flatnonzero(depth == d) for d in range(int(depth.max(initial=0)) + 1))
+    order = np.concatenate(levels)
+    slot = np.empty_like(order)
+    slot[order] = np.arange(len(order))
+    return levels, order, slot
 
 
 def forward_kinematics(
@@ -41,10 +53,7 @@ def forward_kinematics(
     rotations: False skips assembling the world rotations (returned as None)
     """
     parents = np.asarray(parents)
-    levels = depth_levels(parents)
-    order = np.concatenate(levels)  # level-major joint order
-    slot = np.empty_like(order)
-    slot[order] = np.arange(len(order))  # joint index -> position in level-major order
+    levels, order, slot = _levels(tuple(parents.tolist()))  # level-major order; joint -> its position
     # component-major, level-major copies of the inputs
     local = local_rot[:, order].transpose(2, 1, 0).copy()  # (4, J, F)
     world = np.empty_like(local)
@@ -106,14 +115,14 @@ def _rotate_f(q, v) -> tuple[float, float, float]:
     )
 
 
-def pose_positions(
+def pose_transforms(
     parent_slots: list[int],
     offsets: list[tuple[float, float, float]],
     local_rot: list[list[float]],
     root_pos,
     root_rot,
-) -> list[tuple[float, float, float]]:
-    """World positions of one pose of n joints in topological order (slot 0 is the root).
+) -> tuple[list[tuple[float, float, float]], list[tuple[float, float, float, float]]]:
+    """World (positions, rotations) of one pose of n joints in topological order (slot 0 is the root).
 
     parent_slots[i]: slot of joint i's parent (unused for slot 0); offsets[i]: its rest offset;
     local_rot[i]: its local rotation (x, y, z, w), slot 0's replaced by root_rot; all plain floats.
@@ -125,4 +134,82 @@ def pose_positions(
         rotated = _rotate_f(g_rot[p], offsets[s])
         g_pos.append((g_pos[p][0] + rotated[0], g_pos[p][1] + rotated[1], g_pos[p][2] + rotated[2]))
         g_rot.append(_mul_f(g_rot[p], local_rot[s]))
-    return g_pos
+    return g_pos, g_rot
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Shortest-arc unit quaternions (..., 4) taking directions a (..., 3) to directions b."""
+    from motionsplice.core import quat
+
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-300)
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-300)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=-1, keepdims=True)
+    c = np.clip(np.sum(a * b, axis=-1, keepdims=True), -1.0, 1.0)
+    # opposite directions: half a turn about any axis perpendicular to a
+    perp = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+    perp = perp / np.maximum(np.linalg.norm(perp, axis=-1, keepdims=True), 1e-300)
+    unit = np.where(s > 1e-12, axis / np.maximum(s, 1e-300), np.where(c < 0, perp, 0.0))
+    return quat.from_rotvec(unit * np.arctan2(s, c))
+
+
+def two_bone_ik(
+    root: np.ndarray,
+    mid: np.ndarray,
+    end: np.ndarray,
+    target: np.ndarray,
+    pole: np.ndarray | None = None,
+    bend_axis_hint: np.ndarray | None = None,
+    min_inner_rad: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """World delta rotations (root_delta, mid_delta) (..., 4) that bring `end` onto `target`.
+
+    The one analytic two-bone IK (shoulder-elbow-hand, hip-knee-ankle), vectorised over leading
+    axes. Apply mid_delta about `mid` to the lower bone, then root_delta about `root` to the whole
+    limb. The hinge bends in its current plane (bend_axis_hint, else a perpendicular, where the
+    limb is straight); the hinge's inner angle stays >= min_inner_rad; targets out of reach are
+    approached as far as the bones allow. pole (world directions) swivels the limb about the
+    root-target line so the middle joint points that way; without it the swivel is the least
+    rotation from the current pose.
+    """
+    from motionsplice.core import quat
+
+    root, mid, end, target = (np.asarray(v, dtype=float) for v in (root, mid, end, target))
+    upper = np.linalg.norm(mid - root, axis=-1)
+    lower = np.linalg.norm(end - mid, axis=-1)
+    closest = np.sqrt(np.maximum(upper**2 + lower**2 - 2 * upper * lower * np.cos(min_inner_rad), 0.0))
+    reach = np.clip(
+        np.linalg.norm(target - root, axis=-1), np.maximum(closest, np.abs(upper - lower) + 1e-6), upper + lower - 1e-6
+    )
+    to_root, to_end = root - mid, end - mid
+    axis = np.cross(to_root, to_end)
+    straight = np.linalg.norm(axis, axis=-1) < 1e-9 * upper * lower
+    if np.any(straight):
+        hint = np.broadcast_to([1.0, 0.0, 0.0] if bend_axis_hint is None else bend_axis_hint, axis.shape)
+        u = to_root / upper[..., None]
+        fallback = hint - np.sum(hint * u, axis=-1, keepdims=True) * u
+        weak = np.linalg.norm(fallback, axis=-1) < 1e-9
+        fallback = np.where(weak[..., None], np.cross(u, [0.0, 0.0, 1.0]), fallback)
+        axis = np.where(straight[..., None], fallback, axis)
+    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    cos_now = np.sum(to_root * to_end, axis=-1) / (upper * lower)
+    current = np.arccos(np.clip(cos_now, -1.0, 1.0))
+    wanted = np.arccos(np.clip((upper**2 + lower**2 - reach**2) / (2 * upper * lower), -1.0, 1.0))
+    # rotating to_end about (to_root x to_end) opens the hinge
+    mid_delta = quat.from_rotvec(axis * (wanted - current)[..., None])
+    new_end = mid + quat.rotate(mid_delta, to_end)
+    root_delta = rotation_between(new_end - root, target - root)
+    if pole is not None:
+        line = target - root
+        line = line / np.linalg.norm(line, axis=-1, keepdims=True)
+        bent = quat.rotate(root_delta, mid - root)
+        have = bent - np.sum(bent * line, axis=-1, keepdims=True) * line
+        pole = np.broadcast_to(np.asarray(pole, dtype=float), have.shape)
+        want = pole - np.sum(pole * line, axis=-1, keepdims=True) * line
+        ok = (np.linalg.norm(have, axis=-1) > 1e-9) & (np.linalg.norm(want, axis=-1) > 1e-9)
+        angle = np.arctan2(np.sum(np.cross(have, want) * line, axis=-1), np.sum(have * want, axis=-1))
+        swivel = quat.from_rotvec(line * np.where(ok, angle, 0.0)[..., None])
+        root_delta = quat.mul(swivel, root_delta)
+    return root_delta, mid_delta

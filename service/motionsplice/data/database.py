@@ -18,6 +18,7 @@ from motionsplice.errors import RequestError
 
 HANDS = ("left", "right")
 ACTION_KINDS = ("reach", "punch", "knock", "drink", "other")
+EFFECTOR_KINDS = ("palm", "wrist", "fingertip")  # the point of the hand that meets a target
 
 
 @dataclass
@@ -42,6 +43,10 @@ class Action:
     hand: str  # "left" | "right"
     kind: str  # one of ACTION_KINDS
     examples: list[ActionExample]
+    # how far the splice may change the captured tempo, as (slowest, fastest) time-scale factors;
+    # None: the kind's default (method.time_alignment.TEMPO_RANGES)
+    tempo_range: tuple[float, float] | None = None
+    effector: str | None = None  # "palm" | "wrist" | "fingertip"; None: the palm
 
 
 @dataclass

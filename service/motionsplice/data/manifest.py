@@ -15,6 +15,7 @@ from motionsplice.core.clip import Clip
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.data.database import (
     ACTION_KINDS,
+    EFFECTOR_KINDS,
     HANDS,
     Action,
     ActionExample,
@@ -52,6 +53,10 @@ from motionsplice.errors import ManifestError, MotionspliceError
 #   apex = [137, 313]                 # optional apex frames (file frames); detected when absent
 #   mirror = true                     # also register the mirror image for the other hand
 #   window_s = 1.0                    # optional: an example spans at most this before/after its apex
+#   tempo_range = [0.85, 1.15]        # optional: how far the splice may slow down / speed up the
+#                                     # captured tempo (default by kind: reach 0.5-2, punch and
+#                                     # knock 0.85-1.15, drink and other 0.75-1.25)
+#   effector = "palm"                 # optional: palm (default) | wrist | fingertip meets the target
 #
 # Each apex gives one example, split from the clip around it (see split_examples).
 
@@ -59,6 +64,7 @@ _TOP_KEYS = {"name", "root", "scale", "height_m", "fps", "retarget", "reference"
              "locomotion", "actions", "description"}  # fmt: skip
 _LOCO_KEYS = {"id", "file", "frames", "loop", "cycle", "scale", "height_m", "description"}
 _ACTION_KEYS = {"id", "hand", "kind", "file", "frames", "apex", "mirror", "window_s", "scale", "height_m",
+                "tempo_range", "effector",
                 "description"}  # fmt: skip
 
 
@@ -362,6 +368,19 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
             raise _fail(where, f"unknown kind {kind!r}; use one of {list(ACTION_KINDS)}")
         if (hand, aid) in seen_actions:
             raise _fail(where, f"duplicate {hand}-hand action {aid!r}")
+        tempo = entry.get("tempo_range")
+        if tempo is not None and not (
+            isinstance(tempo, list)
+            and len(tempo) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in tempo)
+            and 0 < tempo[0] <= 1 <= tempo[1]
+        ):
+            raise _fail(
+                where, f"'tempo_range' must be [slowest, fastest] time scales with 0 < a <= 1 <= b, got {tempo!r}"
+            )
+        effector = _typed(entry, "effector", str, where, None)
+        if effector is not None and effector not in EFFECTOR_KINDS:
+            raise _fail(where, f"unknown effector {effector!r}; use one of {list(EFFECTOR_KINDS)}")
         seen_actions.add((hand, aid))
     reference_id = _typed(data, "reference", str, name, loco_entries[0]["id"])
     if reference_id not in loco_ids:
@@ -400,7 +419,11 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
         src = sources[("actions", i)]
         examples = _build_action_examples(entry, where, src, partition_for(src.clip, where), fps)
         hand, aid = entry["hand"], entry["id"]
-        actions[hand].setdefault(aid, Action(aid, hand, entry["kind"], [])).examples.extend(examples)
+        options = {
+            "tempo_range": tuple(float(v) for v in entry["tempo_range"]) if "tempo_range" in entry else None,
+            "effector": entry.get("effector"),
+        }
+        actions[hand].setdefault(aid, Action(aid, hand, entry["kind"], [], **options)).examples.extend(examples)
         if entry.get("mirror", False):
             other = "left" if hand == "right" else "right"
             mirrored = [ActionExample(mirror(ex.clip), ex.apex_frame, f"{ex.source} (mirrored)") for ex in examples]
@@ -408,7 +431,7 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
                 mirrored = [
                     ActionExample(_on_reference(ex.clip, skeleton), ex.apex_frame, ex.source) for ex in mirrored
                 ]
-            target = actions[other].setdefault(aid, Action(aid, other, entry["kind"], []))
+            target = actions[other].setdefault(aid, Action(aid, other, entry["kind"], [], **options))
             if target.kind != entry["kind"]:
                 raise _fail(where, f"mirrored {other}-hand action {aid!r} has kind {target.kind!r}")
             target.examples.extend(mirrored)

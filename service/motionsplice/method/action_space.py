@@ -61,18 +61,48 @@ def clip_character_frame(clip: Clip, frame: int, partition: BodyPartition) -> tu
     return character_frame_from_hips(clip.root_pos[frame], pos[left], pos[right])
 
 
-def apex_hand_position(example: ActionExample, partition: BodyPartition, hand: str) -> np.ndarray:
-    """The hand joint's position (3,) at the example's apex frame, in that frame's character frame."""
+def apex_hand_position(example: ActionExample, partition: BodyPartition, hand: str, effector=None) -> np.ndarray:
+    """The effector's position (3,) at the example's apex frame, in that frame's character frame: one vertex.
+
+    effector: a `contact.Effector` (default: the hand joint itself, the wrist).
+    """
     clip = example.clip
     if not 0 <= example.apex_frame < clip.num_frames:
         raise DegenerateActionSpaceError(
             f"example {example.source!r}: apex frame {example.apex_frame} outside its {clip.num_frames} frames"
         )
     frame = example.apex_frame
-    pos = clip.slice(frame, frame + 1).global_positions()[0]
+    pos, rot = clip.slice(frame, frame + 1).global_transforms()
     left, right = hip_joints(partition, clip.skeleton.parents)
-    origin, heading = character_frame_from_hips(clip.root_pos[frame], pos[left], pos[right])
-    return to_character_frame(pos[partition.hand(hand)], origin, heading)
+    origin, heading = character_frame_from_hips(clip.root_pos[frame], pos[0, left], pos[0, right])
+    point = pos[0, partition.hand(hand)] if effector is None else effector.positions(pos, rot)[0]
+    return to_character_frame(point, origin, heading)
+
+
+def apex_points(examples: Sequence[ActionExample], partition: BodyPartition, hand: str, effector=None) -> np.ndarray:
+    """(K, 3) `apex_hand_position` of many examples of one rig, in one FK pass over their apex frames."""
+    examples = list(examples)
+    if not examples:
+        return np.zeros((0, 3))
+    skeleton = examples[0].clip.skeleton
+    if not all(e.clip.skeleton is skeleton and e.clip.local_translation is None for e in examples):
+        return np.array([apex_hand_position(e, partition, hand, effector) for e in examples]).reshape(-1, 3)
+    for e in examples:
+        if not 0 <= e.apex_frame < e.clip.num_frames:
+            raise DegenerateActionSpaceError(
+                f"example {e.source!r}: apex frame {e.apex_frame} outside its {e.clip.num_frames} frames"
+            )
+    apex = Clip(
+        skeleton,
+        np.array([e.clip.root_pos[e.apex_frame] for e in examples]),
+        np.array([e.clip.local_rot[e.apex_frame] for e in examples]),
+        examples[0].clip.fps,
+    )
+    pos, rot = apex.global_transforms()
+    left, right = hip_joints(partition, skeleton.parents)
+    origin, heading = character_frame_from_hips(apex.root_pos, pos[:, left], pos[:, right])
+    point = pos[:, partition.hand(hand)] if effector is None else effector.positions(pos, rot)
+    return to_character_frame(point, origin, heading)
 
 
 # -- geometry helpers ------------------------------------------------------------------------------
@@ -168,18 +198,20 @@ class ActionSpace:
         self.tetrahedra = np.asarray(self._delaunay.simplices, dtype=np.int64)  # (T, 4)
         self.hull_triangles = np.asarray(self._delaunay.convex_hull, dtype=np.int64)  # (M, 3)
         hull = ConvexHull(vertices)
-        self._facet_normals = hull.equations[:, :3]  # outward unit normals
-        self._facet_offsets = hull.equations[:, 3]
+        self.facet_normals = hull.equations[:, :3]  # outward unit normals
+        self.facet_offsets = hull.equations[:, 3]
 
     # -- construction --------------------------------------------------------------------------
     @classmethod
-    def from_examples(cls, examples: Sequence[ActionExample], partition: BodyPartition, hand: str) -> ActionSpace:
-        vertices = np.array([apex_hand_position(e, partition, hand) for e in examples]).reshape(-1, 3)
+    def from_examples(
+        cls, examples: Sequence[ActionExample], partition: BodyPartition, hand: str, effector=None
+    ) -> ActionSpace:
+        vertices = apex_points(examples, partition, hand, effector)
         return cls(hand, vertices, [e.source for e in examples])
 
     @classmethod
-    def from_action(cls, action: Action, partition: BodyPartition) -> ActionSpace:
-        return cls.from_examples(action.examples, partition, action.hand)
+    def from_action(cls, action: Action, partition: BodyPartition, effector=None) -> ActionSpace:
+        return cls.from_examples(action.examples, partition, action.hand, effector)
 
     @classmethod
     def from_vertices(cls, hand: str, vertices: np.ndarray) -> ActionSpace:
@@ -246,7 +278,7 @@ class ActionSpace:
         pts = np.asarray(points, dtype=float)
         flat = pts.reshape(-1, 3)
         # for a convex hull, the distance of an inside point to the surface is its least facet distance
-        inside_depth = -(flat @ self._facet_normals.T + self._facet_offsets).max(axis=1)
+        inside_depth = -(flat @ self.facet_normals.T + self.facet_offsets).max(axis=1)
         out = inside_depth.copy()
         for i in np.nonzero(inside_depth < 0)[0]:
             out[i] = -self.nearest_reachable(flat[i])[1]

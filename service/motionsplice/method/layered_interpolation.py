@@ -379,3 +379,49 @@ def trunk_error_deg(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     # via the relative rotation's vector part: accurate for small angles, unlike arccos(dot)
     rel = quat.mul(quat.conj(t), p)
     return np.degrees(2.0 * np.arctan2(np.linalg.norm(rel[..., :3], axis=-1), np.abs(rel[..., 3])))
+
+
+# -- the additive trunk layer (DESIGN.md Sec. 9b-9c) --------------------------------------------------
+
+TRUNK_MODES = ("additive", "replace")
+
+
+def action_trunk_deltas(action_trunk: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(F, T, 3) what an action adds to the trunk: rotvec(reference^-1 * q(t)) per joint (local space).
+
+    reference (T, 4): the action's own neutral trunk (its first frame, where the hand is at rest),
+    so a standing actor's posture is not carried onto a walking one; only the action's motion is.
+    The same DOFs as eqs. 1-3 (`trunk_deviation`), so the fitted weights apply to them directly.
+    """
+    return trunk_deviation(np.asarray(action_trunk, dtype=float), np.asarray(reference, dtype=float))
+
+
+def additive_trunk(
+    locomotion_trunk: np.ndarray,
+    left_delta: np.ndarray | None,
+    right_delta: np.ndarray | None,
+    weights: TrunkWeights,
+    left_activity: np.ndarray | None = None,
+    right_activity: np.ndarray | None = None,
+) -> np.ndarray:
+    """(F, T, 4) the locomotion's trunk with both actions' deltas added, weighted per DOF by eq. 1.
+
+    q_out = q_loco * exp(w_left dL + w_right dR), as engines apply a local-space additive
+    animation (base * additive). A hand without an action contributes nothing (None); activities
+    (F,) in [0, 1] fade a layer in and out and gate the weights as in `layer_deviations`, so a lone
+    action counts fully. The gait's own trunk motion (counter-rotation, a run's lean) goes on.
+    """
+    base = np.asarray(locomotion_trunk, dtype=float)
+    zero = np.zeros((*base.shape[:-1], 3))
+    d_left = zero if left_delta is None else np.asarray(left_delta, dtype=float)
+    d_right = zero if right_delta is None else np.asarray(right_delta, dtype=float)
+    frames = base.shape[0]
+    a_left = np.zeros(frames) if left_delta is None else _unit_activity(left_activity, frames)
+    a_right = np.zeros(frames) if right_delta is None else _unit_activity(right_activity, frames)
+    d_left = d_left * a_left[:, None, None]
+    d_right = d_right * a_right[:, None, None]
+    return from_deviation(base, layer_deviations(d_left, d_right, weights, a_left, a_right))
+
+
+def _unit_activity(activity: np.ndarray | None, frames: int) -> np.ndarray:
+    return np.ones(frames) if activity is None else np.clip(np.asarray(activity, dtype=float).reshape(frames), 0, 1)

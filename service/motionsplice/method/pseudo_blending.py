@@ -61,11 +61,12 @@ from scipy.optimize import minimize
 from motionsplice.core import quat
 from motionsplice.core.body_partition import BodyPartition, hip_joints
 from motionsplice.core.clip import Clip, character_frame_from_hips, to_character_frame
-from motionsplice.core.kinematics import pose_positions
+from motionsplice.core.kinematics import forward_kinematics, pose_transforms
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.data.database import ActionExample
 from motionsplice.errors import MotionspliceError
 from motionsplice.method.action_space import ActionSpace, barycentric_weights
+from motionsplice.method.contact import effector_for
 
 DEFAULT_METHOD = "secant"
 METHODS = ("pseudo", "ipb", "shift", "secant", "inverse")
@@ -214,19 +215,33 @@ def blend_pose(stack: ExampleStack, weights: np.ndarray, frame: int) -> tuple[np
     return w @ stack.root_pos[:, frame], blend_rotations(stack.local_rot[:, frame], w)
 
 
-def blend_clip(stack: ExampleStack, weights: np.ndarray, source: str | None = None) -> ActionExample:
-    """The blended action: a whole-body Clip at the stack's rate and its apex frame index."""
+def blend_clip(
+    stack: ExampleStack, weights: np.ndarray, source: str | None = None, joints: np.ndarray | None = None
+) -> ActionExample:
+    """The blended action: a whole-body Clip at the stack's rate and its apex frame index.
+
+    joints: blend only these (e.g. the ones a splice takes from the action: the trunk and one arm);
+    the others come from the example with the largest weight. The root is the weighted mean.
+    """
     w = _check_weights(weights, stack.num_examples)
     root = np.einsum("k,kfi->fi", w, stack.root_pos)
-    rot = quat.make_continuous(blend_rotations(stack.local_rot, w), axis=0)
+    active = np.nonzero(np.abs(w) > 1e-12)[0]  # the few blended examples, indexed before the joints
+    if joints is None:
+        rot = blend_rotations(stack.local_rot[active], w[active])
+    else:
+        joints = np.asarray(joints, dtype=np.int64)
+        rot = stack.local_rot[int(np.argmax(w))].copy()
+        rot[:, joints] = blend_rotations(stack.local_rot[active][:, :, joints], w[active])
+    rot = quat.make_continuous(rot, axis=0)
     clip = Clip(stack.skeleton, root, rot, stack.fps)
     if source is None:
-        active = np.nonzero(np.abs(w) > 1e-12)[0]
         source = "blend(" + ", ".join(f"{stack.sources[k]}:{w[k]:.3f}" for k in active) + ")"
     return ActionExample(clip=clip, apex_frame=stack.apex_frame, source=source)
 
 
 # -- the apex evaluator ----------------------------------------------------------------------------
+
+PoseInContext = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,14 +249,16 @@ class BlendContext:
     """The body the blended arm is attached to at the apex.
 
     root_pos (3,), root_rot (4,): the pelvis (root joint) transform, in the frame the target is in.
-    trunk_rot: local rotations (T, 4) of partition.trunk's joints in that order; None keeps the
-        blend's own trunk; a callable maps the blend's trunk rotations (T, 4) to the final ones
-        (e.g. layered interpolation with the other hand's trunk).
+    pose: None keeps the blend's own body above the pelvis; else a callable
+        (apex (..., J, 4), reference (..., J, 4)) -> (..., J, 4) local rotations in context, given the
+        blend's apex pose and its reference pose (the action's first frame, hand at rest), e.g. the
+        locomotion's trunk with the action's trunk delta and the other hand's layer (eq. 1), and the
+        arm's attachment. It must broadcast over leading axes (K examples at once for hull vertices).
     """
 
     root_pos: np.ndarray
     root_rot: np.ndarray
-    trunk_rot: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None
+    pose: PoseInContext | None = None
 
 
 def context_from_clip(
@@ -265,66 +282,88 @@ def context_from_clip(
         origin, heading = character_frame_from_hips(root_pos, pos[left], pos[right])
         root_pos = to_character_frame(root_pos, origin, heading)
         root_rot = quat.mul(quat.conj(heading), root_rot)
-    trunk = clip.local_rot[frame, partition.trunk].copy() if use_clip_trunk else None
-    return BlendContext(root_pos=np.array(root_pos), root_rot=np.array(root_rot), trunk_rot=trunk)
+    pose = None
+    if use_clip_trunk:
+        trunk = np.asarray(partition.trunk, dtype=np.int64)
+        clip_trunk = clip.local_rot[frame, trunk].copy()
+
+        def pose(apex: np.ndarray, reference: np.ndarray) -> np.ndarray:
+            out = np.array(apex, dtype=float, copy=True)
+            out[..., trunk, :] = clip_trunk
+            return out
+
+    return BlendContext(root_pos=np.array(root_pos), root_rot=np.array(root_rot), pose=pose)
+
+
+def effector_points(stack_rot: np.ndarray, root_pos: np.ndarray, skeleton: Skeleton, effector) -> np.ndarray:
+    """(..., 3) effector points of poses (..., J, 4) with root positions (..., 3): vectorised FK."""
+    lead = stack_rot.shape[:-2]
+    flat = stack_rot.reshape(-1, skeleton.num_joints, 4)
+    roots = np.broadcast_to(root_pos, (*lead, 3)).reshape(-1, 3)
+    pos, rot = forward_kinematics(skeleton.parents, roots, flat, skeleton.offsets)
+    return effector.positions(pos, rot).reshape(*lead, 3)
 
 
 class ApexEvaluator:
-    """weights (K,) -> hand position (3,) at the apex frame; FK along the needed chains only."""
+    """weights (K,) -> effector position (3,) at the apex frame; FK along the needed chains only."""
 
-    def __init__(self, stack: ExampleStack, partition: BodyPartition, hand: str, context: BlendContext | None = None):
+    def __init__(
+        self,
+        stack: ExampleStack,
+        partition: BodyPartition,
+        hand: str,
+        context: BlendContext | None = None,
+        effector=None,
+    ):
         if hand not in ("left", "right"):
             raise BlendingError(f"hand must be 'left' or 'right', got {hand!r}")
         sk = stack.skeleton
         self.stack = stack
         self.hand = hand
         self.context = context
+        self.effector = effector_for(sk, partition, hand, "wrist") if effector is None else effector
         self.calls = 0
-        hand_joint = partition.hand(hand)
-        needed = set(sk.chain(hand_joint))
+        needed = set(sk.chain(self.effector.joint))
         self._hips = hip_joints(partition, sk.parents)
         if context is None:  # the blended body's own character frame needs the hips
             for j in self._hips:
                 needed |= set(sk.chain(j))
         self._joints = np.array(sorted(needed), dtype=np.int64)  # topological order
         where = {int(j): i for i, j in enumerate(self._joints)}
-        self._parent_slot = np.array([where.get(int(sk.parents[j]), -1) for j in self._joints])
-        self._offsets = sk.offsets[self._joints]
-        self._offset_list = [tuple(o) for o in self._offsets.tolist()]
-        self._parent_list = [int(p) for p in self._parent_slot]
-        self._hand_slot = where[hand_joint]
+        self._offset_list = [tuple(o) for o in sk.offsets[self._joints].tolist()]
+        self._parent_list = [where.get(int(sk.parents[j]), -1) for j in self._joints]
+        self._end_slot = where[self.effector.joint]
         self._hip_slots = (where.get(self._hips[0], -1), where.get(self._hips[1], -1))
         apex = stack.apex_frame
-        self._rot = stack.local_rot[:, apex][:, self._joints]  # (K, n, 4)
         self._root = stack.root_pos[:, apex]  # (K, 3)
-        trunk = [int(j) for j in partition.trunk]
-        self._trunk_joints = np.array(trunk, dtype=np.int64)
-        self._trunk_slots = np.array([where.get(j, -1) for j in trunk])
+        if context is not None and context.pose is not None:
+            # the context's pose sees the trunk and the arm too: blend those joints as well
+            self._blended = np.array(
+                sorted(needed | {int(j) for j in partition.trunk} | {int(j) for j in partition.arm(hand)}),
+                dtype=np.int64,
+            )
+            self._apex = stack.local_rot[:, apex][:, self._blended]
+            self._reference = stack.local_rot[:, 0][:, self._blended]
+        else:
+            self._blended = self._joints
+            self._apex = stack.local_rot[:, apex][:, self._joints]
         if context is not None:
             self._ctx_root_pos = np.asarray(context.root_pos, dtype=float).reshape(3)
             self._ctx_root_rot = quat.normalize(np.asarray(context.root_rot, dtype=float).reshape(4))
-            tr = context.trunk_rot
-            if tr is not None and not callable(tr):
-                tr = np.asarray(tr, dtype=float)
-                if tr.shape != (len(trunk), 4):
-                    raise BlendingError(f"context trunk_rot must be ({len(trunk)}, 4), got {tr.shape}")
-            self._ctx_trunk = tr
 
     def local_rotations(self, weights: np.ndarray) -> np.ndarray:
-        """Blended (and context-replaced) local rotations of the evaluated joints, (n, 4)."""
+        """Blended (and placed in context) local rotations of the evaluated joints, (n, 4)."""
         w = _check_weights(weights, self.stack.num_examples)
-        rot = blend_rotations(self._rot, w)
-        if self.context is not None and self._ctx_trunk is not None:
-            if callable(self._ctx_trunk):
-                # the callable sees the blend's whole trunk, so blend the joints outside the chain too
-                apex_rot = self.stack.local_rot[:, self.stack.apex_frame]
-                trunk_full = blend_rotations(apex_rot[:, self._trunk_joints], w)
-                new = np.asarray(self._ctx_trunk(trunk_full), dtype=float)
-            else:
-                new = self._ctx_trunk
-            inside = self._trunk_slots >= 0
-            rot[self._trunk_slots[inside]] = new[inside]
-        return rot
+        active = np.nonzero(np.abs(w) > 1e-12)[0]
+        rot = blend_rotations(self._apex[active], w[active])
+        if self.context is None or self.context.pose is None:
+            return rot
+        joints = self.stack.skeleton.num_joints
+        apex = np.broadcast_to(quat.IDENTITY, (joints, 4)).copy()
+        reference = apex.copy()
+        apex[self._blended] = rot
+        reference[self._blended] = blend_rotations(self._reference[active], w[active])
+        return np.asarray(self.context.pose(apex, reference), dtype=float)[self._joints]
 
     def __call__(self, weights: np.ndarray) -> np.ndarray:
         self.calls += 1
@@ -336,21 +375,23 @@ class ApexEvaluator:
         else:
             root_pos = self._ctx_root_pos
             root_rot = self._ctx_root_rot
-        positions = pose_positions(self._parent_list, self._offset_list, rot.tolist(), root_pos, root_rot)
-        hand = np.array(positions[self._hand_slot])
+        positions, rotations = pose_transforms(self._parent_list, self._offset_list, rot.tolist(), root_pos, root_rot)
+        end = np.array(positions[self._end_slot]) + quat.rotate(
+            np.array(rotations[self._end_slot]), self.effector.offset_m
+        )
         if self.context is not None:
-            return hand
+            return end
         # in the blended body's own character frame, like the ActionSpace's vertices
         left, right = positions[self._hip_slots[0]], positions[self._hip_slots[1]]
         origin, heading = character_frame_from_hips(np.array(positions[0]), np.array(left), np.array(right))
-        return to_character_frame(hand, origin, heading)
+        return to_character_frame(end, origin, heading)
 
 
 def make_apex_evaluator(
-    stack: ExampleStack, partition: BodyPartition, hand: str, context: BlendContext | None = None
+    stack: ExampleStack, partition: BodyPartition, hand: str, context: BlendContext | None = None, effector=None
 ) -> ApexEvaluator:
-    """weights -> hand position at the apex (see ApexEvaluator and the module docstring)."""
-    return ApexEvaluator(stack, partition, hand, context)
+    """weights -> effector position at the apex (see ApexEvaluator and the module docstring)."""
+    return ApexEvaluator(stack, partition, hand, context, effector)
 
 
 # -- solvers ---------------------------------------------------------------------------------------

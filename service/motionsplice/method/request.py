@@ -38,9 +38,7 @@ def _as_list(value: Any) -> Any:
 
 
 # Strict: numbers only (no true/false or "1.5" coerced into a float); NaN/inf rejected.
-Coordinate = Annotated[
-    float, Strict(), Field(allow_inf_nan=False, ge=-COORDINATE_LIMIT_M, le=COORDINATE_LIMIT_M)
-]
+Coordinate = Annotated[float, Strict(), Field(allow_inf_nan=False, ge=-COORDINATE_LIMIT_M, le=COORDINATE_LIMIT_M)]
 Vec3 = Annotated[
     tuple[Coordinate, Coordinate, Coordinate],
     BeforeValidator(_as_list),
@@ -57,9 +55,9 @@ class StartPose:
     """Where the character starts: a ground point and a heading."""
 
     position: Vec3 = (0.0, 0.0, 0.0)
-    heading_deg: Annotated[
-        float, Strict(), Field(allow_inf_nan=False, ge=-HEADING_LIMIT_DEG, le=HEADING_LIMIT_DEG)
-    ] = Field(default=0.0, description="Yaw about +Y; 0 faces +Z")
+    heading_deg: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=-HEADING_LIMIT_DEG, le=HEADING_LIMIT_DEG)] = (
+        Field(default=0.0, description="Yaw about +Y; 0 faces +Z")
+    )
 
 
 @dataclass(frozen=True, config=_SCHEMA)
@@ -80,6 +78,10 @@ class HandTask:
     )
     start_time_s: Seconds | None = Field(
         default=None, description="Start of a gesture without target (drink, punch...), s from the clip start"
+    )
+    hold_s: Seconds | None = Field(
+        default=None,
+        description="How long the hand stays at its target, s (e.g. pressing a button); default: a short natural hold",
     )
 
 
@@ -179,7 +181,7 @@ def check_request(request: SpliceRequest, limits: Limits) -> SpliceRequest:
         task = request.task(hand)
         if task is None:
             continue
-        for name in ("contact_time_s", "start_time_s"):
+        for name in ("contact_time_s", "start_time_s", "hold_s"):
             value = getattr(task, name)
             if value is not None and value > request.duration_s:
                 raise RequestError(f"{hand} {name} must be in [0, {request.duration_s}] s, got {value}")

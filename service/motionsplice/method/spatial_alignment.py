@@ -55,7 +55,7 @@ import numpy as np
 
 from motionsplice.core import quat
 from motionsplice.core.body_partition import BodyPartition
-from motionsplice.core.clip import Clip
+from motionsplice.core.clip import Clip, character_frame
 from motionsplice.errors import RequestError
 
 ALIGNMENT_MODES = ("pair", "per_frame")
@@ -139,6 +139,23 @@ def horn_rotation(
     return quat.canonical(quat.normalize(q))
 
 
+def heading_rotation(reference_points: np.ndarray, moving_points: np.ndarray) -> np.ndarray:
+    """Horn's fit restricted to rotations about the vertical: the yaw (4,) best mapping moving onto reference.
+
+    With R(theta) the yaw, sum_i |r_i - R m_i|^2 is least at
+    theta = atan2(sum (r_x m_z - r_z m_x), sum (r_x m_x + r_z m_z)) (only the ground-plane
+    components count). reference_points, moving_points: (N, 3) or (F, N, 3) (all points together).
+    """
+    ref = np.asarray(reference_points, dtype=float).reshape(-1, 3)
+    mov = np.asarray(moving_points, dtype=float).reshape(-1, 3)
+    if ref.shape != mov.shape:
+        raise RequestError(f"heading_rotation needs two point arrays of one shape, got {ref.shape} and {mov.shape}")
+    sin_part = np.sum(ref[:, 0] * mov[:, 2] - ref[:, 2] * mov[:, 0])
+    cos_part = np.sum(ref[:, 0] * mov[:, 0] + ref[:, 2] * mov[:, 2])
+    return quat.from_yaw(np.arctan2(sin_part, cos_part))
+
+
+ROTATIONS = ("heading", "horn")
 CLOUDS = ("torso", "upper_body")
 
 
@@ -191,6 +208,19 @@ def upper_body_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "t
     return np.stack([pos[int(j)] for j in joints], axis=1)
 
 
+def character_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "torso") -> np.ndarray:
+    """(F, N, 3) upper-body joints about the base joint in each frame's character frame (Y vertical).
+
+    The cloud for heading-only alignment: unlike the pelvis frame, the character frame keeps the
+    world's vertical, so the gait's pelvis tilt does not leak into the heading.
+    """
+    joints = upper_body_joints(partition, cloud)
+    pos = clip.global_positions()
+    _, heading = character_frame(clip, partition, positions=pos)
+    rel = pos[:, joints] - pos[:, base_joint(partition), None]
+    return quat.rotate(quat.conj(heading)[:, None], rel)
+
+
 def resample_cloud(points: np.ndarray, frame_count: int) -> np.ndarray:
     """(F, N, 3) cloud linearly resampled to `frame_count` frames at normalised times 0..1."""
     frames = points.shape[0]
@@ -214,6 +244,11 @@ def pivot_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "torso"
 
 def pivot_point_clouds(clips: Sequence[Clip], partition: BodyPartition, cloud: str = "torso") -> list[np.ndarray]:
     """`pivot_point_cloud` of many clips of one rig, in one vectorised FK pass over all their frames."""
+    return _batched(clips, pivot_point_cloud, partition, cloud)
+
+
+def _batched(clips: Sequence[Clip], per_clip, partition: BodyPartition, cloud: str) -> list[np.ndarray]:
+    """per_clip(clip, partition, cloud) of many clips of one rig, in one pass over all their frames."""
     clips = list(clips)
     if not clips:
         return []
@@ -225,7 +260,7 @@ def pivot_point_clouds(clips: Sequence[Clip], partition: BodyPartition, cloud: s
         for c in clips
     )
     if not batchable:
-        return [pivot_point_cloud(c, partition, cloud) for c in clips]
+        return [per_clip(c, partition, cloud) for c in clips]
     frames = [c.num_frames for c in clips]
     joined = Clip(
         first.skeleton,
@@ -233,7 +268,7 @@ def pivot_point_clouds(clips: Sequence[Clip], partition: BodyPartition, cloud: s
         np.concatenate([c.local_rot for c in clips]),
         first.fps,
     )
-    points = pivot_point_cloud(joined, partition, cloud)
+    points = per_clip(joined, partition, cloud)
     return np.split(points, np.cumsum(frames)[:-1])
 
 
@@ -288,15 +323,26 @@ def align_point_clouds(
     mode: str = "pair",
     frame_pairs: int | None = None,
     cloud: str = "torso",
+    rotation: str = "horn",
 ) -> UpperBodyAlignment:
-    """`align_upper_body` on precomputed pivot clouds (F, N, 3) (see `pivot_point_cloud`)."""
+    """`align_upper_body` on precomputed clouds (F, N, 3) (`pivot_point_cloud` or `character_point_cloud`).
+
+    rotation: "horn" (any rotation, the paper) or "heading" (about the vertical only: the clouds
+    must then be in the character frame, whose Y is the world's vertical).
+    """
     if mode not in ALIGNMENT_MODES:
         raise RequestError(f"unknown alignment mode {mode!r}; expected one of {ALIGNMENT_MODES}")
+    if rotation not in ROTATIONS:
+        raise RequestError(f"unknown alignment rotation {rotation!r}; expected one of {ROTATIONS}")
     pairs = [normalised_pairs(reference_cloud, m, frame_pairs) for m in moving_clouds]
     ref = np.concatenate([r for r, _ in pairs])
     mov = np.concatenate([m for _, m in pairs])
     before = _rms(ref, mov)
-    if mode == "pair":
+    if rotation == "heading":
+        qr = heading_rotation(ref, mov)
+        after = _rms(ref, quat.rotate(qr, mov))
+        per_frame = None
+    elif mode == "pair":
         # all frame pairs form one cloud: one rotation for the whole pair
         qr = horn_rotation(ref.reshape(-1, 3), mov.reshape(-1, 3))
         after = _rms(ref, quat.rotate(qr, mov))
@@ -308,7 +354,7 @@ def align_point_clouds(
     angle = float(np.degrees(quat.angle_between(qr, quat.IDENTITY)))
     return UpperBodyAlignment(
         qr=qr,
-        mode=mode,
+        mode=mode if rotation == "horn" else "heading",
         cloud=cloud,
         frame_pairs=int(ref.shape[0]),
         rms_before_m=before,
@@ -337,25 +383,45 @@ def apply_alignment(local_rot: np.ndarray, alignment: UpperBodyAlignment | np.nd
 
 
 def precompute_alignments(
-    db, mode: str = "pair", cloud: str = "torso"
+    db, mode: str = "pair", cloud: str = "torso", rotation: str = "horn"
 ) -> dict[tuple[str, str, str], UpperBodyAlignment]:
     """Alignment of every action to every locomotion, keyed (locomotion_id, hand, action_id).
 
     For database load time. Each action's examples are aligned together (one qr per key).
-    `db` is a `database.MotionDatabase`.
+    rotation "horn": the paper's, on pelvis-frame clouds; "heading": about the vertical only, on
+    character-frame clouds. `db` is a `database.MotionDatabase`.
     """
     out: dict[tuple[str, str, str], UpperBodyAlignment] = {}
-    # each clip's cloud is computed once: FK dominates, the Horn fits are cheap
     keys = [(hand, action_id) for hand, actions in db.actions.items() for action_id in actions]
     clips = [ex.clip for hand, action_id in keys for ex in db.actions[hand][action_id].examples]
-    flat = pivot_point_clouds(clips, db.partition, cloud)
+    # each clip's cloud is computed once, all of them in one FK pass: FK dominates, the fits are cheap
+    flat = _batched(clips, character_point_cloud if rotation == "heading" else pivot_point_cloud, db.partition, cloud)
     action_clouds = {}
     for hand, action_id in keys:
         count = len(db.actions[hand][action_id].examples)
         action_clouds[(hand, action_id)], flat = flat[:count], flat[count:]
     for loco_id, loco in db.locomotion.items():
-        ref_cloud = pivot_point_cloud(loco.clip, db.partition, cloud)
+        if rotation == "heading":
+            ref_cloud = character_point_cloud(loco.clip, db.partition, cloud)
+        else:
+            ref_cloud = pivot_point_cloud(loco.clip, db.partition, cloud)
         for (hand, action_id), clouds in action_clouds.items():
             if clouds:
-                out[(loco_id, hand, action_id)] = align_point_clouds(ref_cloud, clouds, mode=mode, cloud=cloud)
+                out[(loco_id, hand, action_id)] = align_point_clouds(
+                    ref_cloud, clouds, mode=mode, cloud=cloud, rotation=rotation
+                )
     return out
+
+
+def arm_attachment(spliced_chest: np.ndarray, source_chest: np.ndarray) -> np.ndarray:
+    """(..., 4) rotation for the arm's root joint so the spliced arm points where the action's did.
+
+    With an additive trunk the arm hangs from the spliced chest: the locomotion's, which leans and
+    turns with the gait, plus the action's own trunk motion. Left as it is, a standing punch
+    spliced on a run aims down by the run's lean and swings with its twist. Applied to the arm
+    root's local rotation (root' = R * root), R = C_spliced^-1 * C_source turns the spliced chest
+    (character frame) into the action's own chest at the same moment (its rest character frame,
+    aligned by qr), so the arm keeps the action's direction in the character frame while its root,
+    the shoulder, rides the gait.
+    """
+    return quat.normalize(quat.mul(quat.conj(spliced_chest), source_chest))

@@ -53,10 +53,21 @@ class ActionSchedule:
     rule: str  # "passing" | "requested" | "earliest" | "gesture"
     shifted_s: float  # > 0 when t_s was negative and the action was moved later by this much
     contact_shift_s: float = 0.0  # passing contact moved by this much to where the target is reachable
+    hold_s: float = 0.0  # the hand stays at its apex this long, centred on the contact time
+
+    @property
+    def arrival_time_s(self) -> float:
+        """When the hand reaches its apex (the hold begins)."""
+        return self.start_time_s + self.apex_offset_s
+
+    @property
+    def release_time_s(self) -> float:
+        """When the hold ends and the hand starts back."""
+        return self.arrival_time_s + self.hold_s
 
     @property
     def end_time_s(self) -> float:
-        return self.start_time_s + self.duration_s
+        return self.start_time_s + self.duration_s + self.hold_s
 
     def to_dict(self) -> dict:
         return {k: float(v) if isinstance(v, float | np.floating) else v for k, v in asdict(self).items()}
@@ -111,6 +122,8 @@ def schedule_action(
     default_start_s: float = DEFAULT_GESTURE_START_S,
     snap_to_frame: bool = True,
     contact_shift_s: float = 0.0,
+    hold_s: float = 0.0,
+    earliest_lead_s: float | None = None,
 ) -> ActionSchedule:
     """Schedule one hand's action (Sec. 4.2): contact time, start time, ease windows.
 
@@ -121,10 +134,16 @@ def schedule_action(
     contact_time_s / start_time_s: optional requested times (contact wins over start)
     snap_to_frame: round the contact time to a frame so the apex is a real output frame
     contact_shift_s: added to a passing t_P (see `reachable_contact_frame`)
+    hold_s:        the hand holds at its apex this long; the contact time is the hold's middle, so
+                   the action reaches its apex hold_s / 2 before it and leaves hold_s / 2 after
+    earliest_lead_s: standing still, how soon the action may start (default: ease_in_s)
     """
     if not (np.isfinite(apex_offset_s) and 0 <= apex_offset_s <= duration_s):
         raise RequestError(f"apex offset {apex_offset_s} must lie within the action's {duration_s} s")
     clip_end_s = (len(root_pos) - 1) / fps
+    half_hold = 0.5 * float(hold_s)
+    reach_s = apex_offset_s + half_hold  # from the start to the contact time
+    lead_s = ease_in_s if earliest_lead_s is None else float(earliest_lead_s)
     if contact_time_s is not None:
         if not (np.isfinite(contact_time_s) and 0 <= contact_time_s <= clip_end_s):
             raise RequestError(f"contact_time_s must lie in [0, {clip_end_s:.3f}] s, got {contact_time_s}")
@@ -133,25 +152,25 @@ def schedule_action(
         t_p, rule = contact_time(root_pos, fps, target).time_s + float(contact_shift_s), "passing"
         t_p = min(max(t_p, 0.0), clip_end_s)
     elif target is not None:
-        t_p, rule = ease_in_s + apex_offset_s, "earliest"
+        t_p, rule = lead_s + reach_s, "earliest"
     else:
         start = default_start_s if start_time_s is None else float(start_time_s)
         if not (np.isfinite(start) and start >= 0):
             raise RequestError(f"start_time_s must be finite and >= 0, got {start_time_s}")
-        t_p, rule = start + apex_offset_s, "gesture"
+        t_p, rule = start + reach_s, "gesture"
     shifted = 0.0
-    if t_p - apex_offset_s < 0:
-        shifted = apex_offset_s - t_p
-        t_p = apex_offset_s
+    if t_p - reach_s < 0:
+        shifted = reach_s - t_p
+        t_p = reach_s
     if snap_to_frame:
         # round up when rounding would make t_s negative again
         frame = np.round(t_p * fps)
-        if frame / fps < apex_offset_s:
-            frame = np.ceil(apex_offset_s * fps - 1e-9)
+        if frame / fps < reach_s:
+            frame = np.ceil(reach_s * fps - 1e-9)
         t_p = float(frame / fps)
     return ActionSchedule(
         contact_time_s=t_p,
-        start_time_s=t_p - apex_offset_s,
+        start_time_s=t_p - reach_s,
         apex_offset_s=float(apex_offset_s),
         duration_s=float(duration_s),
         ease_in_s=float(ease_in_s),
@@ -159,6 +178,7 @@ def schedule_action(
         rule=rule,
         shifted_s=float(shifted),
         contact_shift_s=float(contact_shift_s) if rule == "passing" else 0.0,
+        hold_s=float(hold_s),
     )
 
 
@@ -207,6 +227,48 @@ def action_local_times(times_s: np.ndarray, schedule: ActionSchedule, time_scale
         raise RequestError(f"time scale must be finite and > 0, got {time_scale}")
     local = (np.asarray(times_s, dtype=float) - schedule.start_time_s) / time_scale
     return np.clip(local, 0.0, schedule.duration_s / time_scale)
+
+
+def action_clip_times(
+    times_s: np.ndarray, schedule: ActionSchedule, time_scale: float, clip_start_s: float, clip_end_s: float
+) -> np.ndarray:
+    """Times in the action's own clip for each output time: its motion from clip_start_s, held at its
+    apex during the hold, then on to clip_end_s (held at both ends outside the action).
+
+    The action plays time_scale times slower than captured: clip time advances 1 / time_scale per
+    output second, so its apex (clip_start_s + apex_offset_s / time_scale) falls on the arrival time.
+    """
+    if not (np.isfinite(time_scale) and time_scale > 0):
+        raise RequestError(f"time scale must be finite and > 0, got {time_scale}")
+    t = np.asarray(times_s, dtype=float)
+    apex_s = clip_start_s + schedule.apex_offset_s / time_scale
+    before = clip_start_s + (t - schedule.start_time_s) / time_scale
+    after = apex_s + (t - schedule.release_time_s) / time_scale
+    local = np.where(t < schedule.arrival_time_s, before, np.where(t <= schedule.release_time_s, apex_s, after))
+    return np.clip(local, clip_start_s, clip_end_s)
+
+
+def motion_window(effector: np.ndarray, apex_frame: int, fps: float, threshold: float = 0.03) -> tuple[int, int]:
+    """(first, last) frame of an action's motion: where its effector leaves rest and comes back to it.
+
+    effector: (F, 3) the effector's path relative to the body (character frame). Before the
+    apex, the motion starts at the last frame slower than `threshold` of the approach's peak
+    speed; after it, it ends at the first such frame past the return's peak. An example's idle
+    lead-in and lead-out lie outside (the splice enters the action where its hand starts to move).
+    """
+    speed = np.zeros(len(effector))
+    speed[1:] = np.linalg.norm(np.diff(effector, axis=0), axis=-1) * fps
+    apex = int(np.clip(apex_frame, 0, len(speed) - 1))
+    first, last = 0, len(speed) - 1
+    if apex > 1:
+        peak_in = int(np.argmax(speed[: apex + 1]))
+        slow = np.nonzero(speed[: peak_in + 1] < threshold * max(speed[peak_in], 1e-9))[0]
+        first = int(slow[-1]) if len(slow) else 0
+    if apex < len(speed) - 2:
+        peak_out = apex + int(np.argmax(speed[apex:]))
+        slow = np.nonzero(speed[peak_out:] < threshold * max(speed[peak_out], 1e-9))[0]
+        last = peak_out + int(slow[0]) if len(slow) else len(speed) - 1
+    return first, max(last, apex)
 
 
 def ease_rotations(base_rot: np.ndarray, action_rot: np.ndarray, weights: np.ndarray) -> np.ndarray:

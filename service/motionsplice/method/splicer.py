@@ -1,44 +1,44 @@
-"""The splicer: the paper's pipeline composed into one call (docs/architecture.md, "The splicer").
+"""The splicer: the paper's pipeline as a sequence of stage calls (docs/architecture.md, "The splicer").
 
-``Splicer(db)`` precomputes, once: the spatial alignment of every action to every locomotion
-(Sec. 3.2); per (hand, action) the time-normalised example stack, the goal hull (Sec. 4.1) and
-the mean hand path d_U; per (locomotion, hand, action) the hull of the *aligned* examples (where
-the hand really goes once the upper body is turned by qr); the layered trunk weights (Sec. 3.4).
-``splice(request)`` then:
+``Splicer(db)`` precomputes, once per character height (a "view"): per (hand, action) the
+time-normalised example stack, its goal hull (Sec. 4.1) over the effector's apex points, the
+motion window of the examples (where the hand leaves rest and comes back), the effector's path
+d_U; per (locomotion, hand, action) the spatial alignment (Sec. 3.2) and the arm's attachment;
+the layered trunk weights (Sec. 3.4, eqs. 1-3). ``splice(request)`` then reads as its stages::
 
-1. validates the request (``RequestError`` naming the valid choices);
-2. takes the database view for the character's height (Sec. 5.1; built once per height, to 1 cm);
-3. loops the locomotion to the duration and places it at the start position, heading along its
-   direction of travel (frame 0's hip heading twists with the gait);
-4. time alignment (Sec. 3.3): the first hand's action at the locomotion's hand speed gives the
-   time scale s of both hands (it depends on locomotion and action only, not on the target);
-5. scheduling (Sec. 4.2, `splice_on_action`): t_P when the root passes the target, moved by at
-   most 0.4 s to a moment the target lies well inside the aligned hull; earliest completion
-   when standing; 0.5 s (or a requested start) for a gesture; t_s = t_P - t_U;
-6. blending: gestures play their medoid example; each target hand is solved in the context it
-   really has at contact — the locomotion's pelvis there and the layered trunk with the other
-   hand's layer. The hull is re-measured in that context (vertex k = where example k's hand
-   lands), which includes the trunk displacement Pq the first hand's task causes for the second
-   (Sec. 4.1, Fig. 5): reachability is tested there (``UnreachableTargetError``, or clamp to the
-   nearest reachable point), then IPB (pseudo_blending's default solver) toward the target;
-7. composition: each arm eased (smoothstep windows) from the locomotion's swing into its
-   spatially aligned, time-aligned action and back; the trunk by eq. 1 from both layers' deviations
-   (fitted weights where both hands act; a lone acting layer counts fully); the root and lower
-   body copied from the locomotion, bit for bit;
-8. a bounded two-bone IK touch-up (at most TOUCH_UP_MAX_DEG per joint) so contact is exact where
-   blending falls short;
-9. the report (docs/architecture.md), with ``contact_error_m`` measured on the finished
-   world-space motion; ``timing_ms`` per stage from perf_counter.
+    req        = validate(request)                      limits, known clips and actions
+    base       = placement(view, req)                   the locomotion looped and placed
+    tempos     = time_alignment(view, req, tasks)       Sec. 3.3: each hand's time scale
+    schedules  = splice_on_action(...)                  Sec. 4.2: when each action runs
+    reaches    = blending(...)                          Secs. 3.5, 4.1, 4.3: reachability + IPB
+    tracks     = action_tracks(...)                     Sec. 3.2: each action on the output timeline
+    clip       = layered_composition(...)               Sec. 3.4 + transitions (inertialization)
+    clip, hold = contact(...)                           the effector held on its target
+    report     = report(...)
+
+Each stage returns immutable results. Where the paper, taken literally, looks wrong frame by
+frame (DESIGN.md Sec. 9b), the defaults differ and the paper's choices stay selectable
+(`SpliceModes`; `PAPER_MODES` selects all of them):
+
+- trunk: "additive" (default) keeps the locomotion's trunk and adds each action's trunk motion
+  relative to its own neutral pose, weighted per DOF by eqs. 1-3; "replace" interpolates the
+  actions' own trunks (the paper), so the gait's trunk stops during an action.
+- alignment: "heading" (default) turns each action about the vertical only (pitch and roll from
+  the locomotion) and attaches the arm so it keeps the action's direction; "horn" is the paper's
+  full rotation (a standing punch on a walk's lean then tilts up).
+- tempo: "per_hand" (default): each hand its own scale, reaches by the paper's velocity rule,
+  other kinds bounded around their captured tempo (`time_alignment.TEMPO_RANGES`); "linear":
+  the first hand's scale for both (the paper's mapping).
+- transitions: "inertialize" (default): each arm enters its action where the hand starts to move,
+  from its current pose and velocity, the offset decaying over a time that follows the distance
+  to travel (`inertialization`); "crossfade": fixed 0.3 s smoothstep blends against an action
+  held at its first and last frames.
+
+Contact is measured at the effector (the palm by default, per action in the manifest), held on
+the target for a short hold by a bounded IK (`contact.track_target`), and reported against the
+REQUESTED target: a clamped target reports how far from what was asked the hand got.
 
 Splices are deterministic: the same request on the same database gives bit-identical output.
-
-Report extras beyond the contract (all JSON-ready): per hand ``aimed_target`` (the point the hand
-was sent to: the target, or its clamped version), ``clamped_target`` (None unless clamped),
-``hull_centroid`` (world centre of the context hull at contact: a point this hand can reach then),
-``schedule`` (rule, shifts, ease windows), ``touch_up``; top level ``locomotion``, ``height_m``,
-``duration_s``, ``time_alignment``; after ``resplice`` also ``resplice``. Gestures without a target
-report ``target``, ``aimed_target`` and ``contact_error_m`` as None and an ``ipb`` of zero iterations
-(method "none").
 """
 
 from __future__ import annotations
@@ -46,63 +46,128 @@ from __future__ import annotations
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from motionsplice.core import quat
-from motionsplice.core.clip import Clip, heading_angles, to_character_frame, transformed
-from motionsplice.core.kinematics import forward_kinematics
-from motionsplice.data.database import ActionExample, MotionDatabase
-from motionsplice.errors import RequestError, UnreachableTargetError
-from motionsplice.method.action_space import (
-    ActionSpace,
-    DegenerateActionSpaceError,
-    closest_points_on_triangles,
+from motionsplice.core.body_partition import hip_joints, partition_skeleton
+from motionsplice.core.clip import (
+    Clip,
+    character_frame,
+    heading_angles,
+    heading_from_hips,
+    to_character_frame,
+    transformed,
 )
+from motionsplice.core.kinematics import forward_kinematics
+from motionsplice.data.database import MotionDatabase
+from motionsplice.errors import RequestError, UnreachableTargetError
+from motionsplice.method.action_space import ActionSpace, DegenerateActionSpaceError
+from motionsplice.method.contact import DEFAULT_EFFECTOR, Effector, Tracking, effector_for, track_target
+from motionsplice.method.inertialization import inertialize_rotations
 from motionsplice.method.layered_interpolation import (
     RECOMMENDED_MODE,
+    TRUNK_MODES,
     TrunkWeights,
+    additive_trunk,
     fit_trunk_weights,
     from_deviation,
-    layer_trunk,
+    layer_deviations,
     trunk_deviation,
 )
 from motionsplice.method.pseudo_blending import (
+    DEFAULT_METHOD,
+    METHODS,
     BlendContext,
     ExampleStack,
     IPBResult,
-    blend_rotations,
+    blend_clip,
+    effector_points,
     make_apex_evaluator,
     solve_blend,
     time_normalize,
-    touch_up_arm,
 )
 from motionsplice.method.request import HandTask, Limits, SpliceRequest, check_request, parse_target
 from motionsplice.method.retargeting import height_scale, scale_database
-from motionsplice.method.spatial_alignment import UpperBodyAlignment, apply_alignment, base_joint, precompute_alignments
+from motionsplice.method.spatial_alignment import (
+    ROTATIONS,
+    UpperBodyAlignment,
+    apply_alignment,
+    arm_attachment,
+    base_joint,
+    precompute_alignments,
+)
 from motionsplice.method.splice_on_action import (
     DEFAULT_EASE_S,
     ActionSchedule,
-    action_local_times,
+    action_clip_times,
     ease_rotations,
     ease_weights,
+    motion_window,
     reachable_contact_frame,
     schedule_action,
+    smoothstep,
 )
-from motionsplice.method.time_alignment import TimeAlignment, action_hand_path_m, locomotion_hand_swing, time_scale
+from motionsplice.method.time_alignment import TimeAlignment, locomotion_hand_swing, tempo_range
+from motionsplice.method.time_alignment import time_scale as velocity_time_scale
 
 HANDS = ("left", "right")
-RESPLICE_CROSSFADE_S = 0.2
-BLEND_MAX_ITERATIONS = 12  # the IK touch-up finishes what blending leaves; bounded cost
-TOUCH_UP_MAX_DEG = 15.0  # per joint: a correction that keeps the pose the blend's, not a new motion
+TEMPO_MODES = ("per_hand", "linear")
+TRANSITION_MODES = ("inertialize", "crossfade")
+
+BLEND_MAX_ITERATIONS = 12  # the hold's bounded IK finishes what blending leaves; bounded cost
+TRACK_MAX_DEG = 25.0  # per joint: the hold's correction keeps the pose the blend's, not a new motion
+HOLD_RAMP_S = 0.2  # the hold's correction eases in before the hand arrives and out after it leaves
+DEFAULT_HOLD_S = {"reach": 0.15}  # a short hold at the target; other kinds: CONTACT_HOLD_S
+CONTACT_HOLD_S = 0.1
 CONTACT_SEARCH_FRAMES = 24  # how far (0.4 s) a passing contact may move toward a reachable moment
-CLAMP_INSET_M = 0.03  # a clamped target sits this far inside the reachable hull
-CONTACT_MARGIN_M = 0.08  # how deep inside the aligned hull the target should sit at contact
+CONTACT_MARGIN_M = 0.02  # how deep inside the splice's hull the target should sit at contact
+CLAMP_INSET_M = 0.02  # a clamped target sits this far inside the splice's hull
+TRANSITION_MIN_S, TRANSITION_MAX_S = 0.2, 0.8
+RESPLICE_TRANSITION_S = 0.5  # an update changes where the arm is heading: its velocity offset needs time to fade
+RESPLICE_CROSSFADE_S = 0.2  # transitions="crossfade": the fixed cross-fade of an update
+TRANSITION_FLOOR_MPS = 1.0  # standing still there is no swing to pace a transition: this pace instead
+HULL_PHASES = 8  # locomotion phases the splice's hull must hold at
+OTHER_HAND_PHASES = 5  # phases of the other hand's action it must hold at
+EARLIEST_LEAD_S = 0.2  # standing still, an action starts this soon
+FACING_WINDOW_S = 1.0  # about a gait cycle: the hips' sway averages out over it
 _VIEW_CACHE = 16  # heights kept
 _PLACED_CACHE = 32  # placed locomotion clips kept
+_HULL_CACHE = 256  # splice hulls kept per view
+
+
+@dataclass(frozen=True)
+class SpliceModes:
+    """How each stage is done: the defaults, or the paper's literal choices (DESIGN.md Sec. 9b)."""
+
+    trunk: str = "additive"  # TRUNK_MODES
+    alignment: str = "heading"  # spatial_alignment.ROTATIONS
+    tempo: str = "per_hand"  # TEMPO_MODES
+    transitions: str = "inertialize"  # TRANSITION_MODES
+    blend: str = DEFAULT_METHOD  # pseudo_blending.METHODS
+    trunk_weights: str = RECOMMENDED_MODE  # layered_interpolation.WEIGHT_MODES
+
+    def __post_init__(self) -> None:
+        for name, value, valid in (
+            ("trunk", self.trunk, TRUNK_MODES),
+            ("alignment", self.alignment, ROTATIONS),
+            ("tempo", self.tempo, TEMPO_MODES),
+            ("transitions", self.transitions, TRANSITION_MODES),
+            ("blend", self.blend, METHODS),
+        ):
+            if value not in valid:
+                raise RequestError(f"unknown {name} mode {value!r}; choose one of {valid}")
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+DEFAULT_MODES = SpliceModes()
+# The paper's method taken literally, for comparison (bench/naturalness.py): its replacement trunk,
+# Horn's full rotation, one time scale for both hands and fixed ease windows. Blending keeps the
+# default solver (the paper's eq. 4 is compared in bench/ipb.py).
+PAPER_MODES = SpliceModes(trunk="replace", alignment="horn", tempo="linear", transitions="crossfade")
 
 
 @dataclass
@@ -112,52 +177,136 @@ class SpliceResult:
     request: SpliceRequest | None = field(default=None, repr=False)  # the validated request
 
 
-# -- the per-height view ---------------------------------------------------------------------------
+# -- what a view holds ---------------------------------------------------------------------------------
 
 
-@dataclass
-class _ActionModel:
+@dataclass(frozen=True, eq=False)
+class ActionModel:
     """Everything one (hand, action) needs at one height."""
 
+    kind: str
     stack: ExampleStack
-    space: ActionSpace | None  # None: too few / coplanar examples, so the action takes no target
-    medoid: int  # example used for a gesture without target (apex nearest the apexes' centre)
-    hand_path_m: float  # d_U: mean path of the hand over the examples (time alignment, Sec. 3.3)
+    effector: Effector
+    space: ActionSpace | None  # the examples' effector apexes; None: too few for a hull (no targets)
+    medoid: int  # the example a gesture without target plays (apex nearest the apexes' centre)
+    path_m: float  # d_U: the effector's mean path over the examples' motion (time alignment)
+    window: tuple[int, int]  # first and last stack frame of the examples' motion
+    peak_speed_mps: float  # the effector's peak speed in the examples (median)
+    tempo_range: tuple[float, float]
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
+class Pairing:
+    """One action on one locomotion: its spatial alignment."""
+
+    alignment: UpperBodyAlignment
+
+
+@dataclass(eq=False)
 class _View:
     factor: float
     db: MotionDatabase
-    actions: dict[tuple[str, str], _ActionModel]
-    # (locomotion, hand, action) -> the hull of the spatially aligned examples: where the hand
-    # really goes once the action's upper body is turned by qr onto that locomotion
-    aligned_spaces: dict[tuple[str, str, str], ActionSpace | None] = field(default_factory=dict)
-    hull_equations: dict[tuple[str, str, str], np.ndarray] = field(default_factory=dict)  # facets n.x+d<=0
+    actions: dict[tuple[str, str], ActionModel]
+    pairings: dict[tuple[str, str, str], Pairing]
     swing: dict[tuple[str, str], tuple[float, float]] = field(default_factory=dict)  # d_hand, t_hand
+    swing_speed: dict[tuple[str, str, str], float] = field(default_factory=dict)  # the arm swing's peak, m/s
+    hulls: OrderedDict = field(default_factory=OrderedDict)  # (loco, hand, action, other) -> ActionSpace
 
 
-@dataclass
-class _HandPlan:
+# -- what a splice's stages return ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Placement:
+    """The locomotion looped to the duration and placed, with its per-frame character frames."""
+
+    clip: Clip
+    origins: np.ndarray  # (F, 3)
+    headings: np.ndarray  # (F, 4) from the hips: they sway with the gait
+    facings: np.ndarray  # (F, 4) where the body faces on the whole: the hips' heading over a gait cycle
+
+    @property
+    def fps(self) -> float:
+        return self.clip.fps
+
+    def frame_at(self, time_s: float) -> int:
+        return int(np.clip(round(time_s * self.clip.fps), 0, self.clip.num_frames - 1))
+
+
+@dataclass(frozen=True)
+class Tempo:
+    """One hand's time scale: the velocity rule's answer within the action's bounds (Sec. 3.3)."""
+
+    scale: float
+    alignment: TimeAlignment
+    range: tuple[float, float]
+    rule: str  # "velocity" | "linear" (the first hand's scale) | "captured" (no steps to follow)
+
+    def to_dict(self) -> dict:
+        return {
+            "scale": self.scale,
+            "raw_scale": self.alignment.raw_scale,
+            "range": list(self.range),
+            "clamped": bool(self.scale != self.alignment.raw_scale),
+            "rule": self.rule,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class HandPlan:
+    locomotion: str
     hand: str
     task: HandTask
-    model: _ActionModel
-    alignment: UpperBodyAlignment
-    space: ActionSpace | None  # goal hull of the aligned examples on this locomotion
+    model: ActionModel
+    pairing: Pairing
     target: np.ndarray | None  # world target as requested
-    aimed: np.ndarray | None = None  # world point the hand is sent to (clamped or not)
-    clamped: np.ndarray | None = None
-    reachable: bool = True
-    contact_s: float = 0.0  # scheduled contact time (t_P)
-    weights: np.ndarray | None = None
-    ipb: IPBResult | None = None
-    schedule: ActionSchedule | None = None
-    action_rot: np.ndarray | None = None  # (F, J, 4) aligned action on the output timeline
-    ease: np.ndarray | None = None  # (F,)
-    touch_up: dict | None = None
-    hull_centroid: np.ndarray | None = None  # world centre of that hull's vertices at contact
-    blend_key: bytes | None = None  # weights of the cached blend
-    blend_cache: Clip | None = None
+    tempo: Tempo
+    schedule: ActionSchedule
+
+
+@dataclass(frozen=True, eq=False)
+class Reach:
+    """Where one hand aims and the blend that gets it there (Secs. 3.5, 4.1, 4.3)."""
+
+    weights: np.ndarray
+    ipb: IPBResult | None  # None for a gesture without target
+    aimed: np.ndarray | None  # world point the hand is sent to (the target, or its clamped point)
+    reachable: bool
+    clamp_distance_m: float  # how far the target lies outside the splice's hull (0 inside)
+    hull_centroid: np.ndarray | None
+
+
+@dataclass(frozen=True, eq=False)
+class OtherLayer:
+    """What the other hand's action does to the body at one frame (for a hand's blend context)."""
+
+    trunk_delta: np.ndarray  # (T, 3)
+    pelvis_turn: np.ndarray  # (3,)
+    activity: float
+
+
+@dataclass(frozen=True, eq=False)
+class ActionTrack:
+    """One hand's action on the output timeline (time-scaled), before composition."""
+
+    hand: str
+    rotations: np.ndarray  # (F, J, 4) the action's local rotations (replace: its base aligned by qr)
+    trunk_delta: np.ndarray  # (F, T, 3) what it adds to the trunk (additive) / its trunk's deviation
+    pelvis_delta: np.ndarray  # (F, 3) its pelvis's turn from rest, character frame (additive), else 0
+    source_chest: np.ndarray  # (F, 4) its chest, aligned, in its rest character frame (additive)
+    active: np.ndarray  # (F,) 1 inside the action, 0 outside; crossfade: the ease weights
+    pace_mps: float  # how fast the arm travels into and out of it
+    effector: Effector
+
+
+@dataclass(frozen=True)
+class Transition:
+    """How one hand's arm entered and left its action (inertialization), as composed."""
+
+    enter_frame: int  # first frame of the action (its first pose held while the arm gets there)
+    exit_frame: int  # last frame of the action
+    enter_s: float
+    exit_s: float
 
 
 class Splicer:
@@ -167,35 +316,28 @@ class Splicer:
         self,
         db: MotionDatabase,
         *,
-        ease_s: float = DEFAULT_EASE_S,
-        blend_method: str | None = None,
-        trunk_mode: str = RECOMMENDED_MODE,
+        modes: SpliceModes = DEFAULT_MODES,
         limits: Limits | None = None,
+        ease_s: float = DEFAULT_EASE_S,
     ):
         if not db.locomotion:
             raise RequestError(f"database {db.name!r} has no locomotion clips")
-        self.db = db
-        self.limits = Limits() if limits is None else limits
-        self.partition = db.partition
-        if getattr(self.partition, "left_hip", -1) < 0 or getattr(self.partition, "right_hip", -1) < 0:
+        if getattr(db.partition, "left_hip", -1) < 0 or getattr(db.partition, "right_hip", -1) < 0:
             # clip operations (loop, place, character frame) need the hips: take the full partition
-            from motionsplice.core.body_partition import partition_skeleton
-
-            self.partition = partition_skeleton(db.skeleton)
-            db = replace(db, partition=self.partition)
-            self.db = db
+            db = replace(db, partition=partition_skeleton(db.skeleton))
+        self.db = db
+        self.partition = db.partition
+        self.modes = modes
+        self.limits = Limits() if limits is None else limits
         self.ease_s = float(ease_s)
-        self.blend_method = blend_method
         self.base_height_m = float(db.skeleton.height())
         self._trunk = np.asarray(self.partition.trunk, dtype=np.int64)
         self._base_joint = base_joint(self.partition)
-        self.alignments = precompute_alignments(db)
-        # Unconstrained per-DOF weights by default: held out, they beat the paper's w1 + w2 = 1
-        # (which ties the averaged transplant) by 3.6x on trunk error (bench/layered.py).
-        self.trunk_weights: TrunkWeights = fit_trunk_weights(db.two_handed, self.partition, mode=trunk_mode)
+        self.alignments = precompute_alignments(db, rotation=modes.alignment)
+        self.trunk_weights: TrunkWeights = fit_trunk_weights(db.two_handed, self.partition, mode=modes.trunk_weights)
         self._lock = threading.Lock()
         self._views: OrderedDict[float, _View] = OrderedDict()
-        self._placed: OrderedDict[tuple, Clip] = OrderedDict()
+        self._placed: OrderedDict[tuple, Placement] = OrderedDict()
         self._views[1.0] = self._build_view(1.0, db, None)
 
     # -- public helpers ------------------------------------------------------------------------
@@ -207,81 +349,107 @@ class Splicer:
         return sorted(self.db.actions.get(hand, {}))
 
     def action_space(
-        self, hand: str, action: str = "reach", height_m: float | None = None, locomotion: str | None = None
+        self,
+        hand: str,
+        action: str = "reach",
+        height_m: float | None = None,
+        locomotion: str | None = None,
+        other_action: str | None = None,
     ) -> ActionSpace:
         """The goal hull of (hand, action) for a character height (character frame, metres).
 
-        locomotion=None: the examples' own apexes (the database's action space). With a
-        locomotion id: the hull the splicer tests reachability against on that locomotion
-        (examples' upper body spatially aligned to it).
+        locomotion=None: the examples' own effector apexes (the database's action space). With a
+        locomotion (and optionally the other hand's action): exactly the hull the splice tests a
+        target against at contact, the part of the examples' reach that holds at every phase of
+        the gait and of the other hand's action (`_splice_hull`).
         """
         self._check_hand(hand)
         if action not in self.db.actions.get(hand, {}):
-            raise RequestError(f"unknown {hand} action {action!r}; valid: {self.action_ids(hand)}")
+            raise RequestError(
+                f"unknown {hand} action {action!r}; valid: {self.action_ids(hand)}", code="unknown_action"
+            )
+        other = "right" if hand == "left" else "left"
+        if other_action is not None and other_action not in self.db.actions.get(other, {}):
+            raise RequestError(
+                f"unknown {other} action {other_action!r}; valid: {self.action_ids(other)}", code="unknown_action"
+            )
+        if height_m is not None:
+            self.limits.check_height(height_m)
         view = self._view(self.base_height_m if height_m is None else height_m)
-        if locomotion is not None:
-            if locomotion not in self.db.locomotion:
-                raise RequestError(f"unknown locomotion {locomotion!r}; valid: {self.locomotion_ids}")
-            space = view.aligned_spaces[(locomotion, hand, action)]
-        else:
+        if locomotion is None:
             space = view.actions[(hand, action)].space
+        else:
+            if locomotion not in self.db.locomotion:
+                raise RequestError(
+                    f"unknown locomotion {locomotion!r}; valid: {self.locomotion_ids}", code="unknown_locomotion"
+                )
+            space = self._splice_hull(view, locomotion, hand, action, other_action)
         if space is None:
             raise RequestError(f"{hand} action {action!r} has too few distinct examples for a goal hull")
         return space
 
     # -- views per height ----------------------------------------------------------------------
     def _build_view(self, factor: float, db: MotionDatabase, base: _View | None) -> _View:
-        actions: dict[tuple[str, str], _ActionModel] = {}
+        if base is not None:  # rotations are height-free: scale the base's lengths
+            actions = {
+                key: replace(
+                    m,
+                    stack=replace(m.stack, skeleton=db.skeleton, root_pos=m.stack.root_pos * factor),
+                    effector=m.effector.scaled(factor),
+                    space=None if m.space is None else m.space.scaled(factor),
+                    path_m=m.path_m * factor,
+                    peak_speed_mps=m.peak_speed_mps * factor,
+                )
+                for key, m in base.actions.items()
+            }
+            return _View(factor, db, actions, base.pairings)
+        actions = {}
         for hand, per_hand in db.actions.items():
             for action_id, action in per_hand.items():
-                if not action.examples:
-                    continue
-                if base is not None:  # rotations are height-free: scale the base's arrays
-                    b = base.actions[(hand, action_id)]
-                    stack = replace(b.stack, skeleton=db.skeleton, root_pos=b.stack.root_pos * factor)
-                    space = None if b.space is None else b.space.scaled(factor)
-                    actions[(hand, action_id)] = _ActionModel(stack, space, b.medoid, b.hand_path_m * factor)
-                    continue
-                stack = time_normalize(action.examples)
-                try:
-                    space = ActionSpace.from_action(action, self.partition)
-                    apexes = space.vertices
-                except DegenerateActionSpaceError:
-                    space = None
-                    apexes = None
-                medoid = 0
-                if apexes is not None:
-                    medoid = int(np.argmin(np.linalg.norm(apexes - apexes.mean(axis=0), axis=1)))
-                path = float(np.mean([action_hand_path_m(ex.clip, self.partition, hand) for ex in action.examples]))
-                actions[(hand, action_id)] = _ActionModel(stack, space, medoid, path)
-        if base is not None:
-            aligned = {k: None if v is None else v.scaled(factor) for k, v in base.aligned_spaces.items()}
-        else:
-            aligned = {key: self._aligned_space(db, key) for key in self.alignments}
-        equations = {k: ConvexHull(v.vertices).equations for k, v in aligned.items() if v is not None}
-        for space in [*aligned.values(), *(m.space for m in actions.values())]:
-            if space is not None:  # scipy builds a Delaunay's point-location tables on first use: now
-                space.find_tetrahedron(space.vertices.mean(axis=0))
-        return _View(factor, db, actions, aligned, equations)
+                if action.examples:
+                    actions[(hand, action_id)] = self._action_model(db, hand, action)
+        pairings = {}
+        for key, alignment in self.alignments.items():
+            _, hand, action_id = key
+            if (hand, action_id) not in actions:
+                continue
+            pairings[key] = Pairing(alignment)
+        return _View(factor, db, actions, pairings)
 
-    def _aligned_space(self, db: MotionDatabase, key: tuple[str, str, str]) -> ActionSpace | None:
-        """Goal hull of an action's examples with their upper body aligned by qr (Sec. 3.2 + 4.1).
-
-        apply_alignment turns everything above the pelvis rigidly about the base joint, so each
-        vertex is the example's own apex hand position after that turn: exact, no approximation.
-        """
-        _, hand, action_id = key
-        action = db.actions[hand][action_id]
-        qr = self.alignments[key]
-        examples = []
-        for ex in action.examples:
-            frame = ex.clip.slice(ex.apex_frame, ex.apex_frame + 1)
-            rot = apply_alignment(frame.local_rot, qr, self._base_joint)
-            examples.append(ActionExample(frame.with_(local_rot=rot), 0, ex.source))
+    def _action_model(self, db: MotionDatabase, hand: str, action) -> ActionModel:
+        stack = time_normalize(action.examples)
+        effector = effector_for(db.skeleton, self.partition, hand, action.effector or DEFAULT_EFFECTOR)
         try:
-            return ActionSpace.from_examples(examples, self.partition, hand)
+            space = ActionSpace.from_action(action, self.partition, effector)
+            medoid = int(np.argmin(np.linalg.norm(space.vertices - space.vertices.mean(axis=0), axis=1)))
         except DegenerateActionSpaceError:
-            return None
+            space, medoid = None, 0
+        # the effector relative to the body, per example on the stack's common frames
+        paths = self._effector_paths(stack, effector)  # (K, F, 3)
+        windows = np.array([motion_window(p, stack.apex_frame, stack.fps) for p in paths])
+        first, last = int(np.median(windows[:, 0])), int(np.median(windows[:, 1]))
+        speed = np.linalg.norm(np.diff(paths, axis=1), axis=-1) * stack.fps
+        moving = [
+            float(np.sum(np.linalg.norm(np.diff(p[w0 : w1 + 1], axis=0), axis=-1)))
+            for p, (w0, w1) in zip(paths, windows, strict=True)
+        ]
+        return ActionModel(
+            kind=action.kind,
+            stack=stack,
+            effector=effector,
+            space=space,
+            medoid=medoid,
+            path_m=float(np.mean(moving)),
+            window=(first, max(last, stack.apex_frame)),
+            peak_speed_mps=float(np.median(speed.max(axis=1))),
+            tempo_range=tempo_range(action.kind, action.tempo_range),
+        )
+
+    def _effector_paths(self, stack: ExampleStack, effector: Effector) -> np.ndarray:
+        """(K, F, 3) each example's effector in its own character frame, on the stack's frames."""
+        sk = stack.skeleton
+        clip = Clip(sk, stack.root_pos.reshape(-1, 3), stack.local_rot.reshape(-1, sk.num_joints, 4), stack.fps)
+        return self._body_points(clip, effector).reshape(stack.num_examples, stack.num_frames, 3)
 
     def _view(self, height_m: float) -> _View:
         # Heights resolve to 1 cm: a view costs up to seconds to build, so requests that differ by
@@ -293,70 +461,13 @@ class Splicer:
             if view is not None:
                 self._views.move_to_end(factor)
                 return view
-        base = self._views[1.0]
-        view = self._build_view(factor, scale_database(self.db, factor), base)
+        view = self._build_view(factor, scale_database(self.db, factor), self._views[1.0])
         with self._lock:
             self._views[factor] = view
             while len(self._views) > _VIEW_CACHE:
                 oldest = next(k for k in self._views if k != 1.0)
                 del self._views[oldest]
         return view
-
-    def _placed_locomotion(self, view: _View, request: SpliceRequest) -> Clip:
-        key = (view.factor, request.locomotion, request.duration_s, request.start.position, request.start.heading_deg)
-        with self._lock:
-            clip = self._placed.get(key)
-            if clip is not None:
-                self._placed.move_to_end(key)
-                return clip
-        loco = view.db.locomotion[request.locomotion]
-        src = loco.clip
-        if loco.loopable:
-            src = src.loop_to(request.duration_s, self.partition)
-        elif src.duration_s + 1e-9 < request.duration_s:
-            raise RequestError(
-                f"locomotion {request.locomotion!r} lasts {src.duration_s:.2f} s and does not loop; "
-                f"ask for at most that duration"
-            )
-        frames = int(np.floor(request.duration_s * src.fps + 1e-6)) + 1
-        src = src.slice(0, frames)
-        # place by the locomotion's travel direction, not frame 0's hip heading: the hips twist
-        # +-5 degrees or more in a gait cycle, which would send a walk off the requested line
-        reference = self._reference_heading(view, request.locomotion)
-        origin0 = src.root_pos[0] * np.array([1.0, 0.0, 1.0])
-        target = np.asarray(request.start.position, dtype=float)
-        clip = transformed(src, np.radians(request.start.heading_deg) - reference, origin0, target - origin0)
-        with self._lock:
-            self._placed[key] = clip
-            while len(self._placed) > _PLACED_CACHE:
-                self._placed.popitem(last=False)
-        return clip
-
-    def _reference_heading(self, view: _View, locomotion: str) -> float:
-        """Yaw (radians, 0 = +Z) the locomotion faces "on the whole", in its own clip's frame.
-
-        A travelling clip: the direction of its root's ground displacement over the clip; a
-        stationary one: the circular mean of its hip heading.
-        """
-        clip = view.db.locomotion[locomotion].clip
-        travel = (clip.root_pos[-1] - clip.root_pos[0])[[0, 2]]
-        if np.linalg.norm(travel) > 0.05:
-            return float(np.arctan2(travel[0], travel[1]))
-        angles = heading_angles(clip, self.partition)
-        return float(np.arctan2(np.mean(np.sin(angles)), np.mean(np.cos(angles))))
-
-    def _swing(self, view: _View, locomotion: str, hand: str) -> tuple[float, float]:
-        """(d_hand, t_hand): the locomotion's mean hand path and time per step (Sec. 3.3)."""
-        key = (locomotion, hand)
-        if key not in view.swing:
-            loco = view.db.locomotion[locomotion]
-            paths, durations = locomotion_hand_swing(loco.clip, self.partition, hand, loco.contacts)
-            steps = len(durations)
-            view.swing[key] = (
-                float(paths.sum()) / steps if steps else 0.0,
-                float(durations.sum()) / steps if steps else 0.0,
-            )
-        return view.swing[key]
 
     # -- validation ----------------------------------------------------------------------------
     @staticmethod
@@ -388,76 +499,29 @@ class Splicer:
     def splice(self, request: SpliceRequest) -> SpliceResult:
         """Full-body motion with each hand's action spliced on the locomotion (see module doc)."""
         started = time.perf_counter()
-        timing = {"time_alignment": 0.0, "layered": 0.0, "blending": 0.0}
+        timing: dict[str, float] = {}
         req = self.validate(request)
         view = self._view(req.character.height_m)
-        base = self._placed_locomotion(view, req)
-        times = base.times_s
-        trunk = self._trunk
-        base_trunk = base.local_rot[:, trunk]
-        plans = [self._plan(view, req, hand) for hand in HANDS if req.task(hand) is not None]
+        base = self._placement(view, req)
+        tasks = {hand: req.task(hand) for hand in HANDS if req.task(hand) is not None}
 
-        # time alignment (Sec. 3.3): the first hand's action at the locomotion's hand speed sets
-        # the time scale of both; then each action is scheduled (Sec. 4.2)
         t0 = time.perf_counter()
-        alignment = self._time_alignment(view, req.locomotion, plans)
-        for plan in plans:
-            plan.schedule = self._schedule(base, plan, alignment.scale)
-            if plan.schedule.rule == "passing":
-                shift = self._contact_shift_s(view, base, req, plan)
-                if shift:
-                    plan.schedule = self._schedule(base, plan, alignment.scale, contact_shift_s=shift)
-            plan.contact_s = plan.schedule.contact_time_s
-            if plan.target is not None and plan.schedule.contact_time_s > base.duration_s + 1e-9:
-                raise RequestError(
-                    f"the {plan.hand} {plan.task.action} reaches its target {plan.schedule.contact_time_s:.2f} s "
-                    f"into the motion, after its end at {base.duration_s:.2f} s; ask for a longer duration_s"
-                )
-        timing["time_alignment"] += time.perf_counter() - t0
+        tempos = self._time_alignment(view, req.locomotion, tasks)
+        plans = {hand: self._plan(view, base, req, hand, task, tempos[hand]) for hand, task in tasks.items()}
+        timing["time_alignment"] = time.perf_counter() - t0
 
-        # blending: gestures first (fixed example), then each target hand in the context it really
-        # has at contact (locomotion pelvis, layered trunk with the other hand's layer):
-        # reachability, then IPB (Secs. 3.5, 4.1, 4.3). With two targets the first is solved
-        # again once the second's layer is known, if that layer acts at the first's contact.
         t0 = time.perf_counter()
-        placed: list[_HandPlan] = []
-        for plan in sorted(plans, key=lambda p: p.target is not None):
-            self._solve(base, plan, others=placed, request=req)
-            self._place_action(times, plan, alignment.scale)
-            placed.append(plan)
-        targeted = [p for p in plans if p.target is not None]
-        if len(targeted) == 2:
-            first, second = targeted
-            if second.ease[self._frame_at(base, first.contact_s)] > 0:
-                self._solve(base, first, others=[p for p in plans if p is not first], request=req)
-                self._place_action(times, first, alignment.scale)
-        timing["blending"] += time.perf_counter() - t0
+        reaches, tracks = self._blending(view, base, req, plans)
+        timing["blending"] = time.perf_counter() - t0
 
-        # composition: arms eased onto the locomotion, trunk layered, lower body untouched
-        local_rot = base.local_rot.copy()
-        layers = {hand: base_trunk for hand in HANDS}
-        for plan in plans:
-            arm = self.partition.arm(plan.hand)
-            local_rot[:, arm] = ease_rotations(base.local_rot[:, arm], plan.action_rot[:, arm], plan.ease)
-            layers[plan.hand] = ease_rotations(base_trunk, plan.action_rot[:, trunk], plan.ease)
         t0 = time.perf_counter()
-        if plans:
-            active = {hand: np.zeros(len(times)) for hand in HANDS}
-            for plan in plans:
-                active[plan.hand] = plan.ease
-            local_rot[:, trunk] = self._layered(
-                base_trunk, layers["left"], layers["right"], active["left"], active["right"]
-            )
-        timing["layered"] += time.perf_counter() - t0
-        clip = base.with_(local_rot=local_rot)
+        clip, transitions = self._layered_composition(base, tracks)
+        timing["layered"] = time.perf_counter() - t0
 
-        # bounded IK touch-up where blending fell short, then the report on the finished motion
         t0 = time.perf_counter()
-        for plan in plans:
-            if plan.aimed is not None:
-                clip = self._touch_up(clip, plan)
-        timing["blending"] += time.perf_counter() - t0
-        report = self._report(req, clip, plans, alignment)
+        clip, holds = self._contact(clip, plans, reaches)
+        timing["contact"] = time.perf_counter() - t0
+        report = self._report(req, clip, plans, reaches, transitions, holds)
         timing["total"] = time.perf_counter() - started
         report["timing_ms"] = {k: round(v * 1e3, 3) for k, v in timing.items()}
         return SpliceResult(clip=clip, report=report, request=req)
@@ -472,9 +536,10 @@ class Splicer:
     ) -> SpliceResult:
         """Re-splice toward a new target for one hand from from_frame on (mid-stream update).
 
-        Frames before from_frame are previous's, bit for bit; the new splice takes over with a
-        RESPLICE_CROSSFADE_S smoothstep cross-fade of the upper body (root and lower body are the
-        same locomotion in both), so there is no pop.
+        Frames before from_frame are previous's, bit for bit; from there the new splice plays,
+        and the upper body's difference between the two at the switch decays by inertialization,
+        so the motion and its velocity stay continuous (the root and lower body are the same
+        locomotion in both).
         """
         self._check_hand(hand)
         req = self.validate(request)
@@ -487,300 +552,699 @@ class Splicer:
         from_frame = int(from_frame)
         if not 0 <= from_frame < frames:
             raise RequestError(f"from_frame must be in [0, {frames - 1}], got {from_frame}")
-        new_task = replace(task, target=None if target is None else parse_target(target))
+        new_task = replace(task, target=None if target is None else parse_target(target), contact_time_s=None)
         new_req = replace(req, **{hand: new_task})
         fresh = self.splice(new_req)
         if fresh.clip.num_frames != frames:
             raise RequestError("previous result does not match the request (frame counts differ)")
         fps = fresh.clip.fps
-        fade = max(round(RESPLICE_CROSSFADE_S * fps), 1)
-        earliest_s = min((from_frame + fade) / fps, req.duration_s)
+        info = fresh.report["hands"][hand]
+        earliest_s = min((from_frame + 1) / fps + info["schedule"]["apex_offset_s"], req.duration_s)
         moved = False
-        if new_task.target is not None and fresh.report["hands"][hand]["contact_time_s"] < earliest_s - 1e-9:
-            # the character has already passed the new target: reach it as soon as the cross-fade allows
+        if new_task.target is not None and info["contact_time_s"] < earliest_s - 1e-9:
+            # the character has already passed the new target: reach it as soon as the hand can
             new_req = replace(req, **{hand: replace(new_task, contact_time_s=earliest_s)})
             fresh = self.splice(new_req)
             moved = True
-        ramp = np.zeros(frames)
-        ramp[from_frame:] = np.clip((np.arange(frames - from_frame) + 1) / fade, 0.0, 1.0)
-        ramp = ramp * ramp * (3.0 - 2.0 * ramp)
+        view = self._view(req.character.height_m)
+        model = view.actions[(hand, new_task.action)]
         upper = np.setdiff1d(np.arange(fresh.clip.skeleton.num_joints), np.asarray(self.partition.lower))
-        local_rot = fresh.clip.local_rot.copy()
-        local_rot[:, upper] = ease_rotations(previous.clip.local_rot[:, upper], fresh.clip.local_rot[:, upper], ramp)
-        local_rot[:from_frame] = previous.clip.local_rot[:from_frame]
+        prev_rot, new_rot = previous.clip.local_rot, fresh.clip.local_rot
+        local_rot = new_rot.copy()
+        local_rot[:from_frame] = prev_rot[:from_frame]
+        duration = 0.0
+        if from_frame > 0 and self.modes.transitions == "crossfade":
+            # the fixed cross-fade from the previous splice to the new one (DESIGN 9b's "before")
+            duration = RESPLICE_CROSSFADE_S
+            ramp = smoothstep((np.arange(frames - from_frame) + 1) / max(round(duration * fps), 1))
+            local_rot[from_frame:, upper] = ease_rotations(
+                prev_rot[from_frame:, upper], new_rot[from_frame:, upper], ramp
+            )
+        elif from_frame > 0:
+            distance = self._effector_distance(previous.clip, fresh.clip, from_frame, model.effector)
+            pace = self._transition_pace(view, req.locomotion, hand, model, fresh.report["hands"][hand]["time_scale"])
+            duration = max(self._transition_s(distance, pace), RESPLICE_TRANSITION_S)
+            lo = max(from_frame - 3, 0)
+            local_rot[from_frame:, upper], _ = inertialize_rotations(
+                prev_rot[lo:from_frame, upper], new_rot[from_frame:, upper], fps, duration
+            )
         root_pos = fresh.clip.root_pos.copy()
         root_pos[:from_frame] = previous.clip.root_pos[:from_frame]
         clip = fresh.clip.with_(local_rot=local_rot, root_pos=root_pos)
         report = fresh.report
-        self._remeasure_contacts(clip, report)
-        report["resplice"] = {"from_frame": from_frame, "hand": hand, "crossfade_frames": fade, "contact_moved": moved}
+        self._measure_contacts(clip, report)
+        report["resplice"] = {
+            "from_frame": from_frame,
+            "hand": hand,
+            "transition_s": float(duration),
+            "contact_moved": moved,
+        }
         return SpliceResult(clip=clip, report=report, request=new_req)
 
-    # -- stages --------------------------------------------------------------------------------
-    def _plan(self, view: _View, req: SpliceRequest, hand: str) -> _HandPlan:
-        task: HandTask = req.task(hand)
+    # -- placement -----------------------------------------------------------------------------
+    def _placement(self, view: _View, request: SpliceRequest) -> Placement:
+        """The locomotion looped to the duration and placed at the start, heading along its travel."""
+        start = request.start
+        key = (view.factor, request.locomotion, request.duration_s, start.position, start.heading_deg)
+        with self._lock:
+            placed = self._placed.get(key)
+            if placed is not None:
+                self._placed.move_to_end(key)
+                return placed
+        loco = view.db.locomotion[request.locomotion]
+        src = loco.clip
+        if loco.loopable:
+            src = src.loop_to(request.duration_s, self.partition)
+        elif src.duration_s + 1e-9 < request.duration_s:
+            raise RequestError(
+                f"locomotion {request.locomotion!r} lasts {src.duration_s:.2f} s and does not loop; "
+                f"ask for at most that duration"
+            )
+        frames = int(np.floor(request.duration_s * src.fps + 1e-6)) + 1
+        src = src.slice(0, frames)
+        # place by the locomotion's travel direction, not frame 0's hip heading: the hips twist
+        # +-5 degrees or more in a gait cycle, which would send a walk off the requested line
+        reference = self._reference_heading(view, request.locomotion)
+        origin0 = src.root_pos[0] * np.array([1.0, 0.0, 1.0])
+        target = np.asarray(start.position, dtype=float)
+        clip = transformed(src, np.radians(start.heading_deg) - reference, origin0, target - origin0)
+        origins, headings = character_frame(clip, self.partition)
+        placed = Placement(clip, origins, headings, facings(clip, headings))
+        with self._lock:
+            self._placed[key] = placed
+            while len(self._placed) > _PLACED_CACHE:
+                self._placed.popitem(last=False)
+        return placed
+
+    def _reference_heading(self, view: _View, locomotion: str) -> float:
+        """Yaw (radians, 0 = +Z) the locomotion faces "on the whole", in its own clip's frame.
+
+        A travelling clip: the direction of its root's ground displacement over the clip; a
+        stationary one: the circular mean of its hip heading.
+        """
+        clip = view.db.locomotion[locomotion].clip
+        travel = (clip.root_pos[-1] - clip.root_pos[0])[[0, 2]]
+        if np.linalg.norm(travel) > 0.05:
+            return float(np.arctan2(travel[0], travel[1]))
+        angles = heading_angles(clip, self.partition)
+        return float(np.arctan2(np.mean(np.sin(angles)), np.mean(np.cos(angles))))
+
+    # -- time alignment (Sec. 3.3) -------------------------------------------------------------
+    def _swing(self, view: _View, locomotion: str, hand: str) -> tuple[float, float]:
+        """(d_hand, t_hand): the locomotion's mean hand path and time per step."""
+        key = (locomotion, hand)
+        if key not in view.swing:
+            loco = view.db.locomotion[locomotion]
+            paths, durations = locomotion_hand_swing(loco.clip, self.partition, hand, loco.contacts)
+            steps = len(durations)
+            view.swing[key] = (
+                float(paths.sum()) / steps if steps else 0.0,
+                float(durations.sum()) / steps if steps else 0.0,
+            )
+        return view.swing[key]
+
+    def _time_alignment(self, view: _View, locomotion: str, tasks: dict[str, HandTask]) -> dict[str, Tempo]:
+        """Each hand's time scale: its action at the locomotion's hand speed, within its kind's bounds.
+
+        Per hand (default) each action follows the rule on its own; "linear" (the paper) gives the
+        second hand the first's scale. The scale depends on (locomotion, action) only, not on the
+        target, so schedules are known before any blending.
+        """
+        tempos: dict[str, Tempo] = {}
+        for hand, task in tasks.items():
+            model = view.actions[(hand, task.action)]
+            d_hand, t_hand = self._swing(view, locomotion, hand)
+            first, last = model.window
+            duration = (last - first) / model.stack.fps
+            alignment = velocity_time_scale(d_hand, t_hand, model.path_m, max(duration, 1e-3), model.tempo_range)
+            rule = "velocity" if alignment.reason == "ok" else "captured"
+            if self.modes.tempo == "linear" and tempos:
+                leader = next(iter(tempos.values()))
+                tempos[hand] = Tempo(leader.scale, leader.alignment, leader.range, "linear")
+            else:
+                tempos[hand] = Tempo(alignment.scale, alignment, model.tempo_range, rule)
+        return tempos
+
+    # -- splice on action (Sec. 4.2) -----------------------------------------------------------
+    def _plan(
+        self, view: _View, base: Placement, req: SpliceRequest, hand: str, task: HandTask, tempo: Tempo
+    ) -> HandPlan:
         model = view.actions[(hand, task.action)]
         if task.target is not None and model.space is None:
             raise RequestError(
                 f"{hand} action {task.action!r} has too few distinct examples for a goal hull, "
                 f"so it takes no target; omit the target to play it as a gesture"
             )
-        alignment = self.alignments[(req.locomotion, hand, task.action)]
-        space = view.aligned_spaces[(req.locomotion, hand, task.action)]
-        if task.target is not None and space is None:
-            raise RequestError(f"{hand} action {task.action!r} has no usable goal hull on {req.locomotion!r}")
+        pairing = view.pairings[(req.locomotion, hand, task.action)]
         target = None if task.target is None else np.asarray(task.target, dtype=float)
-        return _HandPlan(hand, task, model, alignment, space, target=target)
+        schedule = self._schedule(base, model, task, target, tempo)
+        plan = HandPlan(req.locomotion, hand, task, model, pairing, target, tempo, schedule)
+        if plan.schedule.rule == "passing":
+            other = req.task("right" if hand == "left" else "left")
+            shift = self._contact_shift_s(view, base, req.locomotion, plan, other.action if other else None)
+            if shift:
+                plan = replace(plan, schedule=self._schedule(base, model, task, target, tempo, shift))
+        if target is not None and plan.schedule.contact_time_s > base.clip.duration_s + 1e-9:
+            raise RequestError(
+                f"the {hand} {task.action} reaches its target {plan.schedule.contact_time_s:.2f} s "
+                f"into the motion, after its end at {base.clip.duration_s:.2f} s; ask for a longer duration_s"
+            )
+        return plan
 
-    def _frame_at(self, base: Clip, time_s: float) -> int:
-        return int(np.clip(round(time_s * base.fps), 0, base.num_frames - 1))
+    def _clip_window_s(self, model: ActionModel) -> tuple[float, float]:
+        """The part of the action's clip the splice plays: its motion (inertialize) or all of it."""
+        if self.modes.transitions == "crossfade":
+            return 0.0, (model.stack.num_frames - 1) / model.stack.fps
+        first, last = model.window
+        return first / model.stack.fps, last / model.stack.fps
 
-    def _character_frame_at(self, base: Clip, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        origin, heading = base.slice(frame, frame + 1).character_frame(self.partition)
-        return origin[0], heading[0]
-
-    def _check_reachable(
-        self, plan: _HandPlan, req: SpliceRequest, vertices: np.ndarray, origin: np.ndarray, heading: np.ndarray
-    ) -> None:
-        """Target inside the hull of where the examples' hands land at contact, else error or clamp.
-
-        vertices: (K, 3) in the character frame at contact (`_context_vertices`).
-        """
-        local = to_character_frame(plan.target, origin, heading)
-        try:
-            hull = ConvexHull(vertices)
-        except QhullError:  # flat in this context: fall back to the aligned hull's own test
-            inside = bool(plan.space.contains(local))
-            hull = None
-        else:
-            inside = bool(np.all(hull.equations[:, :3] @ local + hull.equations[:, 3] <= 1e-9))
-        if inside:
-            plan.aimed, plan.clamped, plan.reachable = plan.target, None, True
-            return
-        if hull is None:
-            nearest, distance = plan.space.nearest_reachable(local)
-        else:
-            tri = hull.simplices
-            cand = closest_points_on_triangles(local, vertices[tri[:, 0]], vertices[tri[:, 1]], vertices[tri[:, 2]])
-            dist = np.linalg.norm(cand - local, axis=1)
-            nearest, distance = cand[int(np.argmin(dist))], float(np.min(dist))
-        # pull the clamped point a little inside (3 cm, at most a quarter of the way to the centre):
-        # on the hull's surface a blend has no room to compensate its own error, just inside it has
-        centre = vertices.mean(axis=0)
-        inward = centre - nearest
-        gap = float(np.linalg.norm(inward))
-        if gap > 1e-12:
-            nearest = nearest + inward * (min(CLAMP_INSET_M, 0.25 * gap) / gap)
-        world = quat.rotate(heading, nearest) + origin
-        if req.on_unreachable == "error":
-            raise UnreachableTargetError(plan.hand, plan.target, world, distance)
-        plan.aimed, plan.clamped, plan.reachable = world, world, False
-
-    def _solve(
+    def _schedule(
         self,
-        base: Clip,
-        plan: _HandPlan,
-        others: list[_HandPlan],
-        request: SpliceRequest,
-    ) -> None:
-        """Blend weights for the hand, or the medoid example for a gesture without target.
+        base: Placement,
+        model: ActionModel,
+        task: HandTask,
+        target: np.ndarray | None,
+        tempo: Tempo,
+        contact_shift_s: float = 0.0,
+    ) -> ActionSchedule:
+        """When the action runs: apex at the contact time, held around it (Sec. 4.2)."""
+        start_s, end_s = self._clip_window_s(model)
+        apex_s = model.stack.apex_frame / model.stack.fps
+        hold = task.hold_s
+        if hold is None:
+            hold = 0.0 if target is None else DEFAULT_HOLD_S.get(model.kind, CONTACT_HOLD_S)
+        if self.modes.transitions == "crossfade" and task.hold_s is None:
+            hold = 0.0  # the paper's splice has no hold
+        crossfade = self.modes.transitions == "crossfade"
+        return schedule_action(
+            base.clip.root_pos,
+            base.fps,
+            apex_offset_s=tempo.scale * (apex_s - start_s),
+            duration_s=tempo.scale * (end_s - start_s),
+            target=target,
+            contact_time_s=task.contact_time_s,
+            start_time_s=task.start_time_s,
+            ease_in_s=self.ease_s if crossfade else 0.0,
+            ease_out_s=self.ease_s if crossfade else 0.0,
+            contact_shift_s=contact_shift_s,
+            hold_s=hold,
+            earliest_lead_s=self.ease_s if crossfade else EARLIEST_LEAD_S,
+        )
 
-        The hand's real context at contact: the locomotion's pelvis there and the layered trunk
-        with the other hands' layers (those already placed). The hull is re-measured in that context
-        (vertex k = where example k's hand really lands), which is the paper's parameterisation
-        of each hand's hull by the body it is attached to — for the second hand it includes
-        the trunk displacement Pq the first hand's task causes (Sec. 4.1, Fig. 5). The target
-        is tested against that hull (error / clamp) and IPB solves in it.
-        """
-        stack = plan.model.stack
-        if plan.target is None:
-            w = np.zeros(stack.num_examples)
-            w[plan.model.medoid] = 1.0
-            plan.weights = w
-            return
-        frame = self._frame_at(base, plan.contact_s)
-        origin, heading = self._character_frame_at(base, frame)
-        inv_heading = quat.conj(heading)
-        root_pos = quat.rotate(inv_heading, base.root_pos[frame] - origin)
-        root_rot = quat.mul(inv_heading, base.local_rot[frame, 0])
-        context = BlendContext(root_pos, root_rot, self._trunk_in_context(base, plan, others, frame))
-        evaluator = make_apex_evaluator(stack, self.partition, plan.hand, context)
-        vertices = self._context_vertices(stack, plan.hand, context)
-        plan.hull_centroid = quat.rotate(heading, vertices.mean(axis=0)) + origin
-        self._check_reachable(plan, request, vertices, origin, heading)
-        target = to_character_frame(plan.aimed, origin, heading)
-        kwargs = {"max_iterations": BLEND_MAX_ITERATIONS}
-        if self.blend_method is not None:
-            kwargs["method"] = self.blend_method
-        # IPB on the aligned hull (its Delaunay is built and warmed once): the query shift of the
-        # solver absorbs the context's offset. Re-tetrahedralising the context hull per request
-        # measured 3x the CPU (bench/splicer.py) for no accuracy gain.
-        result = solve_blend(plan.space, evaluator, target, **kwargs)
-        plan.weights, plan.ipb = result.weights, result
-
-    def _context_vertices(self, stack: ExampleStack, hand: str, context: BlendContext) -> np.ndarray:
-        """(K, 3) where each example's hand lands at its apex in the context (vectorised FK)."""
-        sk = stack.skeleton
-        rot = stack.local_rot[:, stack.apex_frame].copy()  # (K, J, 4)
-        rot[:, self._trunk] = context.trunk_rot(rot[:, self._trunk])
-        rot[:, 0] = context.root_rot
-        count = len(rot)
-        pos, _ = forward_kinematics(sk.parents, np.broadcast_to(context.root_pos, (count, 3)), rot, sk.offsets)
-        return pos[:, self.partition.hand(hand)]
-
-    def _trunk_in_context(
-        self, base: Clip, plan: _HandPlan, others: list[_HandPlan], frame: int
-    ) -> Callable[[np.ndarray], np.ndarray]:
-        """blend's trunk (T, 4), or K of them (K, T, 4) -> the layered trunk the hand really has."""
-        base_trunk = base.local_rot[frame, self._trunk]
-        other = {p.hand: p for p in others if p.action_rot is not None}
-        other_layer = {h: self._layer_at(base, p, frame) for h, p in other.items()}
-        other_active = {h: float(p.ease[frame]) for h, p in other.items()}
-        qr = plan.alignment.qr
-        base_slot = int(np.nonzero(self._trunk == self._base_joint)[0][0])
-        hand = plan.hand
-
-        def trunk(blend_trunk: np.ndarray) -> np.ndarray:
-            own = np.array(blend_trunk, dtype=float, copy=True)
-            single = own.ndim == 2
-            own = own[None] if single else own
-            own[:, base_slot] = quat.mul(qr, own[:, base_slot])  # spatial alignment of the action's base
-            count = len(own)
-            layers, active = {}, {}
-            for h in HANDS:
-                if h == hand:
-                    layers[h], active[h] = own, np.ones(count)
-                else:
-                    layers[h] = np.broadcast_to(other_layer.get(h, base_trunk), own.shape)
-                    active[h] = np.full(count, other_active.get(h, 0.0))
-            out = self._layered(base_trunk, layers["left"], layers["right"], active["left"], active["right"])
-            return out[0] if single else out
-
-        return trunk
-
-    def _layered(
-        self,
-        base_trunk: np.ndarray,
-        left: np.ndarray,
-        right: np.ndarray,
-        active_left: np.ndarray,
-        active_right: np.ndarray,
-    ) -> np.ndarray:
-        """Eq. 1 with the fitted per-DOF weights where both hands act (F, T, 4).
-
-        The weights were fitted (eq. 3) on samples where both layers act; where one hand does
-        nothing (its ease weight 0) its layer is the locomotion's own trunk and the acting
-        layer's deviation is the whole story, so it counts fully. In between, the weights move
-        with the other hand's ease weight: w_left' = w_left + (1 - w_left) (1 - active_right).
-        """
-        weights = self.trunk_weights
-        if weights.w_left is None:  # influence mode already weighs a lone layer fully
-            return layer_trunk(base_trunk, left, right, weights)
-        base = np.broadcast_to(base_trunk, left.shape)
-        d_left = trunk_deviation(left, base)
-        d_right = trunk_deviation(right, base)
-        idle_right = (1.0 - np.asarray(active_right, dtype=float))[:, None, None]
-        idle_left = (1.0 - np.asarray(active_left, dtype=float))[:, None, None]
-        w_left = weights.w_left + (1.0 - weights.w_left) * idle_right
-        w_right = weights.w_right + (1.0 - weights.w_right) * idle_left
-        return from_deviation(base, w_left * d_left + w_right * d_right)
-
-    def _layer_at(self, base: Clip, plan: _HandPlan, frame: int) -> np.ndarray:
-        """The trunk (T, 4) plan's layer synthesises at one output frame (eased)."""
-        base_trunk = base.local_rot[frame : frame + 1, self._trunk]
-        act = plan.action_rot[frame : frame + 1, self._trunk]
-        return ease_rotations(base_trunk, act, plan.ease[frame : frame + 1])[0]
-
-    def _time_alignment(self, view: _View, locomotion: str, plans: list[_HandPlan]) -> TimeAlignment:
-        """Sec. 3.3: the first hand's action performed at the locomotion's hand speed.
-
-        d_U is the action's mean hand path over its examples and its duration the time-normalised
-        examples' (the stack's), so the scale depends on (locomotion, action) only — not on the
-        target — and both hands' schedules are known before any blending.
-        """
-        if not plans:
-            return time_scale(0.0, 0.0, 0.0, 1.0)
-        first = plans[0]
-        d_hand, t_hand = self._swing(view, locomotion, first.hand)
-        stack = first.model.stack
-        return time_scale(d_hand, t_hand, first.model.hand_path_m, (stack.num_frames - 1) / stack.fps)
-
-    def _contact_shift_s(self, view: _View, base: Clip, req: SpliceRequest, plan: _HandPlan) -> float:
-        """Seconds to move a passing contact so the target lies inside the hand's reach."""
-        frame = self._frame_at(base, plan.schedule.contact_time_s)
+    def _contact_shift_s(
+        self, view: _View, base: Placement, locomotion: str, plan: HandPlan, other_action: str | None
+    ) -> float:
+        """Seconds to move a passing contact so the target lies inside the splice's hull."""
+        frame = base.frame_at(plan.schedule.contact_time_s)
         lo = max(frame - CONTACT_SEARCH_FRAMES, 0)
-        hi = min(frame + CONTACT_SEARCH_FRAMES + 1, base.num_frames)
-        origin, heading = base.slice(lo, hi).character_frame(self.partition)
-        local = quat.rotate(quat.conj(heading), plan.target - origin)
-        eq = view.hull_equations[(req.locomotion, plan.hand, plan.task.action)]
-        depth = -np.max(local @ eq[:, :3].T + eq[:, 3], axis=1)
+        hi = min(frame + CONTACT_SEARCH_FRAMES + 1, base.clip.num_frames)
+        hull = self._splice_hull(view, locomotion, plan.hand, plan.task.action, other_action)
+        if hull is None:
+            return 0.0
+        local = to_character_frame(plan.target, base.origins[lo:hi], base.headings[lo:hi])
+        depth = -np.max(local @ hull.facet_normals.T + hull.facet_offsets, axis=1)  # > 0 inside; ranks outside
         best = reachable_contact_frame(frame - lo, depth, CONTACT_SEARCH_FRAMES, CONTACT_MARGIN_M) + lo
         return (best - frame) / base.fps
 
-    def _schedule(self, base: Clip, plan: _HandPlan, scale: float, contact_shift_s: float = 0.0) -> ActionSchedule:
-        """Sec. 4.2 timing of the action played at time scale `scale`."""
-        stack = plan.model.stack
-        return schedule_action(
-            base.root_pos,
-            base.fps,
-            apex_offset_s=scale * stack.apex_frame / stack.fps,
-            duration_s=scale * (stack.num_frames - 1) / stack.fps,
-            target=plan.target,
-            contact_time_s=plan.task.contact_time_s,
-            start_time_s=plan.task.start_time_s,
-            ease_in_s=self.ease_s,
-            ease_out_s=self.ease_s,
-            contact_shift_s=contact_shift_s,
-        )
+    # -- the splice's hull (Sec. 4.1) ----------------------------------------------------------
+    def _splice_hull(
+        self, view: _View, locomotion: str, hand: str, action: str, other_action: str | None
+    ) -> ActionSpace | None:
+        """The hull a target is tested against: where the examples' effectors land on this body.
 
-    def _place_action(self, times: np.ndarray, plan: _HandPlan, scale: float) -> None:
-        """The blended, spatially aligned action on the output timeline, and its ease weights."""
-        blended = self._blended(plan)
-        aligned = blended.with_(local_rot=apply_alignment(blended.local_rot, plan.alignment, self._base_joint))
-        local = action_local_times(times, plan.schedule, scale)
-        plan.action_rot = aligned.sample(local).local_rot
-        plan.ease = ease_weights(times, plan.schedule)
-
-    def _blended(self, plan: _HandPlan) -> Clip:
-        """The blended action clip for plan's weights (cached per weights).
-
-        Only the joints the splice takes from the action — trunk and this hand's arm — are
-        blended (Markley mean); the rest, which the splice never uses, come from the example
-        with the largest weight. The root is the weighted mean.
+        Vertex k is where example k's effector lands at its apex in context (the locomotion's
+        pelvis and trunk, the example's own trunk delta, the other hand's action), averaged over
+        HULL_PHASES phases of the locomotion's cycle and OTHER_HAND_PHASES phases of the other
+        hand's motion. The phase moves the shoulder by a few centimetres; the blend in the real
+        context at contact and the hold's bounded IK absorb that. (Intersecting the phases' hulls
+        instead empties the small hulls of real capture: CMU's four punches.) Cached.
         """
-        key = plan.weights.tobytes()
-        if plan.blend_key == key:
-            return plan.blend_cache
-        stack = plan.model.stack
-        w = plan.weights / plan.weights.sum()
-        joints = np.concatenate([self._trunk, np.asarray(self.partition.arm(plan.hand), dtype=np.int64)])
-        rot = stack.local_rot[int(np.argmax(w))].copy()
-        active = np.nonzero(np.abs(w) > 1e-12)[0]  # index the few blended examples before the joints
-        rot[:, joints] = blend_rotations(stack.local_rot[active][:, :, joints], w[active])
-        rot = quat.make_continuous(rot, axis=0)
-        clip = Clip(stack.skeleton, np.einsum("k,kfi->fi", w, stack.root_pos), rot, stack.fps)
-        plan.blend_key, plan.blend_cache = key, clip
-        return clip
+        key = (locomotion, hand, action, other_action)
+        with self._lock:
+            if key in view.hulls:
+                view.hulls.move_to_end(key)
+                return view.hulls[key]
+        model = view.actions[(hand, action)]
+        if model.space is None:
+            return None
+        loco = view.db.locomotion[locomotion].clip
+        phases = np.unique(np.linspace(0, loco.num_frames - 1, HULL_PHASES).round().astype(int))
+        origins, headings = character_frame(loco, self.partition)
+        facing = facings(loco, headings)
+        layers: list[OtherLayer | None] = [None]
+        other_hand = "right" if hand == "left" else "left"
+        if other_action is not None:
+            other = view.actions[(other_hand, other_action)]
+            first, last = other.window
+            frames = np.linspace(first, last, OTHER_HAND_PHASES).round().astype(int)
+            rot = blend_clip(other.stack, self._gesture_weights(other)).clip.local_rot
+            layers = [
+                OtherLayer(
+                    trunk_deviation(rot[f, self._trunk], rot[0, self._trunk]),
+                    pelvis_turn(rot[f, 0], rot[0, 0]),
+                    1.0,
+                )
+                for f in frames
+            ]
+        pairing = view.pairings[(locomotion, hand, action)]
+        vertices = np.mean(
+            [
+                self._context_vertices(
+                    model, self._context(loco, origins[f], headings[f], facing[f], f, hand, pairing, layer)
+                )
+                for f in phases
+                for layer in layers
+            ],
+            axis=0,
+        )
+        try:
+            space = ActionSpace(hand, vertices, model.space.sources)
+        except DegenerateActionSpaceError:
+            space = None
+        with self._lock:
+            view.hulls[key] = space
+            while len(view.hulls) > _HULL_CACHE:
+                view.hulls.popitem(last=False)
+        return space
 
-    def _touch_up(self, clip: Clip, plan: _HandPlan) -> Clip:
-        frame = self._frame_at(clip, plan.schedule.contact_time_s)
+    @staticmethod
+    def _gesture_weights(model: ActionModel) -> np.ndarray:
+        w = np.zeros(model.stack.num_examples)
+        w[model.medoid] = 1.0
+        return w
+
+    # -- blending in context (Secs. 3.5, 4.1, 4.3) ---------------------------------------------
+    def _blending(
+        self, view: _View, base: Placement, req: SpliceRequest, plans: dict[str, HandPlan]
+    ) -> tuple[dict[str, Reach], dict[str, ActionTrack]]:
+        """Each hand's blend: gestures first (their example), then each target hand in the context it
+        really has at contact (locomotion pelvis, layered trunk with the other hand's layer). With two
+        targets the first is solved again once the second's layer is known, if it acts then."""
+        reaches: dict[str, Reach] = {}
+        tracks: dict[str, ActionTrack] = {}
+        order = sorted(plans, key=lambda h: plans[h].target is not None)
+        for hand in order:
+            reaches[hand] = self._reach(view, base, req, plans[hand], tracks)
+            tracks[hand] = self._action_track(view, base, plans[hand], reaches[hand])
+        targeted = [h for h in order if plans[h].target is not None]
+        if len(targeted) == 2:
+            first, second = targeted
+            if tracks[second].active[base.frame_at(plans[first].schedule.contact_time_s)] > 0:
+                others = {h: t for h, t in tracks.items() if h != first}
+                reaches[first] = self._reach(view, base, req, plans[first], others)
+                tracks[first] = self._action_track(view, base, plans[first], reaches[first])
+        return reaches, tracks
+
+    def _reach(
+        self, view: _View, base: Placement, req: SpliceRequest, plan: HandPlan, others: dict[str, ActionTrack]
+    ) -> Reach:
+        model = plan.model
+        if plan.target is None:
+            return Reach(self._gesture_weights(model), None, None, True, 0.0, None)
+        frame = base.frame_at(plan.schedule.contact_time_s)
+        origin, heading = base.origins[frame], base.headings[frame]
+        other = others.get("right" if plan.hand == "left" else "left")
+        layer = (
+            None
+            if other is None
+            else OtherLayer(other.trunk_delta[frame], other.pelvis_delta[frame], float(other.active[frame]))
+        )
+        context = self._context(base.clip, origin, heading, base.facings[frame], frame, plan.hand, plan.pairing, layer)
+        vertices = self._context_vertices(model, context)
+        centroid = quat.rotate(heading, vertices.mean(axis=0)) + origin
+        other_action = None if other is None else req.task(other.hand).action
+        hull = self._splice_hull(view, req.locomotion, plan.hand, plan.task.action, other_action)
+        local = to_character_frame(plan.target, origin, heading)
+        aimed_local, distance = self._aim(plan.hand, hull, local, vertices)
+        aimed = quat.rotate(heading, aimed_local) + origin
+        if distance > 0 and req.on_unreachable == "error":
+            raise UnreachableTargetError(plan.hand, plan.target, aimed, distance)
+        evaluator = make_apex_evaluator(model.stack, self.partition, plan.hand, context, model.effector)
+        # IPB on the examples' own hull (its Delaunay is built and warmed once): the solver's query
+        # shift absorbs the context's offset; re-tetrahedralising per request costs 3x for nothing
+        result = solve_blend(
+            model.space, evaluator, aimed_local, method=self.modes.blend, max_iterations=BLEND_MAX_ITERATIONS
+        )
+        return Reach(result.weights, result, aimed, distance == 0, distance, centroid)
+
+    @staticmethod
+    def _aim(hand: str, hull: ActionSpace | None, local: np.ndarray, vertices: np.ndarray) -> tuple[np.ndarray, float]:
+        """(point to aim at, distance the target lies outside): the target, or the nearest point of
+        the splice's hull pulled a little inside it (on the surface a blend has no room to spare)."""
+        if hull is None:  # no hull holds at every phase: this context's own
+            try:
+                hull = ActionSpace(hand, vertices)
+            except DegenerateActionSpaceError:
+                return local, 0.0
+        if hull.contains(local):
+            return local, 0.0
+        nearest, distance = hull.nearest_reachable(local)
+        inward = hull.vertices.mean(axis=0) - nearest
+        gap = float(np.linalg.norm(inward))
+        if gap > 1e-12:
+            nearest = nearest + inward * (min(CLAMP_INSET_M, 0.25 * gap) / gap)
+        return nearest, max(distance, 1e-9)
+
+    def _context(
+        self,
+        clip: Clip,
+        origin: np.ndarray,
+        heading: np.ndarray,
+        facing: np.ndarray,
+        frame: int,
+        hand: str,
+        pairing: Pairing,
+        other: OtherLayer | None,
+    ) -> BlendContext:
+        """The body a hand's blend is attached to at one frame, in that frame's character frame:
+        the locomotion's pelvis and trunk, the blend's own trunk delta and pelvis turn, the other
+        hand's layer (eq. 1), and the arm's attachment."""
+        inv_heading = quat.conj(heading)
+        root_pos = quat.rotate(inv_heading, clip.root_pos[frame] - origin)
+        root_rot = quat.mul(inv_heading, clip.local_rot[frame, 0])
+        loco_trunk = clip.local_rot[frame, self._trunk]
+        trunk, base = self._trunk, self._base_joint
+        arm_root = int(np.min(self.partition.arm(hand)))
+        additive = self.modes.trunk == "additive"
+        qr = pairing.alignment.qr
+        skeleton = clip.skeleton
+        chest = int(skeleton.parents[arm_root])
+        facing_here = quat.mul(inv_heading, facing)  # the body's facing in this frame's character frame
+        hips = hip_joints(self.partition, skeleton.parents)
+        arm_turn = self._arm_turn(pairing)
+        weights = self.trunk_weights
+        base_slot = int(np.nonzero(trunk == base)[0][0])
+        activity = 0.0 if other is None else float(other.activity)
+
+        def layered(own: np.ndarray, theirs: np.ndarray | None) -> np.ndarray:
+            n = len(own)
+            theirs = np.zeros_like(own) if theirs is None else np.broadcast_to(theirs * activity, own.shape)
+            ones, other_a = np.ones(n), np.full(n, activity)
+            if hand == "left":
+                return layer_deviations(own, theirs, weights, ones, other_a)
+            return layer_deviations(theirs, own, weights, other_a, ones)
+
+        def pose(apex: np.ndarray, reference: np.ndarray) -> np.ndarray:
+            out = np.array(apex, dtype=float, copy=True)
+            lead = out.shape[:-2]
+            n = int(np.prod(lead)) if lead else 1
+            if additive:
+                own = trunk_deviation(out[..., trunk, :], reference[..., trunk, :]).reshape(n, len(trunk), 3)
+            else:  # the paper: the action's own trunk, aligned, as this hand's layer
+                own_rot = out[..., trunk, :].reshape(n, len(trunk), 4).copy()
+                own_rot[:, base_slot] = quat.mul(qr, own_rot[:, base_slot])
+                own = trunk_deviation(own_rot, loco_trunk)
+            d = layered(own, None if other is None else other.trunk_delta)
+            trunk_rot = from_deviation(loco_trunk, d)
+            if additive:
+                turn = pelvis_turn(out[..., 0, :].reshape(n, 4), reference[..., 0, :].reshape(n, 4))
+                both = layered(
+                    np.repeat(turn[:, None], len(trunk), axis=1),
+                    None if other is None else np.broadcast_to(other.pelvis_turn, (len(trunk), 3)),
+                )[:, base_slot]
+                trunk_rot[:, base_slot] = carry_pelvis_turn(
+                    np.broadcast_to(root_rot, (n, 4)),
+                    np.broadcast_to(quat.IDENTITY, (n, 4)),
+                    both,
+                    trunk_rot[:, base_slot],
+                )
+            out[..., trunk, :] = trunk_rot.reshape(*lead, len(trunk), 4)
+            if additive:  # the arm attached so it points as in its capture (as `_compose` does)
+                flat = out.reshape(n, skeleton.num_joints, 4)
+                spliced = flat.copy()
+                spliced[:, 0] = root_rot
+                zeros = np.zeros((n, 3))
+                spliced_chest = quat.mul(
+                    quat.conj(facing_here),
+                    forward_kinematics(skeleton.parents, zeros, spliced, skeleton.offsets)[1][:, chest],
+                )
+                source = apex.reshape(n, skeleton.num_joints, 4)
+                source_world = forward_kinematics(skeleton.parents, zeros, source, skeleton.offsets)[1][:, chest]
+                rest_pos = forward_kinematics(
+                    skeleton.parents,
+                    zeros,
+                    reference.reshape(n, skeleton.num_joints, 4),
+                    skeleton.offsets,
+                    rotations=False,
+                )[0]
+                rest = quat.from_yaw(heading_from_hips(rest_pos[:, hips[0]], rest_pos[:, hips[1]]))
+                source_chest = quat.mul(arm_turn, quat.mul(quat.conj(rest), source_world))
+                flat[:, arm_root] = quat.mul(arm_attachment(spliced_chest, source_chest), flat[:, arm_root])
+                out = flat.reshape(out.shape)
+            return out
+
+        return BlendContext(root_pos, root_rot, pose)
+
+    def _context_vertices(self, model: ActionModel, context: BlendContext) -> np.ndarray:
+        """(K, 3) where each example's effector lands at its apex in the context (vectorised FK)."""
+        stack = model.stack
+        rot = context.pose(stack.local_rot[:, stack.apex_frame], stack.local_rot[:, 0])
+        rot[:, 0] = context.root_rot
+        return effector_points(rot, context.root_pos, stack.skeleton, model.effector)
+
+    # -- each action on the output timeline (Sec. 3.2 alignment) ------------------------------
+    def _action_track(self, view: _View, base: Placement, plan: HandPlan, reach: Reach) -> ActionTrack:
+        model = plan.model
+        joints = np.concatenate([[0], self._trunk, np.asarray(self.partition.arm(plan.hand), dtype=np.int64)])
+        blended = blend_clip(model.stack, reach.weights, joints=joints).clip
+        times = base.clip.times_s
+        clip_start, clip_end = self._clip_window_s(model)
+        local_times = action_clip_times(times, plan.schedule, plan.tempo.scale, clip_start, clip_end)
+        sampled = blended.sample(local_times)
+        rot = sampled.local_rot
         sched = plan.schedule
-        window = int(
-            np.clip(round(0.6 * min(sched.apex_offset_s, sched.duration_s - sched.apex_offset_s) * clip.fps), 6, 30)
-        )
-        out, info = touch_up_arm(
-            clip, frame, self.partition, plan.hand, plan.aimed, max_angle_deg=TOUCH_UP_MAX_DEG, window_frames=window
-        )
-        plan.touch_up = {**info.to_dict(), "frame": frame, "window_frames": window}
-        return out
+        if self.modes.transitions == "crossfade":
+            active = ease_weights(times, sched)
+        else:
+            active = ((times >= sched.start_time_s - 1e-9) & (times <= sched.end_time_s + 1e-9)).astype(float)
+        pelvis_delta = np.zeros((len(times), 3))
+        source_chest = np.broadcast_to(quat.IDENTITY, (len(times), 4))
+        if self.modes.trunk == "additive":
+            trunk_delta = trunk_deviation(rot[:, self._trunk], blended.local_rot[0, self._trunk])
+            pelvis_delta = pelvis_turn(rot[:, 0], blended.local_rot[0, 0])
+            chest = int(self.db.skeleton.parents[int(np.min(self.partition.arm(plan.hand)))])
+            world = sampled.global_rotations()[:, chest]
+            _, rest = character_frame(blended.slice(0, 1), self.partition)  # where the actor faced at rest
+            source_chest = quat.mul(self._arm_turn(plan.pairing), quat.mul(quat.conj(rest[0]), world))
+        else:  # the paper: the action's own trunk, aligned, replaces the locomotion's (eased by `active`)
+            rot = apply_alignment(rot, plan.pairing.alignment, self._base_joint)
+            trunk_delta = trunk_deviation(rot[:, self._trunk], base.clip.local_rot[:, self._trunk])
+        pace = self._transition_pace(view, plan.locomotion, plan.hand, model, plan.tempo.scale)
+        return ActionTrack(plan.hand, rot, trunk_delta, pelvis_delta, source_chest, active, pace, model.effector)
 
-    def _report(self, req: SpliceRequest, clip: Clip, plans: list[_HandPlan], alignment: TimeAlignment) -> dict:
-        hands = {}
-        for plan in plans:
+    def _arm_turn(self, pairing: Pairing) -> np.ndarray:
+        """The rotation an acting arm's direction gets on top of its capture (additive trunk).
+
+        "heading": none. The arm is attached in the body's facing frame (`arm_attachment`): the
+        action's relative to where its actor faced at rest, the splice's relative to where the body
+        travels, which aligns the action's heading to the locomotion's already; the torso fit's
+        yaw would turn it further by the gait's habitual chest twist (10 degrees on CMU's run).
+        "horn": the paper's full rotation qr (with its pitch: a standing punch on a lean tilts).
+        """
+        return pairing.alignment.qr if self.modes.alignment == "horn" else quat.IDENTITY
+
+    def _transition_pace(self, view: _View, locomotion: str, hand: str, model: ActionModel, scale: float) -> float:
+        """How fast an arm travels into and out of an action: the gait's own arm swing, but never
+        faster than the action's peak (nor slower than TRANSITION_FLOOR_MPS standing still)."""
+        key = (locomotion, hand, model.effector.kind)
+        if key not in view.swing_speed:
+            clip = view.db.locomotion[locomotion].clip
+            path = self._body_points(clip, model.effector)
+            view.swing_speed[key] = float(np.max(np.linalg.norm(np.diff(path, axis=0), axis=1)) * clip.fps)
+        swing = max(view.swing_speed[key], TRANSITION_FLOOR_MPS)
+        return min(model.peak_speed_mps / scale, swing)
+
+    def _body_points(self, clip: Clip, effector: Effector) -> np.ndarray:
+        """(F, 3) the effector in each frame's character frame (the body's own frame)."""
+        pos, rot = clip.global_transforms()
+        origin, heading = character_frame(clip, self.partition, positions=pos)
+        return to_character_frame(effector.positions(pos, rot), origin, heading)
+
+    def _pose_distance(self, base: Placement, rot: np.ndarray, frame: int, hand: str, effector: Effector) -> float:
+        """How far the effector travels from the locomotion's arm to the action's at a frame."""
+        frame = int(np.clip(frame, 0, base.clip.num_frames - 1))
+        loco = base.clip.slice(frame, frame + 1)
+        action = loco.with_(local_rot=loco.local_rot.copy())
+        arm = np.asarray(self.partition.arm(hand))
+        action.local_rot[0, arm] = rot[frame, arm]
+        return float(np.linalg.norm(effector.of_clip(loco)[0] - effector.of_clip(action)[0]))
+
+    @staticmethod
+    def _effector_distance(a: Clip, b: Clip, frame: int, effector: Effector) -> float:
+        return float(
+            np.linalg.norm(
+                effector.of_clip(a.slice(frame, frame + 1))[0] - effector.of_clip(b.slice(frame, frame + 1))[0]
+            )
+        )
+
+    @staticmethod
+    def _transition_s(distance_m: float, pace_mps: float) -> float:
+        """A transition whose length follows the distance to travel at the given pace.
+
+        The quintic offset's peak rate is about 1.875 x0 / t1, so t1 = 1.875 d / pace keeps the
+        effector's own speed in the transition at the pace (`_transition_pace`).
+        """
+        wanted = 1.875 * distance_m / max(pace_mps, 1e-6)
+        return float(np.clip(wanted, TRANSITION_MIN_S, TRANSITION_MAX_S))
+
+    # -- layered composition (Sec. 3.4) and transitions ---------------------------------------
+    def _layered_composition(
+        self, base: Placement, tracks: dict[str, ActionTrack]
+    ) -> tuple[Clip, dict[str, Transition]]:
+        """The trunk by eq. 1 from both layers, the arms from their actions, root and legs the
+        locomotion's; then each arm's entry and exit by inertialization (transitions="inertialize").
+
+        Entry: the arm travels from its swing to where the action's motion starts, over a time that
+        follows the distance at the track's pace; half of it happens before the motion starts (the
+        action's first pose held), the rest overlaps the action's own gentle start. Exit likewise.
+        """
+        loco = base.clip
+        if not tracks:
+            return loco, {}
+        actives = {hand: track.active for hand, track in tracks.items()}
+        raw = self._compose(base, tracks, actives)
+        if self.modes.transitions == "crossfade":
+            return loco.with_(local_rot=raw), {}
+        transitions: dict[str, Transition] = {}
+        for hand, track in tracks.items():
+            inside = np.nonzero(track.active > 0)[0]
+            if not len(inside):
+                continue
+            arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
+            enter, exit_ = int(inside[0]), int(inside[-1])
+            enter_s = self._transition_s(self._arm_distance(loco, raw, enter, arm, track.effector), track.pace_mps)
+            exit_s = self._transition_s(self._arm_distance(loco, raw, exit_, arm, track.effector), track.pace_mps)
+            prep = min(round(0.5 * enter_s * loco.fps), enter)
+            actives[hand] = track.active.copy()
+            actives[hand][enter - prep : enter] = 1.0
+            transitions[hand] = Transition(enter - prep, exit_, enter_s, exit_s)
+        raw = self._compose(base, tracks, actives)
+        out = raw.copy()
+        events = []
+        for hand, t in transitions.items():
+            joints = np.concatenate([self._trunk, np.asarray(self.partition.arm(hand), dtype=np.int64)])
+            events += [(t.enter_frame, joints, t.enter_s), (t.exit_frame + 1, joints, t.exit_s)]
+        for frame, joints, duration in sorted(events, key=lambda e: e[0]):
+            if 0 < frame < loco.num_frames:
+                lo = max(frame - 3, 0)
+                out[frame:, joints], _ = inertialize_rotations(
+                    out[lo:frame, joints], raw[frame:, joints], loco.fps, duration
+                )
+        return loco.with_(local_rot=out), transitions
+
+    def _compose(self, base: Placement, tracks: dict[str, ActionTrack], actives: dict[str, np.ndarray]) -> np.ndarray:
+        """(F, J, 4) the spliced local rotations, each action in where its `actives` weight is on."""
+        loco = base.clip
+        raw = loco.local_rot.copy()
+        additive = self.modes.trunk == "additive"
+        # additive: each action's delta from its own neutral; replace (the paper): each layer's
+        # deviation from the locomotion's trunk. Either way eq. 1 weighs them per DOF.
+        deltas = {h: (tracks[h].trunk_delta if h in tracks else None) for h in HANDS}
+        active = {h: actives.get(h) for h in HANDS}
+        raw[:, self._trunk] = additive_trunk(
+            loco.local_rot[:, self._trunk], deltas["left"], deltas["right"], self.trunk_weights,
+            active["left"], active["right"],
+        )  # fmt: skip
+        if additive:
+            turns = {h: (tracks[h].pelvis_delta if h in tracks else None) for h in HANDS}
+            turn = self._layered_turn(turns["left"], turns["right"], active["left"], active["right"])
+            raw[:, self._base_joint] = carry_pelvis_turn(
+                loco.local_rot[:, 0], base.headings, turn, raw[:, self._base_joint]
+            )
+            world = loco.with_(local_rot=raw).global_rotations()  # the spliced chest
+        for hand, track in tracks.items():
+            arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
+            action_arm = track.rotations[:, arm].copy()
+            if additive:  # each acting arm attached so it points as in its capture
+                spliced_chest = quat.mul(quat.conj(base.facings), world[:, int(loco.skeleton.parents[arm.min()])])
+                action_arm[:, 0] = quat.mul(arm_attachment(spliced_chest, track.source_chest), action_arm[:, 0])
+            if self.modes.transitions == "crossfade":
+                raw[:, arm] = ease_rotations(loco.local_rot[:, arm], action_arm, actives[hand])
+            else:
+                inside = actives[hand] > 0
+                raw[np.ix_(inside, arm)] = action_arm[inside]
+        return raw
+
+    @staticmethod
+    def _arm_distance(loco: Clip, raw: np.ndarray, frame: int, arm: np.ndarray, effector: Effector) -> float:
+        """How far the effector travels from the locomotion's arm to the action's at a frame."""
+        frame = int(np.clip(frame, 0, loco.num_frames - 1))
+        plain = loco.slice(frame, frame + 1)
+        acting = plain.with_(local_rot=plain.local_rot.copy())
+        acting.local_rot[0, arm] = raw[frame, arm]
+        return float(np.linalg.norm(effector.of_clip(plain)[0] - effector.of_clip(acting)[0]))
+
+    def _layered_turn(
+        self,
+        left: np.ndarray | None,
+        right: np.ndarray | None,
+        left_activity: np.ndarray | None,
+        right_activity: np.ndarray | None,
+    ) -> np.ndarray:
+        """(F, 3) both actions' pelvis turns weighed as the trunk's base joint is by eq. 1."""
+        shape = (left if left is not None else right).shape
+        zero = np.zeros(shape)
+        d_left = (
+            zero if left is None else left * (np.ones(len(left)) if left_activity is None else left_activity)[:, None]
+        )
+        d_right = (
+            zero
+            if right is None
+            else right * (np.ones(len(right)) if right_activity is None else right_activity)[:, None]
+        )
+        slot = int(np.nonzero(self._trunk == self._base_joint)[0][0])
+        frames = shape[0]
+        a_left = np.zeros(frames) if left is None else (np.ones(frames) if left_activity is None else left_activity)
+        a_right = np.zeros(frames) if right is None else (np.ones(frames) if right_activity is None else right_activity)
+        both = layer_deviations(
+            d_left[:, None].repeat(len(self._trunk), axis=1),
+            d_right[:, None].repeat(len(self._trunk), axis=1),
+            self.trunk_weights,
+            a_left,
+            a_right,
+        )
+        return both[:, slot]
+
+    # -- contact --------------------------------------------------------------------------------
+    def _contact(
+        self, clip: Clip, plans: dict[str, HandPlan], reaches: dict[str, Reach]
+    ) -> tuple[Clip, dict[str, Tracking]]:
+        """Each target hand's effector held on its aimed point through the hold (bounded IK)."""
+        holds = {}
+        for hand, plan in plans.items():
+            reach = reaches[hand]
+            if reach.aimed is None:
+                continue
             sched = plan.schedule
+            hold = (int(np.ceil(sched.arrival_time_s * clip.fps - 1e-6)), int(sched.release_time_s * clip.fps + 1e-6))
+            clip, holds[hand] = track_target(
+                clip,
+                self.partition,
+                hand,
+                plan.model.effector,
+                reach.aimed,
+                hold,
+                round(HOLD_RAMP_S * clip.fps),
+                TRACK_MAX_DEG,
+            )
+        return clip, holds
+
+    # -- the report -----------------------------------------------------------------------------
+    def _report(
+        self,
+        req: SpliceRequest,
+        clip: Clip,
+        plans: dict[str, HandPlan],
+        reaches: dict[str, Reach],
+        transitions: dict[str, Transition],
+        holds: dict[str, Tracking],
+    ) -> dict:
+        hands = {}
+        for hand, plan in plans.items():
+            sched, reach, transition = plan.schedule, reaches[hand], transitions.get(hand)
             ipb = (
-                plan.ipb.to_dict()
-                if plan.ipb is not None
+                reach.ipb.to_dict()
+                if reach.ipb is not None
                 else {
                     "method": "none",
                     "iterations": 0,
@@ -789,20 +1253,37 @@ class Splicer:
                     "converged": True,
                 }
             )
-            hands[plan.hand] = {
+            hands[hand] = {
                 "action": plan.task.action,
-                "target": None if plan.target is None else [float(v) for v in plan.target],
-                "aimed_target": None if plan.aimed is None else [float(v) for v in plan.aimed],
-                "clamped_target": None if plan.clamped is None else [float(v) for v in plan.clamped],
-                "hull_centroid": None if plan.hull_centroid is None else [float(v) for v in plan.hull_centroid],
-                "reachable": bool(plan.reachable),
+                "kind": plan.model.kind,
+                "target": _vec(plan.target),
+                "aimed_target": _vec(reach.aimed),
+                "clamped_target": _vec(reach.aimed) if not reach.reachable else None,
+                "reachable": bool(reach.reachable),
+                "clamp_distance_m": float(reach.clamp_distance_m),
+                "hull_centroid": _vec(reach.hull_centroid),
+                "effector": plan.model.effector.to_dict(),
                 "contact_time_s": float(sched.contact_time_s),
                 "start_time_s": float(sched.start_time_s),
-                "time_scale": float(alignment.scale),
+                "end_time_s": float(sched.end_time_s),
+                "hold": {
+                    "start_s": float(sched.arrival_time_s),
+                    "end_s": float(sched.release_time_s),
+                    "duration_s": float(sched.hold_s),
+                },
+                "time_scale": float(plan.tempo.scale),
+                "tempo": plan.tempo.to_dict(),
                 "ipb": {k: ipb[k] for k in ("method", "iterations", "initial_error_m", "final_error_m", "converged")},
-                "contact_error_m": None,
+                "touch_up": None if hand not in holds else holds[hand].to_dict(),
+                "transitions": {
+                    "mode": self.modes.transitions,
+                    "enter_s": float(self.ease_s if transition is None else transition.enter_s),
+                    "exit_s": float(self.ease_s if transition is None else transition.exit_s),
+                    "prepare_from_s": None if transition is None else transition.enter_frame / clip.fps,
+                },
                 "schedule": sched.to_dict(),
-                "touch_up": plan.touch_up,
+                "contact_error_m": None,
+                "aim_error_m": None,
             }
         report = {
             "fps": float(clip.fps),
@@ -810,21 +1291,89 @@ class Splicer:
             "locomotion": req.locomotion,
             "duration_s": float(req.duration_s),
             "height_m": float(req.character.height_m),
+            "modes": self.modes.to_dict(),
             "hands": hands,
-            "time_alignment": alignment.to_dict(),
         }
-        self._remeasure_contacts(clip, report)
+        self._measure_contacts(clip, report)
         return report
 
-    def _remeasure_contacts(self, clip: Clip, report: dict) -> None:
-        """contact_error_m: hand-to-aimed-target distance at contact, on the finished clip."""
+    def _measure_contacts(self, clip: Clip, report: dict) -> None:
+        """Errors measured on the finished clip at the effector: to the requested target
+        (contact_error_m, never 0 for a target outside reach) and to the aimed point (aim_error_m);
+        the time the effector spends within 2 cm of the requested target."""
+        pos, rot = clip.global_transforms()
+        view = self._view(report["height_m"])
         for hand, info in report["hands"].items():
-            if info["aimed_target"] is None:
-                info["contact_error_m"] = None
+            if info["target"] is None:
                 continue
-            frame = self._frame_at(clip, info["contact_time_s"])
-            pos = clip.slice(frame, frame + 1).global_positions()[0, self.partition.hand(hand)]
-            info["contact_error_m"] = float(np.linalg.norm(pos - np.asarray(info["aimed_target"])))
+            effector = view.actions[(hand, info["action"])].effector
+            path = effector.positions(pos, rot)
+            frame = int(np.clip(round(info["contact_time_s"] * clip.fps), 0, clip.num_frames - 1))
+            target = np.asarray(info["target"])
+            distance = np.linalg.norm(path - target, axis=-1)
+            info["contact_error_m"] = float(distance[frame])
+            info["aim_error_m"] = float(np.linalg.norm(path[frame] - np.asarray(info["aimed_target"])))
+            info["within_2cm_s"] = float(_longest_run(distance < 0.02) / clip.fps)
 
 
-__all__ = ["HandTask", "Limits", "SpliceRequest", "SpliceResult", "Splicer"]
+# -- small helpers ---------------------------------------------------------------------------------
+
+
+def facings(clip: Clip, headings: np.ndarray, window_s: float = FACING_WINDOW_S) -> np.ndarray:
+    """(F, 4) where the body faces on the whole: the direction it travels over window_s (about a gait
+    cycle), or standing, the hips' yaw averaged over it; so an arm aimed in the body's frame neither
+    swings with the pelvis's sway nor takes a runner's habitual hip turn for a change of aim."""
+    fps = clip.fps
+    half = max(1, round(0.5 * window_s * fps))
+    frames = np.arange(clip.num_frames)
+    ahead = clip.root_pos[np.minimum(frames + half, clip.num_frames - 1)]
+    behind = clip.root_pos[np.maximum(frames - half, 0)]
+    travel = (ahead - behind)[:, [0, 2]]
+    angles = np.unwrap(2.0 * np.arctan2(headings[:, 1], headings[:, 3]))
+    padded = np.pad(angles, half, mode="edge")
+    mean_hips = np.convolve(padded, np.ones(2 * half + 1) / (2 * half + 1), mode="valid")
+    moving = np.linalg.norm(travel, axis=1) > 0.05
+    return quat.from_yaw(np.where(moving, np.arctan2(travel[:, 0], travel[:, 1]), mean_hips))
+
+
+def pelvis_turn(pelvis: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(F, 3) an action's pelvis rotation from its rest pose, as a rotation vector in the rest
+    pose's character frame (yaw-only, from the pelvis: a standing actor's frame does not move).
+
+    The lower body is the locomotion's, so the hips' share of an action (a punch turns the pelvis
+    with the trunk) is carried onto the trunk's base instead (`carry_pelvis_turn`).
+    """
+    heading = quat.yaw(reference)
+    turn = quat.mul(quat.mul(quat.conj(heading), pelvis), quat.mul(quat.conj(reference), heading))
+    return quat.to_rotvec(quat.canonical(turn))
+
+
+def carry_pelvis_turn(pelvis: np.ndarray, headings: np.ndarray, turn: np.ndarray, base_local: np.ndarray) -> np.ndarray:
+    """(F, 4) the trunk base joint's local rotations turned, about the pelvis, by `turn` (F, 3,
+    rotation vectors in each frame's character frame): L' = P^-1 (H exp(turn) H^-1) P L."""
+    world_turn = quat.mul(headings, quat.mul(quat.from_rotvec(turn), quat.conj(headings)))
+    return quat.mul(quat.conj(pelvis), quat.mul(world_turn, quat.mul(pelvis, base_local)))
+
+
+def _vec(value) -> list[float] | None:
+    return None if value is None else [float(v) for v in value]
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    best = run = 0
+    for inside in mask:
+        run = run + 1 if inside else 0
+        best = max(best, run)
+    return best
+
+
+__all__ = [
+    "DEFAULT_MODES",
+    "PAPER_MODES",
+    "HandTask",
+    "Limits",
+    "SpliceModes",
+    "SpliceRequest",
+    "SpliceResult",
+    "Splicer",
+]

@@ -58,6 +58,25 @@ HANDS = ("left", "right")
 HAND_FRAMES = ("character", "root")
 
 SCALE_RANGE = (0.5, 2.0)
+# How far each kind of action may leave its captured tempo (time-scale factors, slowest first):
+# reaches follow the locomotion's hand speed (the paper's rule); ballistic actions (a punch, a
+# knock) read wrong when slowed or hurried, so they keep their tempo within 15%; gestures 25%.
+TEMPO_RANGES = {
+    "reach": SCALE_RANGE,
+    "punch": (0.85, 1.15),
+    "knock": (0.85, 1.15),
+    "drink": (0.75, 1.25),
+    "other": (0.75, 1.25),
+}
+
+
+def tempo_range(kind: str, configured: tuple[float, float] | None = None) -> tuple[float, float]:
+    """The time-scale bounds of an action: its manifest's `tempo_range`, else its kind's default."""
+    if configured is not None:
+        return (float(configured[0]), float(configured[1]))
+    return TEMPO_RANGES.get(kind, TEMPO_RANGES["other"])
+
+
 _EPS_M = 1e-6  # below a micrometre of hand travel there is no swing to measure
 
 
