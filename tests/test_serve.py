@@ -47,10 +47,10 @@ def serving(cmd: list[str], env: dict[str, str]):
     finally:
         process.send_signal(signal.SIGINT)
         try:
-            process.wait(timeout=15)
+            process.communicate(timeout=15)  # reads and closes stderr
         except subprocess.TimeoutExpired:
             process.kill()
-            process.wait()
+            process.communicate()
 
 
 def healthy(port: int, process: subprocess.Popen, timeout_s: float = 60) -> bool:
@@ -72,7 +72,7 @@ def error_lines(stderr: str) -> list[str]:
 def test_serve_takes_host_and_port_from_the_environment_and_flags_win():
     env_port, flag_port = free_port(), free_port()
     with serving([MOTIONSPLICE, "serve"], _env(host="127.0.0.1", port=str(env_port))) as process:
-        assert healthy(env_port, process), process.stderr.read().decode() if process.poll() is not None else ""
+        assert healthy(env_port, process)
     with (
         occupied_port() as busy,
         serving([MOTIONSPLICE, "serve", "--port", str(flag_port)], _env(port=str(busy))) as process,
