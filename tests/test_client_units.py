@@ -390,7 +390,13 @@ def test_request_json_shape_and_validation():
         "duration_s": 3.0,
         "start": {"position": [1.0, 0.0, 2.0], "heading_deg": 90.0},
         "character": {"height_m": 1.6},
-        "left": {"action": "reach", "target": [0.3, 1.2, 1.5], "contact_time_s": 1.25, "start_time_s": None},
+        "left": {
+            "action": "reach",
+            "target": [0.3, 1.2, 1.5],
+            "contact_time_s": 1.25,
+            "start_time_s": None,
+            "hold_s": None,
+        },
         "right": None,
         "on_unreachable": "error",
     }

@@ -69,13 +69,15 @@ class HandTask(_Body):
     """What one hand does: an action id and, for targeted actions, a world target (metres).
 
     contact_time_s: when the hand should reach the target (s from the start; default: when the
-    character passes it); start_time_s: when a gesture without target (drink, punch) starts.
+    character passes it); start_time_s: when a gesture without target (drink, punch) starts;
+    hold_s: how long the hand stays at its target (default: a short natural hold).
     """
 
     action: str = "reach"
     target: Sequence[float] | None = None
     contact_time_s: float | None = None
     start_time_s: float | None = None
+    hold_s: float | None = None
 
     _VECTORS: ClassVar[tuple[str, ...]] = ("target",)
 
