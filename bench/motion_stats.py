@@ -350,6 +350,46 @@ def chest_pelvis_twist_deg(clip: Clip, partition: BodyPartition) -> np.ndarray:
     return _wrap_deg(np.degrees(chest - pelvis))
 
 
+def trunk_flexion_deg(clip: Clip, partition: BodyPartition) -> np.ndarray:
+    """(F,) forward lean of the rigid chest, degrees: the chest's up axis (`chest_axes`) tilted
+    toward the pelvis heading (`character_axes` forward), from world up; + = bent forward."""
+    _, up, _ = chest_axes(clip, partition)
+    _, world_up, forward = character_axes(clip, partition)
+    return np.degrees(np.arctan2(np.sum(up * forward, -1), np.sum(up * world_up, -1)))
+
+
+def chest_heading_deg(clip: Clip, partition: BodyPartition) -> np.ndarray:
+    """(F,) unwrapped heading of the rigid chest, degrees (its left axis on the ground, like the
+    pelvis' `heading_rad` from the hips); + = turned to the left."""
+    left, _, _ = chest_axes(clip, partition)
+    return np.degrees(np.unwrap(_yaw_of_left_axis(left)))
+
+
+def apex_turns_deg(clip: Clip, partition: BodyPartition, onset: int, apex: int) -> dict[str, float]:
+    """How the body moved from an action's onset frame to its apex: the pelvis heading's and the
+    chest heading's absolute change and the chest's forward-lean change (signed), degrees."""
+    pelvis = np.degrees(heading_rad(clip, partition))
+    chest = chest_heading_deg(clip, partition)
+    flexion = trunk_flexion_deg(clip, partition)
+    return {
+        "pelvis_turn_deg": float(abs(pelvis[apex] - pelvis[onset])),
+        "chest_turn_deg": float(abs(chest[apex] - chest[onset])),
+        "trunk_flexion_change_deg": float(flexion[apex] - flexion[onset]),
+    }
+
+
+def early_stance_knee_deg(
+    clip: Clip, partition: BodyPartition, contacts: FootContacts, share: float = 0.4
+) -> dict[str, np.ndarray]:
+    """Per side, the largest knee flexion (`knee_flexion_deg`) in the first `share` of each
+    complete contact (`complete_contacts`): the loading response's flexion, degrees."""
+    knee = knee_flexion_deg(clip, partition)
+    out = {}
+    for k, (side, intervals) in enumerate(complete_contacts(contacts, clip.num_frames).items()):
+        out[side] = np.array([knee[a : a + max(1, round(share * (b - a))) + 1, k].max() for a, b in intervals])
+    return out
+
+
 # == scalar statistics ========================================================================
 
 
