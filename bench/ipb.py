@@ -168,6 +168,7 @@ def touch_up_summary(space, stack, partition, hand: str, rows: list, max_angle_d
     """What the bounded two-bone touch-up does after the default solver, per target of a set."""
     from motionsplice.core.clip import from_character_frame
     from motionsplice.method.action_space import clip_character_frame
+    from motionsplice.method.contact import effector_for, track_target
 
     before, after, limited = [], [], []
     for row in rows:
@@ -175,9 +176,11 @@ def touch_up_summary(space, stack, partition, hand: str, rows: list, max_angle_d
         blended = pb.blend_clip(stack, weights)
         origin, heading = clip_character_frame(blended.clip, blended.apex_frame, partition)
         world = from_character_frame(np.asarray(row["target"]), origin, heading)
-        _, info = pb.touch_up_arm(blended.clip, blended.apex_frame, partition, hand, world, max_angle_deg=max_angle_deg)
-        before.append(info.residual_before_m)
-        after.append(info.residual_after_m)
+        apex = blended.apex_frame
+        wrist = effector_for(stack.skeleton, partition, hand, "wrist")
+        _, info = track_target(blended.clip, partition, hand, wrist, world, (apex, apex), 12, max_angle_deg)
+        before.append(info.contact_before_m)
+        after.append(info.max_error_m)
         limited.append(info.limited)
         row["touch_up"] = info.to_dict()
     before, after = np.array(before), np.array(after)

@@ -22,3 +22,26 @@ def test_global_rotations_compose_locals_and_place_children(cmu_clips):
             np.testing.assert_allclose(np.abs(np.sum(composed * world_rot[:, j], axis=-1)), 1.0, atol=1e-9)
             bone = quat.rotate(world_rot[:, p], clip.skeleton.offsets[j])
             np.testing.assert_allclose(world_pos[:, j] - world_pos[:, p], bone, atol=1e-9, err_msg=name)
+
+
+def test_two_bone_ik_reaches_and_respects_pole():
+    from motionsplice.core import quat
+    from motionsplice.core.kinematics import two_bone_ik
+
+    rng = np.random.default_rng(0)
+    shoulder = rng.normal(size=(20, 3))
+    elbow = shoulder + rng.normal(size=(20, 3)) * 0.3
+    hand = elbow + rng.normal(size=(20, 3)) * 0.3
+    reach = np.linalg.norm(elbow - shoulder, axis=1) + np.linalg.norm(hand - elbow, axis=1)
+    direction = rng.normal(size=(20, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    target = shoulder + direction * (reach * rng.uniform(0.4, 0.95, 20))[:, None]
+    pole = rng.normal(size=(20, 3))
+    d_sh, d_el = two_bone_ik(shoulder, elbow, hand, target, pole=pole)  # vectorised over the 20
+    new_elbow = shoulder + quat.rotate(d_sh, elbow - shoulder)
+    new_hand = shoulder + quat.rotate(d_sh, elbow + quat.rotate(d_el, hand - elbow) - shoulder)
+    np.testing.assert_allclose(new_hand, target, atol=1e-9)
+    line = (target - shoulder) / np.linalg.norm(target - shoulder, axis=1, keepdims=True)
+    off = new_elbow - shoulder - np.sum((new_elbow - shoulder) * line, axis=1, keepdims=True) * line
+    want = pole - np.sum(pole * line, axis=1, keepdims=True) * line
+    assert np.all(np.sum(off * want, axis=1) > 0)  # the elbow swivelled toward the pole

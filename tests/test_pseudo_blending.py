@@ -15,6 +15,7 @@ import pytest
 from motionsplice.core import quat
 from motionsplice.core.body_partition import BodyPartition, partition_skeleton
 from motionsplice.core.clip import Clip, from_character_frame
+from motionsplice.core.kinematics import two_bone_ik
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.data.database import ActionExample
 from motionsplice.method import pseudo_blending as pb
@@ -59,7 +60,7 @@ def reach_examples(
         rot[spine_j] = quat.mul(quat.mul(quat.conj(parent), quat.mul(lean, parent)), pose[spine_j])
         p, g = (a[0] for a in Clip(sk, base.root_pos[frame : frame + 1], rot[None], 60.0).global_transforms())
         pole = quat.rotate(heading, [0.5 * side, -1.0, -0.3])
-        d_sh, d_el = pb.two_bone_ik(p[upper_j], p[fore_j], p[hand_j], target, pole=pole)
+        d_sh, d_el = two_bone_ik(p[upper_j], p[fore_j], p[hand_j], target, pole=pole)
         par = g[sk.parents[upper_j]]
         rot[upper_j] = quat.mul(quat.mul(quat.conj(par), quat.mul(d_sh, par)), rot[upper_j])
         rot[fore_j] = quat.mul(quat.mul(quat.conj(g[upper_j]), quat.mul(d_el, g[upper_j])), rot[fore_j])
@@ -313,23 +314,30 @@ def test_rotated_pelvis_context_moves_the_hand_and_ipb_still_hits(reach, partiti
 def test_trunk_context_changes_the_hand(reach, partition):
     hand, examples, space, stack = reach
     root_pos, root_rot = _root_in_character_frame(examples[0], partition)
-    trunk = stack.local_rot[0, stack.apex_frame, partition.trunk].copy()
-    same = pb.make_apex_evaluator(stack, partition, hand, pb.BlendContext(root_pos, root_rot, lambda t: t))
-    bent = trunk.copy()
-    bent[0] = quat.mul(quat.from_rotvec(np.array([0.3, 0.0, 0.0])), bent[0])  # lower back bends forward
-    leaning = pb.make_apex_evaluator(stack, partition, hand, pb.BlendContext(root_pos, root_rot, bent))
+    trunk = np.asarray(partition.trunk)
+
+    def keep(apex, reference):
+        return apex
+
+    def bend(apex, reference):  # the lower back bends forward 17 degrees in context
+        out = np.array(apex, copy=True)
+        out[..., trunk[0], :] = quat.mul(quat.from_rotvec(np.array([0.3, 0.0, 0.0])), out[..., trunk[0], :])
+        return out
+
+    same = pb.make_apex_evaluator(stack, partition, hand, pb.BlendContext(root_pos, root_rot, keep))
+    leaning = pb.make_apex_evaluator(stack, partition, hand, pb.BlendContext(root_pos, root_rot, bend))
     w = np.zeros(len(examples))
     w[0] = 1.0
     np.testing.assert_allclose(same(w), space.vertices[0], atol=1e-9)
     assert np.linalg.norm(leaning(w) - space.vertices[0]) > 0.05
-    with pytest.raises(pb.BlendingError, match="trunk_rot"):
-        pb.make_apex_evaluator(stack, partition, hand, pb.BlendContext(root_pos, root_rot, bent[:2]))
 
 
-# -- touch-up --------------------------------------------------------------------------------------
+# -- the hold's bounded correction (contact.track_target) -------------------------------------------
 
 
-def test_touch_up_closes_small_residual_within_bounds(reach, partition):
+def test_track_target_closes_a_small_residual_within_bounds(reach, partition):
+    from motionsplice.method.contact import effector_for, track_target
+
     hand, _examples, space, stack = reach
     evaluator = pb.make_apex_evaluator(stack, partition, hand)
     target = space.sample_interior(1, 2, INTERIOR_MARGIN_M)[0]
@@ -337,50 +345,34 @@ def test_touch_up_closes_small_residual_within_bounds(reach, partition):
     blended = pb.blend_clip(stack, plain.weights)
     origin, heading = clip_character_frame(blended.clip, blended.apex_frame, partition)
     world_target = from_character_frame(target, origin, heading)
-    clip, report = pb.touch_up_arm(blended.clip, blended.apex_frame, partition, hand, world_target)
-    assert 1e-3 < report.residual_before_m < 0.05
-    assert report.residual_after_m < 1e-4
-    assert not report.limited and report.shoulder_deg <= 10 and report.elbow_deg <= 10
+    wrist = effector_for(stack.skeleton, partition, hand, "wrist")
+    apex = blended.apex_frame
+    clip, report = track_target(blended.clip, partition, hand, wrist, world_target, (apex, apex), 12, 10.0)
+    assert 1e-3 < report.contact_before_m < 0.05
+    assert report.max_error_m < 1e-4
+    assert not report.limited and report.max_shoulder_deg <= 10 and report.max_elbow_deg <= 10
     changed = np.nonzero(np.any(np.abs(clip.local_rot - blended.clip.local_rot) > 1e-12, axis=(0, 2)))[0]
     hand_j = partition.hand(hand)
     assert set(changed) <= {
         int(clip.skeleton.parents[hand_j]),
         int(clip.skeleton.parents[clip.skeleton.parents[hand_j]]),
     }
-    far = np.abs(np.arange(clip.num_frames) - blended.apex_frame) >= 12
+    far = np.abs(np.arange(clip.num_frames) - apex) > 12
     np.testing.assert_array_equal(clip.local_rot[far], blended.clip.local_rot[far])
 
 
-def test_touch_up_is_bounded_for_large_residual(reach, partition):
-    hand, examples, _space, _stack = reach
+def test_track_target_is_bounded_for_a_large_residual(reach, partition):
+    from motionsplice.method.contact import effector_for, track_target
+
+    hand, examples, _space, stack = reach
     clip = examples[0].clip
     frame = examples[0].apex_frame
-    hand_pos = clip.slice(frame, frame + 1).global_positions()[0, partition.hand(hand)]
-    target = hand_pos + np.array([0.0, 0.3, 0.0])
-    _out, report = pb.touch_up_arm(clip, frame, partition, hand, target, max_angle_deg=10.0)
+    wrist = effector_for(stack.skeleton, partition, hand, "wrist")
+    target = wrist.of_clip(clip.slice(frame, frame + 1))[0] + np.array([0.0, 0.3, 0.0])
+    _out, report = track_target(clip, partition, hand, wrist, target, (frame, frame), 12, 10.0)
     assert report.limited
-    assert report.shoulder_deg <= 10.0 + 1e-9 and report.elbow_deg <= 10.0 + 1e-9
-    assert report.residual_after_m < report.residual_before_m
-
-
-def test_two_bone_ik_reaches_and_respects_pole():
-    rng = np.random.default_rng(0)
-    for _ in range(20):
-        shoulder = rng.normal(size=3)
-        elbow = shoulder + rng.normal(size=3) * 0.3
-        hand = elbow + rng.normal(size=3) * 0.3
-        reach = np.linalg.norm(elbow - shoulder) + np.linalg.norm(hand - elbow)
-        direction = rng.normal(size=3)
-        target = shoulder + direction / np.linalg.norm(direction) * reach * rng.uniform(0.4, 0.95)
-        pole = rng.normal(size=3)
-        d_sh, d_el = pb.two_bone_ik(shoulder, elbow, hand, target, pole=pole)
-        new_elbow = shoulder + quat.rotate(d_sh, elbow - shoulder)
-        new_hand = shoulder + quat.rotate(d_sh, elbow + quat.rotate(d_el, hand - elbow) - shoulder)
-        np.testing.assert_allclose(new_hand, target, atol=1e-9)
-        line = (target - shoulder) / np.linalg.norm(target - shoulder)
-        off = new_elbow - shoulder - ((new_elbow - shoulder) @ line) * line
-        want = pole - (pole @ line) * line
-        assert off @ want > 0  # the elbow swivelled toward the pole
+    assert report.max_shoulder_deg <= 10.0 + 1e-9 and report.max_elbow_deg <= 10.0 + 1e-9
+    assert report.max_error_m < report.contact_before_m
 
 
 # -- the built-in database (when it exists) --------------------------------------------------------

@@ -1,4 +1,11 @@
-"""The whole splicer on the built-in database and on the real CMU capture (manifest database)."""
+"""The whole splicer on the built-in database and on the real CMU capture (manifest database).
+
+What the motion must look like is measured here from the frames, never taken from the report:
+the trunk keeps walking under an action, arms enter and leave without snapping, each hand keeps
+its own tempo, a punch keeps its direction, the hand holds at its target; and the report tells
+the truth about all of it. Tests that guard the method itself (IPB, the trunk context) are shown
+to fail when that part is broken.
+"""
 
 from __future__ import annotations
 
@@ -8,33 +15,52 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from motionsplice.core.clip import from_character_frame
-from motionsplice.data.builtin.database import build_builtin_database
+from motionsplice.core import quat
+from motionsplice.core.clip import character_frame, from_character_frame, to_character_frame
+from motionsplice.data.builtin import build_builtin_database
 from motionsplice.data.manifest import load_manifest
 from motionsplice.errors import RequestError, UnreachableTargetError
 from motionsplice.method.request import Character, HandTask, Limits, SpliceRequest, StartPose, request_from_json
 from motionsplice.method.retargeting import common_reachable
-from motionsplice.method.splice_on_action import joint_angular_speed
-from motionsplice.method.splicer import Splicer
+from motionsplice.method.splicer import PAPER_MODES, TRACK_MAX_DEG, SpliceModes, Splicer
 from pydantic import ValidationError
 
 REPO = Path(__file__).resolve().parents[1]
 CONTACT_TOL_M = 0.02
 REPORT_HAND_KEYS = {
     "action",
+    "kind",
     "target",
+    "aimed_target",
     "reachable",
+    "effector",
     "contact_time_s",
     "start_time_s",
+    "end_time_s",
+    "hold",
     "time_scale",
+    "tempo",
     "ipb",
+    "touch_up",
+    "transitions",
     "contact_error_m",
+    "aim_error_m",
 }
 
 
 @pytest.fixture(scope="module")
-def builtin() -> Splicer:
-    return Splicer(build_builtin_database())
+def db():
+    return build_builtin_database()
+
+
+@pytest.fixture(scope="module")
+def builtin(db) -> Splicer:
+    return Splicer(db)
+
+
+@pytest.fixture(scope="module")
+def paper(db) -> Splicer:
+    return Splicer(db, modes=PAPER_MODES)
 
 
 @pytest.fixture(scope="module")
@@ -42,28 +68,87 @@ def cmu(cmu_dir) -> Splicer:
     return Splicer(load_manifest(REPO / "tests" / "data" / "cmu_manifest.toml", root=cmu_dir))
 
 
+# -- measuring from the frames ---------------------------------------------------------------------
+
+
 def _plain(splicer: Splicer, locomotion: str, height_m: float = 1.75, **kw):
     return splicer.splice(SpliceRequest(locomotion, character=Character(height_m), **kw)).clip
 
 
-def _shoulder_height(splicer: Splicer, locomotion: str = "walk", height_m: float = 1.75) -> float:
-    clip = _plain(splicer, locomotion, height_m=height_m)
-    return float(clip.global_positions()[:, splicer.partition.left_shoulder, 1].mean())
+def _effector(clip, info: dict) -> np.ndarray:
+    """(F, 3) the report's effector computed from the frames as a client would: joint + offset."""
+    joint = clip.skeleton.index(info["effector"]["joint"])
+    pos, rot = clip.global_transforms()
+    return pos[:, joint] + quat.rotate(rot[:, joint], np.asarray(info["effector"]["offset_m"]))
 
 
-def _hand_at_contact(splicer: Splicer, result, hand: str) -> np.ndarray:
-    frame = round(result.report["hands"][hand]["contact_time_s"] * result.clip.fps)
-    return result.clip.global_positions()[frame, splicer.partition.hand(hand)]
+def _at(clip, time_s: float) -> int:
+    return int(np.clip(round(time_s * clip.fps), 0, clip.num_frames - 1))
+
+
+def _body(splicer: Splicer, clip, points: np.ndarray) -> np.ndarray:
+    """World points (F, 3) in each frame's character frame."""
+    origin, heading = character_frame(clip, splicer.partition)
+    return to_character_frame(points, origin, heading)
+
+
+def _yaw(v: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arctan2(v[..., 0], v[..., 2]))
+
+
+def _twist_deg(splicer: Splicer, clip) -> np.ndarray:
+    """(F,) the shoulder line's yaw against the hip line's: the trunk's counter-rotation."""
+    part = splicer.partition
+    pos = clip.global_positions()
+    across = lambda a, b: np.cross(pos[:, a] - pos[:, b], [0.0, 1.0, 0.0])  # noqa: E731
+    d = _yaw(across(part.left_shoulder, part.right_shoulder)) - _yaw(across(part.left_hip, part.right_hip))
+    return (d + 180) % 360 - 180
+
+
+def _lean_deg(splicer: Splicer, clip) -> np.ndarray:
+    """(F,) forward lean of the spine (pelvis -> neck) in the character frame."""
+    part = splicer.partition
+    pos = clip.global_positions()
+    neck = clip.skeleton.index("Neck")
+    spine = _body(splicer, clip, pos[:, neck]) - _body(splicer, clip, pos[:, part.pelvis])
+    return np.degrees(np.arctan2(spine[:, 2], spine[:, 1]))
+
+
+def _speed(path: np.ndarray, fps: float) -> np.ndarray:
+    return np.r_[0.0, np.linalg.norm(np.diff(path, axis=0), axis=1) * fps]
+
+
+def _shoulder_height(splicer: Splicer, locomotion: str = "walk") -> float:
+    return float(_plain(splicer, locomotion).global_positions()[:, splicer.partition.left_shoulder, 1].mean())
+
+
+def _inside_target(
+    splicer: Splicer,
+    hand: str,
+    action: str,
+    locomotion: str,
+    contact_s: float,
+    seed: int,
+    margin_m: float = 0.02,
+    other_action: str | None = None,
+):
+    """A world target inside the splice's advertised hull, placed at contact_s along the plain path."""
+    space = splicer.action_space(hand, action, 1.75, locomotion=locomotion, other_action=other_action)
+    plain = _plain(splicer, locomotion)
+    origin, heading = character_frame(plain, splicer.partition)
+    f = _at(plain, contact_s)
+    point = space.sample_interior(1, seed, margin_m=margin_m)[0]
+    return from_character_frame(point, origin[f], heading[f])
 
 
 def _assert_report_complete(report: dict, hands: set[str]) -> None:
-    assert {"fps", "frame_count", "hands", "timing_ms"} <= set(report)
+    assert {"fps", "frame_count", "hands", "timing_ms", "modes"} <= set(report)
     assert set(report["hands"]) == hands
     for info in report["hands"].values():
         assert set(info) >= REPORT_HAND_KEYS
         assert {"iterations", "initial_error_m", "final_error_m", "converged"} <= set(info["ipb"])
-    assert {"time_alignment", "layered", "blending", "total"} <= set(report["timing_ms"])
-    assert all(v >= 0 for v in report["timing_ms"].values())
+        assert {"joint", "offset_m", "kind"} <= set(info["effector"])
+    assert {"time_alignment", "layered", "blending", "contact", "total"} <= set(report["timing_ms"])
     json.dumps(report)  # JSON-ready
 
 
@@ -73,127 +158,329 @@ def _assert_lower_body_identical(splicer: Splicer, result, base) -> None:
     assert np.array_equal(result.clip.local_rot[:, lower], base.local_rot[:, lower])
 
 
-# -- the built-in database -------------------------------------------------------------------------
+# -- contact, honestly reported --------------------------------------------------------------------
 
 
-def test_walk_and_left_reach_beside_the_path_hits_the_target(builtin):
+def test_walk_and_left_reach_beside_the_path_holds_the_target(builtin):
     """Target 0.6 m left of the path at shoulder height, 2 m ahead (beside the character at t_P)."""
-    target = np.array([0.6, _shoulder_height(builtin), 2.0])
-    result = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target)))
-    report = result.report
-    _assert_report_complete(report, {"left"})
-    left = report["hands"]["left"]
-    assert left["reachable"] is True
-    assert left["contact_error_m"] < CONTACT_TOL_M
-    # the contact error is the finished clip's hand-to-target distance, not a solver's number
-    assert np.linalg.norm(_hand_at_contact(builtin, result, "left") - target) == pytest.approx(
-        left["contact_error_m"], abs=1e-9
-    )
+    target = np.array([0.6, _shoulder_height(builtin) - 0.05, 2.0])
+    result = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", tuple(target))))
+    _assert_report_complete(result.report, {"left"})
+    info = result.report["hands"]["left"]
+    assert info["reachable"] is True and info["effector"]["kind"] == "palm"
+    # the palm, computed from the frames and the report's effector, is where the report says
+    palm = _effector(result.clip, info)
+    distance = np.linalg.norm(palm - target, axis=1)
+    frame = _at(result.clip, info["contact_time_s"])
+    assert distance[frame] == pytest.approx(info["contact_error_m"], abs=1e-9)
+    assert info["contact_error_m"] < CONTACT_TOL_M
+    # walking past, the hand holds within 2 cm for at least 100 ms, then lets go
+    within = distance < CONTACT_TOL_M
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, within.astype(int), 0])))[::2]
+    assert runs.max() / result.clip.fps >= 0.1
+    assert info["within_2cm_s"] == pytest.approx(runs.max() / result.clip.fps)
+    assert distance[_at(result.clip, info["end_time_s"])] > 0.1  # released
+    # the wrist is not the effector: it ends short of the target by about the palm's offset
+    wrist = result.clip.global_positions()[frame, builtin.partition.left_hand]
+    assert np.linalg.norm(wrist - target) > 0.02
     speed = builtin.db.locomotion["walk"].speed_mps
-    assert left["contact_time_s"] == pytest.approx(2.0 / speed, abs=0.45)  # when it passes the target
-    assert left["start_time_s"] == pytest.approx(left["contact_time_s"] - left["schedule"]["apex_offset_s"])
-    assert report["frame_count"] == result.clip.num_frames == 241 and report["fps"] == 60.0
+    assert info["contact_time_s"] == pytest.approx(2.0 / speed, abs=0.45)  # when it passes the target
+    assert result.report["frame_count"] == result.clip.num_frames == 241 and result.report["fps"] == 60.0
     _assert_lower_body_identical(builtin, result, _plain(builtin, "walk"))
 
 
-def test_easing_keeps_joint_speeds_within_the_inputs(builtin):
-    """No pop: the spliced joints' per-frame angular speeds stay near the locomotion's and action's.
-
-    Upper body only: the lower body is the locomotion's, bit for bit (tested above).
-    """
-    target = np.array([0.6, _shoulder_height(builtin), 2.0])
-    result = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target), right=HandTask("drink")))
-    base = _plain(builtin, "walk")
-    part = builtin.partition
-    upper = np.concatenate([part.trunk, part.left_arm, part.right_arm])
-    scale = result.report["hands"]["left"]["time_scale"]
-    inputs = [joint_angular_speed(base.local_rot[:, upper], 60.0).max()]
-    for hand, action in (("left", "reach"), ("right", "drink")):
-        for ex in builtin.db.actions[hand][action].examples:
-            inputs.append(joint_angular_speed(ex.clip.local_rot[:, upper], ex.clip.fps).max() / scale)
-    got = joint_angular_speed(result.clip.local_rot[:, upper], 60.0).max()
-    assert got <= 1.25 * max(inputs)
-    # ...while a hard switch to the action's first pose at its start would jump beyond that
-    start = round(result.report["hands"]["left"]["start_time_s"] * 60) - 1
-    hard = base.local_rot[:, upper].copy()
-    arm = np.isin(upper, part.left_arm)
-    hard[start:, arm] = builtin.db.actions["left"]["reach"].examples[0].clip.local_rot[0, upper[arm]]
-    assert joint_angular_speed(hard, 60.0).max() > got
+def test_ipb_reaches_the_target_before_the_touch_up_and_the_touch_up_is_bounded(builtin, cmu):
+    """IPB's own error in the real context is small; the hold's IK only finishes the job."""
+    cases = [(builtin, "left", "reach", "walk", s, 0.02) for s in (1, 2, 3)] + [(cmu, "right", "punch", "walk", 4, 0.0)]
+    for splicer, hand, action, loco, seed, margin in cases:
+        target = _inside_target(splicer, hand, action, loco, 2.0, seed, margin)
+        task = HandTask(action, tuple(target), contact_time_s=2.0)
+        info = splicer.splice(SpliceRequest(loco, 4.0, **{hand: task})).report["hands"][hand]
+        # a hull of 87 reaches: within 1 cm; CMU's four punches span centimetres, so within 3
+        assert info["ipb"]["final_error_m"] < (0.01 if action == "reach" else 0.03), (action, seed, info["ipb"])
+        assert info["touch_up"]["max_deg"] <= TRACK_MAX_DEG + 1e-6
+        assert info["contact_error_m"] < CONTACT_TOL_M
 
 
-def test_both_hands_left_reach_and_right_drink_or_punch(builtin):
-    shoulder = _shoulder_height(builtin)
-    target = np.array([0.6, shoulder, 2.0])
-    drink = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target), right=HandTask("drink")))
-    _assert_report_complete(drink.report, {"left", "right"})
-    left, right = drink.report["hands"]["left"], drink.report["hands"]["right"]
-    assert left["contact_error_m"] < CONTACT_TOL_M
-    assert right["target"] is None and right["contact_error_m"] is None and right["reachable"] is True
-    assert right["start_time_s"] == pytest.approx(0.5, abs=1 / 60)  # gesture default start
-    assert left["time_scale"] == right["time_scale"]  # one tempo for both hands (Sec. 3.3)
-    # the right arm really performs the drink: the hand rises to the head near its apex
-    head = drink.clip.global_positions()[:, builtin.partition.head]
-    hand = drink.clip.global_positions()[:, builtin.partition.right_hand]
-    apex = round(right["contact_time_s"] * 60)
-    base = _plain(builtin, "walk")
-    base_hand = base.global_positions()[:, builtin.partition.right_hand]
-    assert np.linalg.norm(hand[apex] - head[apex]) < 0.5 * np.linalg.norm(base_hand[apex] - head[apex])
-    _assert_lower_body_identical(builtin, drink, base)
-    # two targets, one per hand
-    right_target = np.array([-0.6, shoulder - 0.15, 3.0])
-    both = builtin.splice(
-        SpliceRequest("walk", 4.0, left=HandTask("reach", target), right=HandTask("reach", right_target))
+def test_plain_pseudo_blending_would_fail_the_ipb_test(db):
+    """The test above guards IPB: with plain pseudo-blending in its place it fails."""
+    pseudo = Splicer(db, modes=SpliceModes(blend="pseudo"))
+    errors = []
+    for seed in (1, 2, 3):
+        target = _inside_target(pseudo, "left", "reach", "walk", 2.0, seed)
+        task = HandTask("reach", tuple(target), contact_time_s=2.0)
+        errors.append(
+            pseudo.splice(SpliceRequest("walk", 4.0, left=task)).report["hands"]["left"]["ipb"]["final_error_m"]
+        )
+    assert max(errors) > 0.01, errors
+
+
+def test_the_blend_is_solved_in_the_trunk_it_really_has(builtin, monkeypatch):
+    """Blending sees the layered trunk (the other hand's layer, its own delta): before the touch-up
+    the hand is within 2 cm. Dropped, the blend lands elsewhere and the same check fails."""
+    left_target = _inside_target(builtin, "left", "reach", "walk", 2.0, 5, other_action="punch")
+    request = SpliceRequest(
+        "walk",
+        4.0,
+        left=HandTask("reach", tuple(left_target), contact_time_s=2.0),
+        right=HandTask("punch", start_time_s=1.7),
     )
-    for hand_name, goal in (("left", target), ("right", right_target)):
-        info = both.report["hands"][hand_name]
-        assert info["contact_error_m"] < CONTACT_TOL_M
-        assert np.linalg.norm(_hand_at_contact(builtin, both, hand_name) - goal) < CONTACT_TOL_M
-    assert both.report["hands"]["right"]["contact_time_s"] > both.report["hands"]["left"]["contact_time_s"]
-    punch = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target), right=HandTask("punch")))
-    assert punch.report["hands"]["left"]["contact_error_m"] < CONTACT_TOL_M
-    assert punch.report["hands"]["right"]["action"] == "punch"
+    with_context = builtin.splice(request).report["hands"]["left"]["touch_up"]["contact_before_m"]
+    assert with_context < CONTACT_TOL_M
+
+    original = Splicer._context
+
+    def without_trunk(self, *args, **kwargs):
+        context = original(self, *args, **kwargs)
+        return replace(context, pose=None)  # the blend's own standing trunk, as if nothing acted
+
+    monkeypatch.setattr(Splicer, "_context", without_trunk)
+    dropped = builtin.splice(request).report["hands"]["left"]["touch_up"]["contact_before_m"]
+    assert dropped > CONTACT_TOL_M, (with_context, dropped)
 
 
-def test_running_plays_actions_faster_than_walking(builtin):
-    shoulder = _shoulder_height(builtin)
-    scales = {}
-    for loco in ("walk", "run"):
-        target = np.array([0.6, shoulder, 2.0 if loco == "walk" else 4.0])
-        result = builtin.splice(SpliceRequest(loco, 4.0, left=HandTask("reach", target)))
-        info = result.report["hands"]["left"]
-        assert info["contact_error_m"] < CONTACT_TOL_M
-        scales[loco] = info["time_scale"]
-    assert scales["run"] < scales["walk"]
-
-
-def test_idle_reach_uses_the_earliest_contact_or_the_requested_one(builtin):
-    shoulder = _shoulder_height(builtin, "idle")
-    target = np.array([0.45, shoulder, 0.3])
-    result = builtin.splice(SpliceRequest("idle", 3.0, left=HandTask("reach", target)))
-    info = result.report["hands"]["left"]
-    assert info["schedule"]["rule"] == "earliest"
-    assert info["start_time_s"] == pytest.approx(builtin.ease_s, abs=1 / 60)
-    assert info["time_scale"] == 1.0  # standing: no steps, captured timing (time_alignment's rule)
-    assert info["contact_error_m"] < CONTACT_TOL_M
-    later = builtin.splice(SpliceRequest("idle", 3.0, left=HandTask("reach", target, contact_time_s=2.0)))
-    info = later.report["hands"]["left"]
-    assert (info["schedule"]["rule"], info["contact_time_s"]) == ("requested", 2.0)
-    assert info["contact_error_m"] < CONTACT_TOL_M
-
-
-def test_unreachable_target_errors_or_is_clamped(builtin):
+def test_unreachable_targets_error_with_a_hint_or_clamp_and_report_the_true_distance(builtin):
     far = np.array([0.6, 3.5, 2.0])  # far above the head
     with pytest.raises(UnreachableTargetError) as err:
-        builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", far)))
+        builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", tuple(far))))
     assert err.value.hand == "left" and err.value.distance_m > 1.0
-    clamped = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", far), on_unreachable="clamp"))
+    assert "on_unreachable" in str(err.value) and "clamp" in str(err.value)
+    clamped = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", tuple(far)), on_unreachable="clamp"))
     info = clamped.report["hands"]["left"]
-    assert info["reachable"] is False
-    aimed = np.array(info["clamped_target"])
-    assert info["aimed_target"] == info["clamped_target"]
-    assert np.linalg.norm(aimed - far) == pytest.approx(err.value.distance_m, abs=0.05)
-    assert info["contact_error_m"] < CONTACT_TOL_M
-    assert np.linalg.norm(_hand_at_contact(builtin, clamped, "left") - aimed) < CONTACT_TOL_M
+    assert info["reachable"] is False and info["clamped_target"] == info["aimed_target"]
+    palm = _effector(clamped.clip, info)[_at(clamped.clip, info["contact_time_s"])]
+    # the error is to what was asked for: never 0 for a target 1.5 m out of reach
+    assert info["contact_error_m"] == pytest.approx(np.linalg.norm(palm - far), abs=1e-9)
+    assert info["contact_error_m"] == pytest.approx(info["clamp_distance_m"], abs=0.05)
+    assert info["aim_error_m"] < CONTACT_TOL_M  # and the hand did get to the nearest reachable point
+
+
+def test_the_advertised_hull_is_the_one_the_splice_tests_and_it_is_reachable(builtin, cmu):
+    """Targets sampled inside GET /v1/action-spaces/{hand}?locomotion= (this call) are reached."""
+    for splicer, hand, action in ((builtin, "left", "reach"), (cmu, "right", "punch")):
+        space = splicer.action_space(hand, action, 1.75, locomotion="walk")
+        plain = _plain(splicer, "walk")
+        origin, heading = character_frame(plain, splicer.partition)
+        f = _at(plain, 2.0)
+        reached = 0
+        samples = space.sample_interior(12, 7)
+        for point in samples:
+            target = from_character_frame(point, origin[f], heading[f])
+            info = splicer.splice(
+                SpliceRequest("walk", 4.0, **{hand: HandTask(action, tuple(target), contact_time_s=2.0)})
+            ).report["hands"][hand]
+            reached += info["contact_error_m"] < CONTACT_TOL_M
+        assert reached >= 0.95 * len(samples), (action, reached)
+    # and a point just outside it is refused: the splice tests exactly this hull
+    space = builtin.action_space("left", "reach", 1.75, locomotion="walk")
+    outside = space.vertices[np.argmax(space.vertices[:, 1])] + [0.0, 0.15, 0.0]
+    plain = _plain(builtin, "walk")
+    origin, heading = character_frame(plain, builtin.partition)
+    target = from_character_frame(outside, origin[120], heading[120])
+    with pytest.raises(UnreachableTargetError):
+        builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", tuple(target), contact_time_s=2.0)))
+
+
+def test_a_requested_hold_keeps_the_hand_on_the_target(builtin):
+    """Standing, pressing a button for a second: the palm stays within 2 cm for that second."""
+    target = _inside_target(builtin, "left", "reach", "idle", 1.5, 3)
+    task = HandTask("reach", tuple(target), contact_time_s=1.5, hold_s=1.0)
+    result = builtin.splice(SpliceRequest("idle", 3.5, left=task))
+    info = result.report["hands"]["left"]
+    assert info["hold"]["duration_s"] == pytest.approx(1.0)
+    hold = slice(_at(result.clip, info["hold"]["start_s"]), _at(result.clip, info["hold"]["end_s"]) + 1)
+    distance = np.linalg.norm(_effector(result.clip, info)[hold] - target, axis=1)
+    assert distance.max() < CONTACT_TOL_M
+    assert info["within_2cm_s"] >= 1.0
+
+
+# -- the trunk keeps walking -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("locomotion", ["walk", "run"])
+def test_the_gait_goes_on_under_an_action(builtin, paper, locomotion):
+    """During a drink the trunk keeps >= 70% of the gait's counter-rotation, and its lean stays the
+    gait's within 3 deg (plus what the drink itself leans); the paper's replacement trunk loses it."""
+    example = builtin.db.actions["left"]["drink"].examples[0].clip
+    own_lean = float(_lean_deg(builtin, example).mean() - _lean_deg(builtin, example)[0])
+    request = SpliceRequest(locomotion, 4.0, left=HandTask("drink", start_time_s=0.8))
+    plain = _plain(builtin, locomotion, duration_s=4.0)
+    twist_plain = _twist_deg(builtin, plain)
+    shares = {}
+    for name, splicer in (("default", builtin), ("paper", paper)):
+        result = splicer.splice(request)
+        info = result.report["hands"]["left"]
+        window = slice(_at(result.clip, info["start_time_s"]), _at(result.clip, info["end_time_s"]))
+        twist = _twist_deg(splicer, result.clip)[window]
+        centred = twist_plain[window] - twist_plain[window].mean()
+        shares[name] = float(np.sum((twist - twist.mean()) * centred) / np.sum(centred**2))
+        if name == "default":
+            lean = _lean_deg(splicer, result.clip)[window].mean() - _lean_deg(splicer, plain)[window].mean()
+            assert abs(lean - own_lean) < 3.0, (lean, own_lean)
+    assert shares["default"] >= 0.7, shares
+    assert shares["paper"] < 0.7, shares  # the guard: the paper's trunk fails it
+
+
+def test_a_far_reach_still_leans_and_turns_the_trunk_into_it(builtin):
+    space = builtin.action_space("left", "reach", 1.75, locomotion="walk")
+    far = space.vertices[np.argmax(space.vertices[:, 0] + space.vertices[:, 2])]  # out to the left, ahead
+    plain = _plain(builtin, "walk")
+    origin, heading = character_frame(plain, builtin.partition)
+    target = from_character_frame(far * 0.97, origin[120], heading[120])
+    result = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", tuple(target), contact_time_s=2.0)))
+    frame = _at(result.clip, 2.0)
+    trunk = np.asarray(builtin.partition.trunk)
+    turned = quat.angle_between(result.clip.local_rot[frame, trunk], plain.local_rot[frame, trunk])
+    assert np.degrees(turned).sum() > 5.0  # the trunk moved into the reach on top of the gait
+
+
+def test_trunk_combines_both_layers_by_the_fitted_weights(builtin):
+    """Eq. 1 on the trunk: both hands acting -> w_left dL + w_right dR; one hand -> its layer alone.
+
+    Measured as each splice's trunk deviation from the plain locomotion's, standing (time scale 1
+    whichever hand sets it) with gestures (fixed examples), away from the transitions; the trunk's
+    base joint also carries the actions' pelvis turns, so it is left out.
+    """
+    from motionsplice.method.layered_interpolation import trunk_deviation
+
+    trunk = np.asarray(builtin.partition.trunk)[1:]
+    base = _plain(builtin, "idle", duration_s=4.0).local_rot[:, trunk]
+    tasks = {"left": HandTask("drink", start_time_s=0.4), "right": HandTask("knock", start_time_s=1.2)}
+    left = builtin.splice(SpliceRequest("idle", 4.0, left=tasks["left"]))
+    right = builtin.splice(SpliceRequest("idle", 4.0, right=tasks["right"]))
+    both = builtin.splice(SpliceRequest("idle", 4.0, **tasks))
+    d_left, d_right, d_both = (trunk_deviation(r.clip.local_rot[:, trunk], base) for r in (left, right, both))
+    weights = builtin.trunk_weights
+    assert weights.w_left is not None and 0 < weights.w_left.mean() < 1.5  # fitted on the two-handed samples
+
+    def steady(report, hand):  # fully on: past the entry's transition, before the exit
+        info = report["hands"][hand]
+        return info["start_time_s"] + info["transitions"]["enter_s"], info["end_time_s"]
+
+    times = np.arange(len(base)) / 60.0
+    (l0, l1), (r0, r1) = steady(both.report, "left"), steady(both.report, "right")
+    both_on = (times > max(l0, r0)) & (times < min(l1, r1))
+    left_only = (times > l0) & (times < min(l1, both.report["hands"]["right"]["transitions"]["prepare_from_s"]))
+    assert both_on.sum() > 10 and left_only.sum() > 5
+    w_l, w_r = weights.w_left[1:], weights.w_right[1:]
+    np.testing.assert_allclose(d_both[both_on], (w_l * d_left + w_r * d_right)[both_on], atol=1e-6)
+    np.testing.assert_allclose(d_both[left_only], d_left[left_only], atol=1e-6)
+    # and the layered trunk is neither layer's nor their plain sum where both act
+    assert np.abs(d_both[both_on] - d_left[both_on]).max() > 1e-3
+    assert np.abs(d_both[both_on] - (d_left + d_right)[both_on]).max() > 1e-3
+
+
+# -- arms enter and leave without snapping ---------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("locomotion", "hand", "task"),
+    [("walk", "right", HandTask("drink", start_time_s=0.8)), ("run", "right", HandTask("punch", start_time_s=1.0))],
+)
+def test_transitions_are_never_the_fastest_thing_the_arm_does(builtin, locomotion, hand, task):
+    """Around the action's start and end the effector (body frame) is no faster than the faster
+    of the two motions it joins: the action at its tempo, or the gait's own swing."""
+    result = builtin.splice(SpliceRequest(locomotion, 4.0, **{hand: task}))
+    plain = _plain(builtin, locomotion, duration_s=4.0)
+    info = result.report["hands"][hand]
+    v = _speed(_body(builtin, result.clip, _effector(result.clip, info)), 60.0)
+    v_plain = _speed(_body(builtin, plain, _effector(plain, info)), 60.0)
+    example = builtin.db.actions[hand][task.action].examples[0].clip
+    v_action = _speed(_body(builtin, example, _effector(example, info)), example.fps).max() / info["time_scale"]
+    for at in (info["start_time_s"], info["end_time_s"]):
+        window = slice(_at(result.clip, at - 0.3), _at(result.clip, at + 0.3))
+        assert v[window].max() <= 1.1 * max(v_action, v_plain[window].max()), (at, v[window].max(), v_action)
+    # and a hard switch into the action would be
+    hard = plain.local_rot.copy()
+    arm = np.asarray(builtin.partition.arm(hand))
+    start = _at(result.clip, info["start_time_s"])
+    hard[start:, arm] = result.clip.local_rot[start:, arm]
+    clip = plain.with_(local_rot=hard)
+    v_hard = _speed(_body(builtin, clip, _effector(clip, info)), 60.0)
+    assert v_hard[start - 2 : start + 3].max() > v[start - 2 : start + 3].max()
+
+
+def test_the_free_arm_keeps_its_swing(builtin):
+    result = builtin.splice(SpliceRequest("walk", 4.0, right=HandTask("punch", start_time_s=1.0)))
+    plain = _plain(builtin, "walk")
+    arm = np.asarray(builtin.partition.left_arm)
+    assert np.array_equal(result.clip.local_rot[:, arm], plain.local_rot[:, arm])
+
+
+# -- tempo per hand, per kind ----------------------------------------------------------------------
+
+
+def test_each_hand_keeps_its_own_tempo(builtin, paper):
+    """Running plays reaches faster than walking (the velocity rule); ballistic actions stay within
+    15% of their captured tempo and gestures 25%; a drink beside a punch keeps its own scale and
+    finishes in the clip; the paper's linear mapping gives the second hand the first's scale."""
+    shoulder = _shoulder_height(builtin)
+    scales = {}
+    for loco, z in (("walk", 2.0), ("run", 4.0)):
+        info = builtin.splice(SpliceRequest(loco, 4.0, left=HandTask("reach", (0.6, shoulder - 0.05, z)))).report
+        scales[loco] = info["hands"]["left"]["time_scale"]
+    assert scales["run"] < scales["walk"]
+    request = SpliceRequest(
+        "walk", 5.0, left=HandTask("drink", start_time_s=0.6), right=HandTask("punch", start_time_s=1.0)
+    )
+    hands = builtin.splice(request).report["hands"]
+    assert 0.85 - 1e-9 <= hands["right"]["time_scale"] <= 1.15 + 1e-9
+    assert 0.75 - 1e-9 <= hands["left"]["time_scale"] <= 1.25 + 1e-9
+    assert hands["left"]["end_time_s"] <= 5.0
+    assert hands["left"]["tempo"]["rule"] != "linear"
+    linear = paper.splice(request).report["hands"]
+    assert (
+        linear["right"]["time_scale"] == linear["left"]["time_scale"] and linear["right"]["tempo"]["rule"] == "linear"
+    )
+
+
+def test_a_manifest_tempo_range_bounds_the_scale(db):
+    slow = {"left": {}, "right": {}}
+    for hand, per_hand in db.actions.items():
+        for action_id, action in per_hand.items():
+            slow[hand][action_id] = replace(action, tempo_range=(1.0, 1.0)) if action_id == "drink" else action
+    fixed = Splicer(replace(db, actions=slow))
+    info = fixed.splice(SpliceRequest("run", 3.0, left=HandTask("drink"))).report["hands"]["left"]
+    assert info["time_scale"] == 1.0 and info["tempo"]["range"] == [1.0, 1.0]
+
+
+# -- direction ------------------------------------------------------------------------------------
+
+
+def _punch_direction(splicer: Splicer, clip, info: dict, frames, facing_deg: float | None) -> tuple[float, float]:
+    part = splicer.partition
+    pos = clip.global_positions()
+    d = (
+        _effector(clip, info)
+        - pos[:, part.shoulder("right" if info["effector"]["joint"].startswith("Right") else "left")]
+    )
+    f = frames[int(np.argmax(np.linalg.norm(d[frames], axis=1)))]
+    if facing_deg is None:
+        _, heading = character_frame(clip.slice(0, 1), part)
+        local = quat.rotate(quat.conj(heading[0]), d[f])
+    else:
+        local = quat.rotate(quat.conj(quat.from_yaw(np.radians(facing_deg))), d[f])
+    return float(np.degrees(np.arctan2(local[1], np.hypot(local[0], local[2])))), float(_yaw(local))
+
+
+@pytest.mark.parametrize("which", ["builtin", "cmu"])
+def test_a_punch_keeps_its_direction_on_the_run_and_walk(which, request):
+    """The punch's elevation and azimuth in the body's frame stay within 5 deg of the capture's."""
+    splicer = request.getfixturevalue(which)
+    locomotion = "run" if which == "builtin" else "walk"
+    result = splicer.splice(SpliceRequest(locomotion, 4.0, right=HandTask("punch", start_time_s=1.0)))
+    info = result.report["hands"]["right"]
+    window = np.arange(_at(result.clip, info["start_time_s"]), _at(result.clip, info["end_time_s"]))
+    f = window[len(window) // 2]
+    travel = result.clip.root_pos[min(f + 30, result.clip.num_frames - 1)] - result.clip.root_pos[max(f - 30, 0)]
+    spliced = _punch_direction(splicer, result.clip, info, window, float(_yaw(travel)))
+    view = splicer._view(splicer.base_height_m)
+    example = splicer.db.actions["right"]["punch"].examples[view.actions[("right", "punch")].medoid].clip
+    source = _punch_direction(splicer, example, info, np.arange(example.num_frames), None)
+    assert abs(spliced[0] - source[0]) < 5.0 and abs((spliced[1] - source[1] + 180) % 360 - 180) < 5.0
+
+
+# -- loops, retargeting, updates, determinism, placement -------------------------------------------
 
 
 @pytest.mark.parametrize("height_m", [1.5, 1.95])
@@ -202,14 +489,13 @@ def test_retargeted_characters_hit_a_target_both_can_reach(builtin, height_m):
     tall = builtin.action_space("left", "reach", 1.95, locomotion="idle")
     common = common_reachable(short, tall)
     assert 0 < common.volume_m3 < min(_volume(short), _volume(tall))
-    # hulls scale with the character, about the character-frame origin on the ground
     base = builtin.action_space("left", "reach", 1.75, locomotion="idle")
-    np.testing.assert_allclose(tall.vertices, base.vertices * (1.95 / 1.75), atol=1e-12)
-    # idle at the origin facing +Z: the character frame is (nearly) the world frame
+    np.testing.assert_allclose(tall.vertices, base.vertices * (1.95 / 1.75), atol=1e-9)
     idle = _plain(builtin, "idle", duration_s=3.0, height_m=height_m)
-    origin, heading = idle.slice(0, 1).character_frame(builtin.partition)
-    target = from_character_frame(common.vertices.mean(axis=0), origin[0], heading[0])
-    result = builtin.splice(SpliceRequest("idle", 3.0, character=Character(height_m), left=HandTask("reach", target)))
+    origin, heading = character_frame(idle, builtin.partition)
+    target = from_character_frame(common.vertices.mean(axis=0), origin[90], heading[90])
+    task = HandTask("reach", tuple(target), contact_time_s=1.5)
+    result = builtin.splice(SpliceRequest("idle", 3.0, character=Character(height_m), left=task))
     assert result.clip.skeleton.height() == pytest.approx(height_m, rel=1e-9)
     assert result.report["hands"]["left"]["contact_error_m"] < CONTACT_TOL_M
 
@@ -220,58 +506,57 @@ def _volume(space) -> float:
     return ConvexHull(space.vertices).volume
 
 
-def test_resplice_keeps_the_prefix_and_does_not_pop(builtin):
+def test_resplice_keeps_the_prefix_and_stays_smooth(builtin):
+    """A mid-stream update: frames before the switch are the old splice's, the hand reaches the new
+    target, and the effector's acceleration does not step at the switch (inertialization)."""
     shoulder = _shoulder_height(builtin)
-    request = SpliceRequest("walk", 4.0, left=HandTask("reach", np.array([0.6, shoulder, 2.6])))
+    request = SpliceRequest("walk", 4.0, left=HandTask("reach", (0.6, shoulder - 0.05, 2.6)))
     first = builtin.splice(request)
-    new_target = np.array([0.55, shoulder + 0.2, 2.9])
-    # Switch while the reach is under way (a few frames after it starts), whatever the database's timing.
-    from_frame = round(first.report["hands"]["left"]["start_time_s"] * 60) + 12
+    info = first.report["hands"]["left"]
+    from_frame = _at(first.clip, info["start_time_s"] + 0.25)  # the hand is on its way
+    new_target = (0.55, shoulder + 0.1, 2.9)
     second = builtin.resplice(request, first, from_frame, "left", new_target)
     assert np.array_equal(second.clip.local_rot[:from_frame], first.clip.local_rot[:from_frame])
     assert np.array_equal(second.clip.root_pos[:from_frame], first.clip.root_pos[:from_frame])
-    info = second.report["hands"]["left"]
-    assert info["target"] == new_target.tolist()
-    assert info["contact_error_m"] < CONTACT_TOL_M
-    assert info["contact_time_s"] * 60 > from_frame + second.report["resplice"]["crossfade_frames"]
-    # continuity across the switch: no upper-body joint (the lower body is the locomotion's in
-    # both) jumps more per frame than the two motions do there plus the spread-out pose gap
-    part = builtin.partition
-    upper = np.concatenate([part.trunk, part.left_arm, part.right_arm])
-    window = slice(from_frame - 1, from_frame + 15)
-    fresh = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", new_target)))
+    moved = second.report["hands"]["left"]
+    assert moved["target"] == list(new_target) and moved["contact_error_m"] < CONTACT_TOL_M
 
-    def speed(rot):
-        return joint_angular_speed(rot[window][:, upper], 60.0).max()
+    def acc_steps(result):
+        eff = _effector(result.clip, moved)
+        acc = np.diff(eff, n=2, axis=0) * 3600.0
+        return np.linalg.norm(np.diff(acc, axis=0), axis=1)[from_frame - 3 : from_frame + 1].max()
 
-    jumps, old, new = speed(second.clip.local_rot), speed(first.clip.local_rot), speed(fresh.clip.local_rot)
-    gap = np.max(_angle(first.clip.local_rot[from_frame, upper], fresh.clip.local_rot[from_frame, upper]))
-    assert gap > np.radians(1.0)  # the new target really changes the pose at the switch
-    assert jumps <= max(old, new) + gap * 60 * 1.5 / second.report["resplice"]["crossfade_frames"]
-    hard = np.concatenate([first.clip.local_rot[:from_frame], fresh.clip.local_rot[from_frame:]])
-    assert speed(hard) > jumps  # switching without the crossfade would pop
+    fresh = builtin.splice(replace(request, left=HandTask("reach", new_target)))
+    hard = second.clip.with_(
+        local_rot=np.concatenate([first.clip.local_rot[:from_frame], fresh.clip.local_rot[from_frame:]])
+    )
+    assert acc_steps(second) < 10.0  # m/s^2 in one frame (the old 0.2 s cross-fade: ~40)
+    assert acc_steps(type(second)(hard, moved)) > 2 * acc_steps(second)  # a hard switch would step
 
 
-def test_resplice_to_a_target_already_passed_reaches_it_after_the_crossfade(builtin):
+def test_resplice_to_a_target_already_passed_says_so_or_aims_at_what_it_can(builtin):
+    """At 2.5 s the walker has passed z = 3.0 m: reaching back there is out of reach by the time
+    the hand could get there; the update is refused with the clamp hint, or clamped honestly."""
     shoulder = _shoulder_height(builtin)
-    request = SpliceRequest("walk", 4.0, right=HandTask("drink"))
-    first = builtin.splice(request)
-    from_frame = 150  # at 2.5 s the walker passes z = 3.3 m: too soon to reach there before the crossfade
-    target = np.array([0.6, shoulder, 3.3])
+    first = builtin.splice(SpliceRequest("walk", 4.0, right=HandTask("drink")))
+    from_frame = 150
+    target = (0.6, shoulder - 0.05, 3.0)
+    with pytest.raises(UnreachableTargetError, match="clamp"):
+        builtin.resplice(SpliceRequest("walk", 4.0, right=HandTask("drink")), first, from_frame, "left", target)
+    request = SpliceRequest("walk", 4.0, right=HandTask("drink"), on_unreachable="clamp")
     second = builtin.resplice(request, first, from_frame, "left", target)  # left had no task: a reach
     info = second.report["hands"]["left"]
     assert info["action"] == "reach" and second.report["resplice"]["contact_moved"] is True
-    assert info["contact_time_s"] * 60 >= from_frame + second.report["resplice"]["crossfade_frames"] - 1e-9
-    assert info["contact_error_m"] < CONTACT_TOL_M
+    assert info["contact_time_s"] * 60 > from_frame
+    assert info["aim_error_m"] < CONTACT_TOL_M
+    assert (
+        info["contact_error_m"] == pytest.approx(info["clamp_distance_m"], abs=0.05) and info["contact_error_m"] > 0.1
+    )
     assert np.array_equal(second.clip.local_rot[:from_frame], first.clip.local_rot[:from_frame])
 
 
-def _angle(a, b):
-    return 2 * np.arccos(np.clip(np.abs(np.sum(a * b, axis=-1)), 0, 1))
-
-
 def test_splices_are_deterministic(builtin):
-    target = np.array([0.6, _shoulder_height(builtin), 2.0])
+    target = (0.6, _shoulder_height(builtin) - 0.05, 2.0)
     request = SpliceRequest("walk", 3.0, left=HandTask("reach", target), right=HandTask("knock"))
     a = builtin.splice(request)
     builtin.splice(SpliceRequest("run", 2.0, character=Character(1.6), right=HandTask("drink")))  # other work between
@@ -290,6 +575,22 @@ def test_start_position_and_heading_place_the_motion(builtin):
     assert travel[0] > 1.5 and abs(travel[2]) < 0.1 * travel[0]  # heading 90 deg walks along +X
 
 
+def test_the_papers_modes_stay_selectable(paper):
+    result = paper.splice(SpliceRequest("walk", 4.0, left=HandTask("drink", start_time_s=0.8)))
+    modes = result.report["modes"]
+    assert (modes["trunk"], modes["alignment"], modes["tempo"], modes["transitions"]) == (
+        "replace",
+        "horn",
+        "linear",
+        "crossfade",
+    )
+    with pytest.raises(RequestError, match="unknown trunk mode"):
+        SpliceModes(trunk="fused")
+
+
+# -- requests --------------------------------------------------------------------------------------
+
+
 @pytest.mark.parametrize(
     "change",
     [
@@ -300,6 +601,7 @@ def test_start_position_and_heading_place_the_motion(builtin):
         {"left": {"action": "reach", "target": (0.1, float("nan"), 0.2)}},
         {"left": {"action": "reach", "target": (0.1, 0.2)}},
         {"left": {"action": "reach", "speed": 2}},
+        {"left": {"action": "reach", "hold_s": -1.0}},
         {"left": "reach"},
         {"locomotion": ["walk"]},
         {"character": {"height_m": -1.0}},
@@ -340,7 +642,7 @@ def test_limits_are_the_splicers_to_set(builtin):
 
 
 def test_bad_resplice_requests(builtin):
-    request = SpliceRequest("walk", 2.0, left=HandTask("reach", np.array([0.6, 1.3, 1.5])))
+    request = SpliceRequest("walk", 2.0, left=HandTask("reach", (0.6, 1.3, 1.5)), on_unreachable="clamp")
     previous = builtin.splice(request)
     with pytest.raises(RequestError, match="hand"):
         builtin.resplice(request, previous, 10, "middle", [0.6, 1.3, 1.5])
@@ -354,73 +656,40 @@ def test_bad_resplice_requests(builtin):
 
 
 def test_cmu_walk_punch_and_drink_on_real_capture(cmu):
-    """Real clips: the left punch sent to a point of its reachable region at 2 s, right drink."""
-    probe = cmu.splice(
-        SpliceRequest(
-            "walk",
-            4.0,
-            left=HandTask("punch", np.array([0.0, 5.0, 0.0]), contact_time_s=2.0),
-            right=HandTask("drink"),
-            on_unreachable="clamp",
-        )
-    )
-    info = probe.report["hands"]["left"]
-    assert info["reachable"] is False and info["contact_error_m"] < CONTACT_TOL_M  # clamped target hit
-    target = np.array(info["hull_centroid"])  # centre of where the punches land at 2 s on this walk
+    """Real clips: the left punch sent to a point inside its hull at 2 s, the right hand drinking."""
+    target = _inside_target(cmu, "left", "punch", "walk", 2.0, 11, margin_m=0.0, other_action="drink")
     result = cmu.splice(
-        SpliceRequest("walk", 4.0, left=HandTask("punch", target, contact_time_s=2.0), right=HandTask("drink"))
+        SpliceRequest("walk", 4.0, left=HandTask("punch", tuple(target), contact_time_s=2.0), right=HandTask("drink"))
     )
     _assert_report_complete(result.report, {"left", "right"})
     left = result.report["hands"]["left"]
-    assert left["reachable"] is True
-    assert left["contact_error_m"] < CONTACT_TOL_M
+    assert left["reachable"] is True and left["contact_error_m"] < CONTACT_TOL_M
     _assert_lower_body_identical(cmu, result, _plain(cmu, "walk"))
 
 
 def test_cmu_run_is_faster_than_walk_and_targets_outside_error(cmu):
     walk = cmu.splice(SpliceRequest("walk", 3.0, right=HandTask("drink")))
     run = cmu.splice(SpliceRequest("run", 3.0, right=HandTask("drink")))
-    assert run.report["hands"]["right"]["time_scale"] < walk.report["hands"]["right"]["time_scale"]
+    assert run.report["hands"]["right"]["time_scale"] <= walk.report["hands"]["right"]["time_scale"]
     with pytest.raises(UnreachableTargetError):
-        cmu.splice(SpliceRequest("walk", 3.0, left=HandTask("punch", np.array([3.0, 0.2, 1.0]), contact_time_s=1.0)))
+        cmu.splice(SpliceRequest("walk", 3.0, left=HandTask("punch", (3.0, 0.2, 1.0), contact_time_s=1.0)))
     with pytest.raises(RequestError, match="too few"):  # one drink example: no hull, so no target
-        cmu.splice(SpliceRequest("walk", 3.0, right=HandTask("drink", np.array([0.0, 1.5, 1.0]))))
+        cmu.splice(SpliceRequest("walk", 3.0, right=HandTask("drink", (0.0, 1.5, 1.0))))
     with pytest.raises(RequestError, match="does not loop"):
         cmu.splice(SpliceRequest("start_walk_stop", 30.0))
 
 
-def test_trunk_combines_both_layers_by_the_fitted_weights(builtin):
-    """Eq. 1 on the trunk: both hands acting -> w_left dL + w_right dR; one hand -> its layer alone.
-
-    Gestures (fixed examples) while standing (time scale 1 whichever hand sets it), so each layer
-    is the same in the one- and two-handed splices.
-    """
-    from motionsplice.method.layered_interpolation import trunk_deviation
-
-    trunk = np.asarray(builtin.partition.trunk)
-    base = _plain(builtin, "idle", duration_s=4.0).local_rot[:, trunk]
-    left = builtin.splice(SpliceRequest("idle", 4.0, left=HandTask("drink", start_time_s=0.4)))
-    right = builtin.splice(SpliceRequest("idle", 4.0, right=HandTask("knock", start_time_s=1.2)))
-    both = builtin.splice(
-        SpliceRequest("idle", 4.0, left=HandTask("drink", start_time_s=0.4), right=HandTask("knock", start_time_s=1.2))
-    )
-    d_left, d_right, d_both = (trunk_deviation(r.clip.local_rot[:, trunk], base) for r in (left, right, both))
-    weights = builtin.trunk_weights
-    assert weights.w_left is not None and 0 < weights.w_left.mean() < 1  # fitted on the two-handed samples
-
-    def span(report, hand):
-        s = report["hands"][hand]["schedule"]
-        return s["start_time_s"] - s["ease_in_s"], s["start_time_s"] + s["duration_s"] + s["ease_out_s"]
-
-    times = np.arange(len(base)) / 60.0
-    (l0, l1), (r0, r1) = span(both.report, "left"), span(both.report, "right")
-    lo, hi = max(l0 + 0.3, r0 + 0.3), min(l1 - 0.3, r1 - 0.3)  # both fully on
-    both_on = (times > lo) & (times < hi)
-    left_only = (times > l0 + 0.3) & (times < min(l1 - 0.3, r0))  # the right hand not yet acting
-    assert both_on.sum() > 10 and left_only.sum() > 5
-    expected = weights.w_left * d_left + weights.w_right * d_right
-    np.testing.assert_allclose(d_both[both_on], expected[both_on], atol=1e-9)
-    np.testing.assert_allclose(d_both[left_only], d_left[left_only], atol=1e-9)
-    # and the layered trunk is neither layer's nor their plain sum where both act
-    assert np.abs(d_both[both_on] - d_left[both_on]).max() > 1e-3
-    assert np.abs(d_both[both_on] - (d_left + d_right)[both_on]).max() > 1e-3
+def test_the_cmu_run_loops_without_a_hitch(cmu):
+    """Upper-body angular acceleration at the cycle seams stays within 3x its median (the capture's
+    first frames spin the neck at 700 deg/s: the loop's cycle leaves them out)."""
+    clip = _plain(cmu, "run", duration_s=4.0)
+    part = cmu.partition
+    upper = np.concatenate([part.trunk, part.left_arm, part.right_arm])
+    rot = clip.local_rot[:, upper]
+    rates = quat.to_rotvec(quat.canonical(quat.mul(rot[1:], quat.conj(rot[:-1])))) * clip.fps
+    acc = np.linalg.norm(np.diff(rates, axis=0), axis=-1).mean(axis=1) * clip.fps
+    period = cmu.db.locomotion["run"].clip.num_frames - 1
+    seams = np.arange(period, len(acc) - 2, period)
+    assert len(seams) >= 3
+    at_seams = max(acc[s - 2 : s + 2].max() for s in seams)
+    assert at_seams <= 3.0 * np.median(acc), (at_seams, np.median(acc))

@@ -304,15 +304,23 @@ class ActionSpace:
         return ActionSpace(self.hand, self.vertices * float(factor), self.sources)
 
     def sample_interior(self, count: int, seed: int, margin_m: float = 0.0) -> np.ndarray:
-        """Seeded uniform points inside the hull, at least margin_m from its surface (rejection sampling)."""
+        """Seeded uniform points inside the hull, at least margin_m from its surface (rejection sampling).
+
+        Raises DegenerateActionSpaceError when the hull is too thin for the margin (a few of CMU's
+        punches span only centimetres), instead of drawing forever.
+        """
         rng = np.random.default_rng(seed)
         lo, hi = self.bounds
-        out = []
-        while len(out) < count:
-            p = rng.uniform(lo, hi)
-            if self.depth(p) >= margin_m:
-                out.append(p)
-        return np.array(out)
+        out: list[np.ndarray] = []
+        for _ in range(200):  # batches of candidates; the inside depth is the least facet distance
+            points = rng.uniform(lo, hi, size=(max(64, 4 * count), 3))
+            depth = -(points @ self.facet_normals.T + self.facet_offsets).max(axis=1)
+            out.extend(points[depth >= margin_m])
+            if len(out) >= count:
+                return np.array(out[:count])
+        raise DegenerateActionSpaceError(
+            f"{self.hand} hull has too little room for points {margin_m} m inside its surface"
+        )
 
     def to_dict(self) -> dict:
         return {

@@ -101,6 +101,8 @@ class Tracking:
     max_elbow_deg: float
     limited: bool  # the bound cut some correction short
     max_error_m: float  # largest effector-target distance through the hold, after
+    before_m: float  # the same before the correction: what blending alone left
+    contact_before_m: float  # the effector-target distance at the hold's middle (the contact), before
 
     def to_dict(self) -> dict:
         return {
@@ -110,6 +112,8 @@ class Tracking:
             "max_deg": float(max(self.max_shoulder_deg, self.max_elbow_deg)),
             "limited": bool(self.limited),
             "max_error_m": float(self.max_error_m),
+            "before_m": float(self.before_m),
+            "contact_before_m": float(self.contact_before_m),
         }
 
 
@@ -142,7 +146,7 @@ def track_target(
     frames = clip.num_frames
     first, last = max(int(hold[0]), 0), min(int(hold[1]), frames - 1)
     if last < first:
-        return clip, Tracking((0, 0), 0.0, 0.0, False, 0.0)
+        return clip, Tracking((0, 0), 0.0, 0.0, False, 0.0, 0.0, 0.0)
     sk = clip.skeleton
     end_j = partition.hand(hand)
     fore_j = int(sk.parents[end_j])
@@ -150,10 +154,11 @@ def track_target(
     parent_j = int(sk.parents[upper_j])
     window = clip.slice(first, last + 1)
     base = window.local_rot
-    _, base_rot = window.global_transforms()
+    base_pos, base_rot = window.global_transforms()
     g_parent, g_upper = base_rot[:, parent_j], base_rot[:, upper_j]
     goal = np.broadcast_to(np.asarray(target, dtype=float), (last - first + 1, 3))
     limit = np.radians(max_angle_deg)
+    residual = np.linalg.norm(effector.positions(base_pos, base_rot) - goal, axis=-1)
 
     def corrected(d_shoulder: np.ndarray, d_elbow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # world deltas about the shoulder, then about the elbow after the shoulder's turn:
@@ -204,6 +209,8 @@ def track_target(
         float(np.degrees(quat.angle_between(d_e, quat.IDENTITY).max())),
         bool(np.any(cut)),
         float(error.max()),
+        float(residual.max()),
+        float(residual[len(residual) // 2]),
     )
 
 

@@ -413,15 +413,15 @@ def precompute_alignments(
     return out
 
 
-def arm_attachment(spliced_chest: np.ndarray, source_chest: np.ndarray) -> np.ndarray:
-    """(..., 4) rotation for the arm's root joint so the spliced arm points where the action's did.
+def arm_attachment(spliced_parent: np.ndarray, source_parent: np.ndarray) -> np.ndarray:
+    """(..., 4) rotation for the upper arm so the spliced arm points where the action's did.
 
     With an additive trunk the arm hangs from the spliced chest: the locomotion's, which leans and
     turns with the gait, plus the action's own trunk motion. Left as it is, a standing punch
-    spliced on a run aims down by the run's lean and swings with its twist. Applied to the arm
-    root's local rotation (root' = R * root), R = C_spliced^-1 * C_source turns the spliced chest
-    (character frame) into the action's own chest at the same moment (its rest character frame,
-    aligned by qr), so the arm keeps the action's direction in the character frame while its root,
-    the shoulder, rides the gait.
+    spliced on a run aims down by the run's lean and swings with its twist. Applied to the upper
+    arm's local rotation (upper' = R * upper), R = C_spliced^-1 * C_source turns its parent (the
+    clavicle) as spliced (in the body's facing frame) into the action's own clavicle at the same
+    moment (its rest facing frame), so the arm keeps the action's direction in the body's frame
+    while the shoulder girdle still rides the gait.
     """
-    return quat.normalize(quat.mul(quat.conj(spliced_chest), source_chest))
+    return quat.normalize(quat.mul(quat.conj(spliced_parent), source_parent))

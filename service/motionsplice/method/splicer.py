@@ -125,6 +125,7 @@ CONTACT_SEARCH_FRAMES = 24  # how far (0.4 s) a passing contact may move toward 
 CONTACT_MARGIN_M = 0.02  # how deep inside the splice's hull the target should sit at contact
 CLAMP_INSET_M = 0.02  # a clamped target sits this far inside the splice's hull
 TRANSITION_MIN_S, TRANSITION_MAX_S = 0.2, 0.8
+TRUNK_TRANSITION_S = 0.25  # the trunk's share of an entry or exit
 RESPLICE_TRANSITION_S = 0.5  # an update changes where the arm is heading: its velocity offset needs time to fade
 RESPLICE_CROSSFADE_S = 0.2  # transitions="crossfade": the fixed cross-fade of an update
 TRANSITION_FLOOR_MPS = 1.0  # standing still there is no swing to pace a transition: this pace instead
@@ -293,10 +294,11 @@ class ActionTrack:
     rotations: np.ndarray  # (F, J, 4) the action's local rotations (replace: its base aligned by qr)
     trunk_delta: np.ndarray  # (F, T, 3) what it adds to the trunk (additive) / its trunk's deviation
     pelvis_delta: np.ndarray  # (F, 3) its pelvis's turn from rest, character frame (additive), else 0
-    source_chest: np.ndarray  # (F, 4) its chest, aligned, in its rest character frame (additive)
+    source_clavicle: np.ndarray  # (F, 4) its acting clavicle, in its rest character frame (additive)
     active: np.ndarray  # (F,) 1 inside the action, 0 outside; crossfade: the ease weights
     pace_mps: float  # how fast the arm travels into and out of it
     effector: Effector
+    reach_s: float  # from the start of its motion to the hand's arrival (the hold)
 
 
 @dataclass(frozen=True)
@@ -924,11 +926,11 @@ class Splicer:
         root_rot = quat.mul(inv_heading, clip.local_rot[frame, 0])
         loco_trunk = clip.local_rot[frame, self._trunk]
         trunk, base = self._trunk, self._base_joint
-        arm_root = int(np.min(self.partition.arm(hand)))
+        upper_arm = int(self.partition.shoulder(hand))
         additive = self.modes.trunk == "additive"
         qr = pairing.alignment.qr
         skeleton = clip.skeleton
-        chest = int(skeleton.parents[arm_root])
+        clavicle = int(skeleton.parents[upper_arm])
         facing_here = quat.mul(inv_heading, facing)  # the body's facing in this frame's character frame
         hips = hip_joints(self.partition, skeleton.parents)
         arm_turn = self._arm_turn(pairing)
@@ -974,12 +976,12 @@ class Splicer:
                 spliced = flat.copy()
                 spliced[:, 0] = root_rot
                 zeros = np.zeros((n, 3))
-                spliced_chest = quat.mul(
+                spliced_clavicle = quat.mul(
                     quat.conj(facing_here),
-                    forward_kinematics(skeleton.parents, zeros, spliced, skeleton.offsets)[1][:, chest],
+                    forward_kinematics(skeleton.parents, zeros, spliced, skeleton.offsets)[1][:, clavicle],
                 )
                 source = apex.reshape(n, skeleton.num_joints, 4)
-                source_world = forward_kinematics(skeleton.parents, zeros, source, skeleton.offsets)[1][:, chest]
+                source_world = forward_kinematics(skeleton.parents, zeros, source, skeleton.offsets)[1][:, clavicle]
                 rest_pos = forward_kinematics(
                     skeleton.parents,
                     zeros,
@@ -988,8 +990,8 @@ class Splicer:
                     rotations=False,
                 )[0]
                 rest = quat.from_yaw(heading_from_hips(rest_pos[:, hips[0]], rest_pos[:, hips[1]]))
-                source_chest = quat.mul(arm_turn, quat.mul(quat.conj(rest), source_world))
-                flat[:, arm_root] = quat.mul(arm_attachment(spliced_chest, source_chest), flat[:, arm_root])
+                source_clavicle = quat.mul(arm_turn, quat.mul(quat.conj(rest), source_world))
+                flat[:, upper_arm] = quat.mul(arm_attachment(spliced_clavicle, source_clavicle), flat[:, upper_arm])
                 out = flat.reshape(out.shape)
             return out
 
@@ -998,7 +1000,8 @@ class Splicer:
     def _context_vertices(self, model: ActionModel, context: BlendContext) -> np.ndarray:
         """(K, 3) where each example's effector lands at its apex in the context (vectorised FK)."""
         stack = model.stack
-        rot = context.pose(stack.local_rot[:, stack.apex_frame], stack.local_rot[:, 0])
+        apex = stack.local_rot[:, stack.apex_frame]
+        rot = apex.copy() if context.pose is None else context.pose(apex, stack.local_rot[:, 0])
         rot[:, 0] = context.root_rot
         return effector_points(rot, context.root_pos, stack.skeleton, model.effector)
 
@@ -1018,19 +1021,29 @@ class Splicer:
         else:
             active = ((times >= sched.start_time_s - 1e-9) & (times <= sched.end_time_s + 1e-9)).astype(float)
         pelvis_delta = np.zeros((len(times), 3))
-        source_chest = np.broadcast_to(quat.IDENTITY, (len(times), 4))
+        source_clavicle = np.broadcast_to(quat.IDENTITY, (len(times), 4))
         if self.modes.trunk == "additive":
             trunk_delta = trunk_deviation(rot[:, self._trunk], blended.local_rot[0, self._trunk])
             pelvis_delta = pelvis_turn(rot[:, 0], blended.local_rot[0, 0])
-            chest = int(self.db.skeleton.parents[int(np.min(self.partition.arm(plan.hand)))])
-            world = sampled.global_rotations()[:, chest]
+            clavicle = int(self.db.skeleton.parents[int(self.partition.shoulder(plan.hand))])
+            world = sampled.global_rotations()[:, clavicle]
             _, rest = character_frame(blended.slice(0, 1), self.partition)  # where the actor faced at rest
-            source_chest = quat.mul(self._arm_turn(plan.pairing), quat.mul(quat.conj(rest[0]), world))
+            source_clavicle = quat.mul(self._arm_turn(plan.pairing), quat.mul(quat.conj(rest[0]), world))
         else:  # the paper: the action's own trunk, aligned, replaces the locomotion's (eased by `active`)
             rot = apply_alignment(rot, plan.pairing.alignment, self._base_joint)
             trunk_delta = trunk_deviation(rot[:, self._trunk], base.clip.local_rot[:, self._trunk])
         pace = self._transition_pace(view, plan.locomotion, plan.hand, model, plan.tempo.scale)
-        return ActionTrack(plan.hand, rot, trunk_delta, pelvis_delta, source_chest, active, pace, model.effector)
+        return ActionTrack(
+            plan.hand,
+            rot,
+            trunk_delta,
+            pelvis_delta,
+            source_clavicle,
+            active,
+            pace,
+            model.effector,
+            sched.apex_offset_s,
+        )
 
     def _arm_turn(self, pairing: Pairing) -> np.ndarray:
         """The rotation an acting arm's direction gets on top of its capture (additive trunk).
@@ -1113,6 +1126,8 @@ class Splicer:
             arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
             enter, exit_ = int(inside[0]), int(inside[-1])
             enter_s = self._transition_s(self._arm_distance(loco, raw, enter, arm, track.effector), track.pace_mps)
+            # the offset is gone by the time the hand arrives: half the entry runs before the motion
+            enter_s = max(min(enter_s, 2.0 * track.reach_s), TRANSITION_MIN_S)
             exit_s = self._transition_s(self._arm_distance(loco, raw, exit_, arm, track.effector), track.pace_mps)
             prep = min(round(0.5 * enter_s * loco.fps), enter)
             actives[hand] = track.active.copy()
@@ -1122,13 +1137,18 @@ class Splicer:
         out = raw.copy()
         events = []
         for hand, t in transitions.items():
-            joints = np.concatenate([self._trunk, np.asarray(self.partition.arm(hand), dtype=np.int64)])
-            events += [(t.enter_frame, joints, t.enter_s), (t.exit_frame + 1, joints, t.exit_s)]
-        for frame, joints, duration in sorted(events, key=lambda e: e[0]):
+            arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
+            joints = np.concatenate([self._trunk, arm])
+            for frame, arm_s in ((t.enter_frame, t.enter_s), (t.exit_frame + 1, t.exit_s)):
+                # the trunk only steps by what the action adds at its edges: it settles quickly, so
+                # the other hand's contact is not left on a drifting trunk
+                durations = np.r_[np.full(len(self._trunk), min(TRUNK_TRANSITION_S, arm_s)), np.full(len(arm), arm_s)]
+                events.append((frame, joints, durations))
+        for frame, joints, durations in sorted(events, key=lambda e: e[0]):
             if 0 < frame < loco.num_frames:
                 lo = max(frame - 3, 0)
                 out[frame:, joints], _ = inertialize_rotations(
-                    out[lo:frame, joints], raw[frame:, joints], loco.fps, duration
+                    out[lo:frame, joints], raw[frame:, joints], loco.fps, durations
                 )
         return loco.with_(local_rot=out), transitions
 
@@ -1156,8 +1176,13 @@ class Splicer:
             arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
             action_arm = track.rotations[:, arm].copy()
             if additive:  # each acting arm attached so it points as in its capture
-                spliced_chest = quat.mul(quat.conj(base.facings), world[:, int(loco.skeleton.parents[arm.min()])])
-                action_arm[:, 0] = quat.mul(arm_attachment(spliced_chest, track.source_chest), action_arm[:, 0])
+                upper = int(self.partition.shoulder(hand))
+                clavicle = int(loco.skeleton.parents[upper])
+                # the clavicle's world rotation with the action's own clavicle on the spliced chest
+                action_clavicle = quat.mul(world[:, int(loco.skeleton.parents[clavicle])], track.rotations[:, clavicle])
+                spliced = quat.mul(quat.conj(base.facings), action_clavicle)
+                slot = int(np.nonzero(arm == upper)[0][0])
+                action_arm[:, slot] = quat.mul(arm_attachment(spliced, track.source_clavicle), action_arm[:, slot])
             if self.modes.transitions == "crossfade":
                 raw[:, arm] = ease_rotations(loco.local_rot[:, arm], action_arm, actives[hand])
             else:
