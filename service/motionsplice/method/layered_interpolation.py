@@ -23,16 +23,11 @@ Other modes (options, measured against the paper's in bench/layered.py):
                w_left = |dL| / (|dL| + |dR|) per DOF and frame (0.5 where both vanish),
                w_right = 1 - w_left; computed inside `layer_trunk`.
 
-Measured (bench/layered.py -> bench/out/layered.json; 4-fold over the built-in database's 64
-two-handed samples; held-out trunk error over all frames and trunk joints, mean / p95 degrees;
-the generator is still changing, so these move by a few hundredths): constrained 0.65 / 2.94,
-free 0.18 / 1.02, additive 0.15 / 1.21, influence 0.22 / 1.68; transplants: average
-0.65 / 2.94, left 0.75 / 4.23, right 0.79 / 4.55, base 1.33 / 5.94. The paper's w1 + w2 = 1 can
-only interpolate between the two layers' trunks, but a trunk carrying two reaches bends about
-as much as the two single-reach bends together (fitted free weights ~0.85-1.06 each), so the
-constrained fit lands on the plain average (w ~0.37-0.59; ratio to the best transplant ~1.0,
-free ~0.28). It also scales a lone layer's deviation by its weight when only one hand acts
-(one-hand error 0.39 / 2.32 vs free 0.07 / 0.42; additive and influence exact), unless the
+Which mode wins held out, and by how much, is measured by bench/layered.py (bench/out/layered.json,
+the README's table), not restated here. Why the paper's w1 + w2 = 1 falls short: it can only
+interpolate between the two layers' trunks, while a trunk carrying two reaches bends about as
+much as the two single-reach bends together, so the constrained fit lands on the plain average;
+it also scales a lone layer's deviation by its weight when only one hand acts, unless the
 activities gate it (see ``layer_trunk``). Hence ``RECOMMENDED_MODE = "free"`` for the splicer (a
 fitted model, so it adapts to other databases, where fixed "additive" would not);
 ``DEFAULT_MODE`` stays the paper's.

@@ -36,12 +36,11 @@ cannot reach by any convex blend (inside the hull but, e.g., closer to the shoul
 example reaches) ends unconverged with the least error found: check ``converged`` /
 ``final_error_m`` rather than only ``ActionSpace.contains``.
 
-Measured (bench/ipb.py, built-in reach spaces, 20 seeded targets per set): secant converges on
-20/20 blend-reachable targets per hand in 3.4 / 4.3 iterations on average (median 3; the paper:
-~7); on uniform hull targets it converges wherever some blend can reach (all but 1 of 67; 2-4 of 20 per
-hand are unreachable, the best blend 4-190 mm off); the paper's eq. 4 on 5-11/20 (moving
-one vertex lowers its own weight, so each correction falls short and it stalls); query shift
-19-20/20; inverse blending 18-19/20 with ~55 evaluations.
+How the solvers compare (convergence, iterations, cost) on the built-in and CMU spaces is
+bench/ipb.py's to measure (bench/out/ipb.json, the README's table). In short: moving one
+pseudo-vertex (eq. 4) lowers that vertex's own weight, so each correction falls short and the
+paper's IPB stalls often; shifting the query by the error, with a secant model of the map, is
+the default.
 """
 
 from __future__ import annotations
@@ -615,7 +614,7 @@ def _solve_query(
     Step dq = J^-1 (P_G - P'_G) with J = I (model None: query shift) or a Broyden secant model:
     "query" keeps J of q -> P'_G itself; "weights" keeps B ~ dP'_G/dw (3 x K, starting at the
     vertices, i.e. linear blending) and uses J = B dw/dq of the current tetrahedron, so what it
-    has learnt carries over when the query crosses into another tetrahedron (measured on the
+    has learnt carries over when the query crosses into another tetrahedron (on the
     built-in reach spaces: no better than "query", so not the default). |dq| is capped at
     max_step_ratio * |P_G - P'_G| (a trust region: the map is close to the identity); with
     backtrack, a step that raises the error is halved and retried (each retry is an evaluation,
@@ -717,10 +716,9 @@ def ipb_secant(
     Step: q <- q + J^-1 (P_G - P'_G), capped and backtracked (see _solve_query); after each
     evaluation J += (dP - J dq) dq^T / |dq|^2 with the step actually taken (clamped queries).
     The cap is generous (10x the residual): where blending contracts space the query must move
-    several times the residual (measured: cap 10 vs 3 saves ~0.5 iteration on the built-in).
+    several times the residual (bench/ipb.py compares caps).
     After reset_after consecutive rejected steps the model restarts from J = I (a model learnt
-    in one tetrahedron can mislead in the next; measured on 8 x 20 built-in reachable targets:
-    160/160 converged, mean 3.9 iterations, against 157/160 and 4.25 without resets).
+    in one tetrahedron can mislead in the next; bench/ipb.py measures both).
     """
     return _solve_query(
         space, evaluator, target, "secant", model, tolerance, max_iterations, min_error_m,

@@ -18,32 +18,33 @@ API (stable; the splicer composes it):
   ``cloud="torso"`` (default): trunk joints + each arm's clavicle and shoulder joint.
   ``cloud="upper_body"``: trunk + both whole arms. The torso is the default because the
   acting arm of an action has no counterpart in the locomotion's swinging arm: with whole
-  arms in the cloud, the fitted qr on 79_38 drink vs 16_21 walk *raised* the trunk residual
-  (5.9 -> 9.8 cm) while the torso cloud lowers it (6.6 -> 5.8 cm); trunk joints alone lie on
-  a line and leave the twist about the spine undetermined (qr angles up to 176 deg).
+  arms in the cloud the fit on CMU's drink vs walk raises the trunk residual instead of lowering
+  it (tests/test_spatial_alignment.py); trunk joints alone lie on a line and leave the twist
+  about the spine undetermined.
 - ``align_upper_body(reference, integrated, partition, mode="pair") -> UpperBodyAlignment``.
   ``integrated`` may be one clip or several (an action's examples: one qr over all of them).
   ``mode="pair"`` (default): ONE rotation for the whole pair, over all time-normalised frame
   pairs. ``mode="per_frame"``: one rotation per normalised frame (kept in ``per_frame_qr``;
   ``qr`` is then their mean). The default is "pair": per-frame rotations pair frames only by
   normalised time, which has no meaning once the action is time-aligned and scheduled at an
-  arbitrary phase of the gait; they also rotate away the action's own torso motion (about
-  30% of the drink's, 79_38 vs 16_21) and change at a median ~40-60 deg/s, i.e. jitter
-  injected into the trunk. Measured in tests/test_spatial_alignment.py and bench/layered.py.
+  arbitrary phase of the gait; they also rotate away part of the action's own torso motion and
+  change quickly from frame to frame, i.e. jitter injected into the trunk
+  (tests/test_spatial_alignment.py).
+- ``heading_rotation`` / ``rotation="heading"``: the fit restricted to the vertical axis, on
+  clouds in the character frame (`character_point_cloud`), so a gait's lean is not read as a turn.
 - ``aligned_base_orientation(qp, qr) = qp * qr`` (the paper's formula): the world orientation
   of the upper body's base frame when the action is spliced on a locomotion whose pelvis has
   world orientation qp.
 
-How the splicer applies it: the upper-body base joint is ``partition.trunk[0]`` (``LowerBack``,
-child of the pelvis). Clouds are measured about that joint (pelvis-frame origin moved to the
-base joint), so rotating the integrated cloud by qr equals left-multiplying the action's
-base-joint local rotation by qr. Under the locomotion's pelvis (world rotation qp) the action's
-upper body therefore gets::
+How the splicer applies it (method/splicer.py): with the paper's replacement trunk
+(``trunk="replace"``) the upper-body base joint (``partition.trunk[0]``, ``LowerBack``) gets qr::
 
     spliced.local_rot[:, base] = quat.mul(qr, action.local_rot[:, base])      # apply_alignment
     # world: qp * qr * action_base_local == aligned_base_orientation(qp, qr) * action_base_local
 
-Everything below the base joint keeps the action's local rotations.
+With the default additive trunk the trunk stays the locomotion's (plus the action's delta), and
+each acting arm is attached instead (`arm_attachment`): its upper arm turned so that, in the
+body's facing frame, it points as the action's did in its actor's.
 """
 
 from __future__ import annotations
