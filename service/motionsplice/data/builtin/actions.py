@@ -282,7 +282,7 @@ def reach(rig: Rig, hand: str, number: int, target: np.ndarray, trunk_apex: np.n
     k = HANDS.index(hand)
     start = _neutral_palm_world(rig, hand)
     dist = float(np.linalg.norm(target - start))
-    lead, go, settle = _frames(0.3), _frames(0.42 + 0.5 * dist), _frames(0.12)
+    lead, go, settle = _frames(0.15), _frames(0.4 + 0.45 * dist), _frames(0.12)  # the trunk starts 0.12 s early
     back, tail = _frames(0.45 + 0.5 * dist), _frames(0.35)
     apex = lead + go + settle
     n = apex + back + tail + 1

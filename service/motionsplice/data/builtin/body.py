@@ -20,15 +20,16 @@ X_AXIS = np.array([1.0, 0.0, 0.0])
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 
 # Neutral hanging arm: wrist relative to the shoulder joint, chest frame (left side; mirror X).
-NEUTRAL_WRIST_FROM_SHOULDER = np.array([0.06, -0.535, 0.06])
+NEUTRAL_WRIST_FROM_SHOULDER = np.array([0.04, -0.545, 0.07])  # elbow ~15 deg, close to the body
 NEUTRAL_HAND_FLEX_RAD = np.deg2rad(8.0)  # a relaxed hand hangs a little flexed toward the palm
 RELAXED_CURL_RAD = np.deg2rad(22.0)
 # Elbow swivel hint in the chest frame (left side): the elbow points down and back ...
-ELBOW_HINT = np.array([0.2, -0.75, -0.6])
+ELBOW_HINT = np.array([0.12, -0.75, -0.65])
 # ... and turns out and forward as the hand rises above the shoulder.
 ELBOW_HINT_RAISED = np.array([0.9, 0.0, 0.5])
-STANDING_TOE_OUT_RAD = np.deg2rad(7.0)
-STANDING_HALF_WIDTH_M = 0.1
+# a relaxed stance, not a soldier's: the left foot a little ahead, the feet turned out unevenly
+STANDING_ANKLES = np.array([[0.095, 0.0, 0.03], [-0.105, 0.0, -0.02]])  # (x, -, z) left, right
+STANDING_TOE_OUT_RAD = np.deg2rad([6.0, 11.0])
 
 
 def axis_angle(axis, angle) -> np.ndarray:
@@ -122,8 +123,8 @@ def set_legs(
 
 def standing_feet(rig: Rig, poses: int) -> tuple[np.ndarray, np.ndarray]:
     """Ankles (P, 2, 3) and foot rotations (P, 2, 4) of the standing stance (feet at the origin)."""
-    ankles = np.array([[STANDING_HALF_WIDTH_M, rig.ankle_height, 0.0], [-STANDING_HALF_WIDTH_M, rig.ankle_height, 0.0]])
-    feet = np.stack([quat.from_yaw(STANDING_TOE_OUT_RAD), quat.from_yaw(-STANDING_TOE_OUT_RAD)])
+    ankles = STANDING_ANKLES + np.array([0.0, rig.ankle_height, 0.0])
+    feet = quat.from_yaw(STANDING_TOE_OUT_RAD * np.array([1.0, -1.0]))
     return np.broadcast_to(ankles, (poses, 2, 3)).copy(), np.broadcast_to(feet, (poses, 2, 4)).copy()
 
 

@@ -47,11 +47,11 @@ def idle(rig: Rig) -> Locomotion:
     shift = np.tanh(2.5 * np.sin(two_pi * phase + 0.4)) / np.tanh(2.5)
     prog.root_pos[:, 0] += 0.022 * shift + 0.003 * np.sin(two_pi * 3 * phase)
     prog.root_pos[:, 2] += 0.006 * np.sin(two_pi * 2 * phase + 1.1)
-    prog.root_pos[:, 1] -= 0.004 * shift**2  # the free knee softens
+    prog.root_pos[:, 1] -= 0.01 + 0.004 * shift**2  # soft knees; the free one softens more
     prog.root_yaw[:] = np.deg2rad(2.0) * np.sin(two_pi * phase + 1.5)
     prog.root_tilt[:, 2] = np.deg2rad(2.5) * shift  # the loaded hip rises
     breath = np.sin(two_pi * 2 * phase)  # 4 s per breath
-    prog.trunk[:, 0] = -np.deg2rad(0.8) * breath + noise((), NOISE_DEG["trunk"])
+    prog.trunk[:, 0] = np.deg2rad(2.5) - np.deg2rad(0.8) * breath + noise((), NOISE_DEG["trunk"])  # a slight stoop
     prog.trunk[:, 1] = np.deg2rad(1.5) * np.sin(two_pi * phase + 2.0) + noise((), NOISE_DEG["trunk"])
     prog.trunk[:, 2] = -0.8 * prog.root_tilt[:, 2] + noise((), NOISE_DEG["trunk"])
     # a glance to the left around 2.3 s, to the right around 5.8 s, and a small nod
