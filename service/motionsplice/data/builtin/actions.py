@@ -56,7 +56,7 @@ from motionsplice.data.builtin.trunk import solve_trunk, trunk_local_rotations
 
 COMFORT_FRACTION = 0.86  # comfortable reach: this share of the straight arm's length
 REACH_FRACTION = 0.97  # apex wrists keep the elbow a little bent
-PUNCH_FRACTION = 1.0  # punches end at full extension (the palm off the arm line leaves the elbow ~10 deg)
+PUNCH_FRACTION = 0.998  # punches end at full extension (the palm off the arm line leaves the elbow ~10-17 deg)
 TRUNK_STIFFNESS = np.array([0.08, 0.06, 0.12])  # flexion, twist, lateral bend (m^2 / rad^2)
 # a punch turns the body rather than bowing it: the pelvis yaws and the trunk twists on top
 # (CMU 143_23 at the apex: pelvis 8-28 deg, chest 23-41 deg, flexion change -0.3..12 deg)
