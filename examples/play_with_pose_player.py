@@ -4,8 +4,8 @@ print the hand's distance to its target at contact.
     python examples/play_with_pose_player.py --url http://127.0.0.1:8000 [--hz 144]
 
 Frames are received on a thread (as a game's network thread would); the main loop ticks at
---hz, samples the player and keeps the hand's world position. The contact time comes from
-the report in the stream's end message.
+--hz and samples the player; the stream's end message reports the contact time and the point
+of the hand it is measured at (the palm), which the example computes from the poses it drew.
 """
 
 from __future__ import annotations
@@ -32,8 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     task = HandTask("reach", args.target)
     request = SpliceRequest("walk", args.duration, on_unreachable="clamp", **{args.hand: task})
     client = SpliceClient(args.url, api_key=args.api_key)
-    # World positions ride along, so the game needs no forward kinematics of its own.
-    stream = client.stream(request, encoding="binary", pace="realtime", positions=True, resume=True)
+    stream = client.stream(request, encoding="binary", pace="realtime", resume=True)
     failure: list[BaseException] = []
     try:
         stream.open()  # header: fps and skeleton
@@ -41,7 +40,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"stream failed: {e}", file=sys.stderr)
         return 1
     player = PosePlayer(stream.fps)
-    hand = stream.skeleton.hand_index(args.hand)
 
     def receive() -> None:
         try:
@@ -56,14 +54,15 @@ def main(argv: list[str] | None = None) -> int:
     receiver.start()
     tick = 1.0 / args.hz
     next_tick = time.monotonic()
-    times, hand_positions, ticks = [], [], 0
+    times, roots, rotations, ticks = [], [], [], 0
     while True:
         now = time.monotonic()
         pose = player.sample(now)
         ticks += 1
-        if pose is not None and pose.positions is not None:
+        if pose is not None:
             times.append(pose.t)
-            hand_positions.append(pose.positions[hand])
+            roots.append(pose.root_pos)
+            rotations.append(pose.local_rot)
         if not receiver.is_alive() and (pose is None or (pose.held and player.finished)):
             break  # the stream ended and playback reached its last frame
         next_tick += tick
@@ -75,7 +74,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     report = stream.report.hands[args.hand]
     target = np.asarray(report.aimed_target if report.aimed_target is not None else args.target)
-    times_arr, hands = np.asarray(times), np.asarray(hand_positions)
+    times_arr = np.asarray(times)
+    # The point the service measures contact at (the palm), from the poses as the game drew them.
+    hands = report.effector.position(stream.skeleton, np.asarray(roots), np.asarray(rotations))
     # The hand as drawn at the contact instant: between the two ticks around it.
     after = int(np.clip(np.searchsorted(times_arr, report.contact_time_s), 1, len(times_arr) - 1))
     t0, t1 = times_arr[after - 1], times_arr[after]

@@ -105,7 +105,7 @@ def reachable_targets(base_url: str, request: dict, hand: str = "left", headers:
     import httpx
 
     probe = dict(request, on_unreachable="clamp")
-    probe[hand] = {"action": "reach", "target": [0.4 if hand == "left" else -0.4, 1.2, 1.0]}
+    probe[hand] = {"action": "reach", "target": [0.4 if hand == "left" else -0.4, 1.2, 1.6]}
     r = httpx.post(base_url + "/v1/splices", json=probe, headers=headers or {}, timeout=120)
     assert r.status_code == 200, r.text
     info = r.json()["report"]["hands"][hand]

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from motionsplice.core import quat
 from motionsplice.core.bvh import load_bvh
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,9 +29,12 @@ def test_cli_splice_writes_bvh_and_prints_the_report(tmp_path):
     assert report["bvh"]["units"] == "cm"
     clip = load_bvh(out, scale=0.01)  # centimetres back to metres
     assert clip.num_frames == report["frame_count"] and clip.fps == pytest.approx(60.0)
-    frame = round(report["hands"]["left"]["contact_time_s"] * 60)
-    hand = clip.global_positions()[frame, clip.skeleton.index("LeftHand")]
-    assert np.linalg.norm(hand - [0.6, 1.36, 2.0]) < CONTACT_TOL_M + 1e-3  # 6-decimal BVH rounding
+    info = report["hands"]["left"]
+    frame = round(info["contact_time_s"] * 60)
+    pos, rot = clip.global_transforms()
+    joint = clip.skeleton.index(info["effector"]["joint"])  # the palm: the report says where it is
+    palm = pos[frame, joint] + quat.rotate(rot[frame, joint], np.asarray(info["effector"]["offset_m"]))
+    assert np.linalg.norm(palm - [0.6, 1.36, 2.0]) < CONTACT_TOL_M + 1e-3  # 6-decimal BVH rounding
 
 
 def test_cli_splice_on_a_manifest_and_its_errors(cmu_dir, tmp_path, capsys):

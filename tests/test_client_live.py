@@ -373,11 +373,11 @@ def test_mid_stream_update_resplices_the_rest(client, reference, encoding):
 
 
 def test_an_update_the_server_cannot_apply_is_reported_and_the_stream_goes_on(client):
-    plain = client.splice(SpliceRequest("walk", 2.0, left=HandTask("reach", (0.45, 1.3, 1.3))))
+    reachable = tuple(client.splice(REQUEST).hands["left"].raw["hull_centroid"])  # a point the hand reaches
+    strict = SpliceRequest("walk", 2.0, left=HandTask("reach", reachable))  # on_unreachable="error"
+    plain = client.splice(strict)
     assert plain.hands["left"].reachable
-    stream = client.stream(
-        SpliceRequest("walk", 2.0, left=HandTask("reach", (0.45, 1.3, 1.3))), encoding="json", pace="realtime"
-    )
+    stream = client.stream(strict, encoding="json", pace="realtime")
     for f in stream:
         if f.seq == 5:
             stream.update_target("left", (50.0, 10.0, 50.0))

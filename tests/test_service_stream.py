@@ -12,15 +12,15 @@ import pytest
 from service_ws_helpers import reachable_targets, run_stream, start_message
 
 FAR_AWAY = [60.0, 1.0, 1.0]
-REQUEST: dict = {}  # walk 1 s, left hand reaching a reachable target (set by the fixture below)
-LONG: dict = {}  # the same over 2 s
+REQUEST: dict = {}  # walk 2 s, left hand reaching a reachable target (set by the fixture below)
+LONG: dict = {}  # the same over 3 s
 NEW_TARGET: list = []  # another reachable target for LONG
 
 
 @pytest.fixture(scope="module", autouse=True)
 def _targets(live_server):
-    short = {"locomotion": "walk", "duration_s": 1.0}
-    long = {"locomotion": "walk", "duration_s": 2.0}
+    short = {"locomotion": "walk", "duration_s": 2.0}
+    long = {"locomotion": "walk", "duration_s": 3.0}
     first, _ = reachable_targets(live_server.base_url, short)
     target, other = reachable_targets(live_server.base_url, long)
     REQUEST.update(short, left={"action": "reach", "target": first})

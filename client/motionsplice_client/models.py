@@ -263,16 +263,50 @@ class ActionSpace:
 
 
 @dataclass
+class Effector:
+    """The point of the hand the service measures contact at: fixed in one joint's frame."""
+
+    kind: str  # palm | wrist | fingertip
+    joint: str
+    offset_m: tuple[float, float, float]  # in the joint's frame
+
+    def position(self, skeleton: Skeleton, root_pos, local_rot) -> Any:
+        """World point(s) (..., 3) of the effector for poses: root (..., 3), local rotations (..., J, 4).
+
+        The same computation the service does: position(joint) + rotate(rotation(joint), offset_m).
+        Needs numpy (forward kinematics over the skeleton's offsets).
+        """
+        import numpy as np
+
+        from . import _quat
+
+        offsets = np.array([j.offset for j in skeleton.joints], dtype=float)
+        pos, rot = _quat.forward_kinematics(skeleton.parents, np.asarray(root_pos, float), local_rot, offsets)
+        j = skeleton.index(self.joint)
+        return pos[..., j, :] + _quat.rotate(rot[..., j, :], np.asarray(self.offset_m, dtype=float))
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any] | None) -> Effector | None:
+        if not d:
+            return None
+        return cls(str(d.get("kind", "")), str(d["joint"]), tuple(float(v) for v in d["offset_m"]))
+
+
+@dataclass
 class HandReport:
     action: str | None
-    target: list[float] | None
+    target: list[float] | None  # as requested
     aimed_target: list[float] | None  # the target actually aimed at (clamped if unreachable)
     reachable: bool | None
     contact_time_s: float | None
     start_time_s: float | None
     time_scale: float | None
     ipb: dict[str, Any]
-    contact_error_m: float | None
+    contact_error_m: float | None  # effector to the REQUESTED target at contact
+    aim_error_m: float | None = None  # effector to the aimed (clamped) point at contact
+    end_time_s: float | None = None
+    hold: dict[str, Any] | None = None  # {"start_s", "end_s", "duration_s"}
+    effector: Effector | None = None
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @classmethod
@@ -287,6 +321,10 @@ class HandReport:
             time_scale=d.get("time_scale"),
             ipb=dict(d.get("ipb") or {}),
             contact_error_m=d.get("contact_error_m"),
+            aim_error_m=d.get("aim_error_m"),
+            end_time_s=d.get("end_time_s"),
+            hold=d.get("hold"),
+            effector=Effector.from_json(d.get("effector")),
             raw=dict(d),
         )
 

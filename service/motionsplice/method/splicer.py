@@ -560,32 +560,29 @@ class Splicer:
         if fresh.clip.num_frames != frames:
             raise RequestError("previous result does not match the request (frame counts differ)")
         fps = fresh.clip.fps
-        info = fresh.report["hands"][hand]
-        earliest_s = min((from_frame + 1) / fps + info["schedule"]["apex_offset_s"], req.duration_s)
+        model = self._view(req.character.height_m).actions[(hand, new_task.action)]
+        duration = self._update_transition_s(req, previous, fresh, from_frame, hand, model)
         moved = False
-        if new_task.target is not None and info["contact_time_s"] < earliest_s - 1e-9:
-            # the character has already passed the new target: reach it as soon as the hand can
+        # the arm may be on its way already: it needs the transition's time to turn toward the new
+        # target, not a whole new reach; a contact sooner than that (the character has passed the
+        # target) moves to the first moment the hand can be there
+        earliest_s = min(from_frame / fps + duration, req.duration_s)
+        if new_task.target is not None and fresh.report["hands"][hand]["contact_time_s"] < earliest_s - 1e-9:
             new_req = replace(req, **{hand: replace(new_task, contact_time_s=earliest_s)})
             fresh = self.splice(new_req)
+            duration = self._update_transition_s(req, previous, fresh, from_frame, hand, model)
             moved = True
-        view = self._view(req.character.height_m)
-        model = view.actions[(hand, new_task.action)]
         upper = np.setdiff1d(np.arange(fresh.clip.skeleton.num_joints), np.asarray(self.partition.lower))
         prev_rot, new_rot = previous.clip.local_rot, fresh.clip.local_rot
         local_rot = new_rot.copy()
         local_rot[:from_frame] = prev_rot[:from_frame]
-        duration = 0.0
         if from_frame > 0 and self.modes.transitions == "crossfade":
             # the fixed cross-fade from the previous splice to the new one (DESIGN 9b's "before")
-            duration = RESPLICE_CROSSFADE_S
             ramp = smoothstep((np.arange(frames - from_frame) + 1) / max(round(duration * fps), 1))
             local_rot[from_frame:, upper] = ease_rotations(
                 prev_rot[from_frame:, upper], new_rot[from_frame:, upper], ramp
             )
         elif from_frame > 0:
-            distance = self._effector_distance(previous.clip, fresh.clip, from_frame, model.effector)
-            pace = self._transition_pace(view, req.locomotion, hand, model, fresh.report["hands"][hand]["time_scale"])
-            duration = max(self._transition_s(distance, pace), RESPLICE_TRANSITION_S)
             lo = max(from_frame - 3, 0)
             local_rot[from_frame:, upper], _ = inertialize_rotations(
                 prev_rot[lo:from_frame, upper], new_rot[from_frame:, upper], fps, duration
@@ -602,6 +599,19 @@ class Splicer:
             "contact_moved": moved,
         }
         return SpliceResult(clip=clip, report=report, request=new_req)
+
+    def _update_transition_s(
+        self, req: SpliceRequest, previous: SpliceResult, fresh: SpliceResult, frame: int, hand: str, model: ActionModel
+    ) -> float:
+        """How long an update's switch from the previous splice to the fresh one takes."""
+        if self.modes.transitions == "crossfade":
+            return RESPLICE_CROSSFADE_S
+        if frame == 0:
+            return 0.0
+        distance = self._effector_distance(previous.clip, fresh.clip, frame, model.effector)
+        scale = fresh.report["hands"][hand]["time_scale"]
+        pace = self._transition_pace(self._view(req.character.height_m), req.locomotion, hand, model, scale)
+        return max(self._transition_s(distance, pace), RESPLICE_TRANSITION_S)
 
     # -- placement -----------------------------------------------------------------------------
     def _placement(self, view: _View, request: SpliceRequest) -> Placement:
