@@ -136,6 +136,43 @@ def test_action_space_aligned_to_a_locomotion(client):
     assert r.status_code == 404 and error_of(r)["code"] == "unknown_locomotion"
 
 
+def test_the_action_space_for_a_splices_context_holds_the_targets_that_splice_reaches(client):
+    """GET /v1/action-spaces/left?locomotion=walk&other_action=punch is the hull the splice tests:
+    points inside it, placed in the body's frame at the contact time, are reached."""
+    params = {"locomotion": "walk", "other_action": "punch"}
+    body = client.get("/v1/action-spaces/left", params=params).json()
+    assert (body["locomotion"], body["other_action"]) == ("walk", "punch")
+    vertices, tetrahedra = np.array(body["vertices"]), np.array(body["tetrahedra"])
+    plain = client.post("/v1/splices", params={"include": "frames"}, json={"locomotion": "walk"}).json()
+    joints = [j["name"] for j in client.get("/v1/skeleton").json()["joints"]]
+    frame = plain["frames"][120]  # 2.0 s
+    pos = np.array(frame["pos"])
+    left_hip, right_hip = pos[joints.index("LeftUpLeg")], pos[joints.index("RightUpLeg")]
+    forward = np.cross(left_hip - right_hip, [0.0, 1.0, 0.0])
+    yaw = np.arctan2(forward[0], forward[2])
+    origin = np.array([pos[0][0], 0.0, pos[0][2]])
+    rng = np.random.default_rng(3)
+    for tetra in rng.choice(len(tetrahedra), 3, replace=False):
+        local = rng.dirichlet(np.ones(4)) @ vertices[tetrahedra[tetra]]  # inside the hull
+        world = origin + [
+            local[0] * np.cos(yaw) + local[2] * np.sin(yaw),
+            local[1],
+            -local[0] * np.sin(yaw) + local[2] * np.cos(yaw),
+        ]
+        request = {
+            "locomotion": "walk",
+            "left": {"action": "reach", "target": world.tolist(), "contact_time_s": 2.0},
+            "right": {"action": "punch", "start_time_s": 1.6},
+        }
+        r = client.post("/v1/splices", json=request)
+        assert r.status_code == 200, r.text
+        assert r.json()["report"]["hands"]["left"]["contact_error_m"] < 0.02
+    r = client.get("/v1/action-spaces/left", params={"other_action": "punch"})
+    assert r.status_code == 422 and "locomotion" in error_of(r)["message"]
+    r = client.get("/v1/action-spaces/left", params={"locomotion": "walk", "other_action": "juggle"})
+    assert r.status_code == 404 and error_of(r)["code"] == "unknown_action"
+
+
 def test_requested_contact_time_is_honoured(client):
     body = {"locomotion": "idle", "duration_s": 3.0, "left": {"action": "reach", "contact_time_s": 1.5}}
     target, _ = reachable_targets(client.base_url.__str__().rstrip("/"), {"locomotion": "idle", "duration_s": 3.0})

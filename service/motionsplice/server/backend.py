@@ -95,10 +95,12 @@ class Backend:
         ]
         return {"database": self.name, "locomotion": locomotion, "actions": actions}
 
-    def action_space(self, hand: str, action: str, height_m: float, locomotion: str | None = None) -> ActionSpace:
-        """The hand's goal hull at a character height (character frame, metres); with a
-        locomotion, the hull aligned to it (what reachability is tested against)."""
-        return self.splicer.action_space(hand, action, height_m, locomotion=locomotion)
+    def action_space(
+        self, hand: str, action: str, height_m: float, locomotion: str | None = None, other_action: str | None = None
+    ) -> ActionSpace:
+        """The hand's goal hull at a character height (character frame, metres); with a locomotion
+        (and the other hand's action), the hull a splice with that context tests targets against."""
+        return self.splicer.action_space(hand, action, height_m, locomotion=locomotion, other_action=other_action)
 
 
 BackendLoader = Callable[[Settings], Backend]

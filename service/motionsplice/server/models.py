@@ -130,7 +130,8 @@ class ActionSpaceResponse(BaseModel):
     vertices: list[list[float]] = Field(description="(V, 3) hull vertices in the character frame")
     tetrahedra: list[list[int]] = Field(description="(T, 4) vertex indices")
     bounds: Any = Field(description="Axis-aligned bounds of the vertices")
-    locomotion: str | None = Field(default=None, description="Set when the hull is aligned to a locomotion")
+    locomotion: str | None = Field(default=None, description="The splice's locomotion, when the hull is a splice's")
+    other_action: str | None = Field(default=None, description="The other hand's action the hull allows for")
 
 
 class Frame(BaseModel):

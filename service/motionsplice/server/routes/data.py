@@ -43,25 +43,37 @@ async def get_action_space(
     backend: LoadedBackend,
     height: Height = DEFAULT_HEIGHT_M,
     action: Annotated[str, Query(min_length=1, max_length=64)] = "reach",
-    locomotion: Annotated[
-        str | None, Query(min_length=1, max_length=64, description="hull aligned to this locomotion")
+    locomotion: Annotated[str | None, Query(min_length=1, max_length=64, description="the splice's locomotion")] = None,
+    other_action: Annotated[
+        str | None, Query(min_length=1, max_length=64, description="what the other hand does in the splice")
     ] = None,
 ) -> dict:
     """The hand's goal hull in the character frame (+Z forward, +X left, Y up), metres.
 
-    Without `locomotion`: the examples' own apex positions (the database's action space).
-    With it: the hull the splicer tests reachability against on that locomotion."""
+    Without `locomotion`: the examples' own effector apexes (the database's action space).
+    With it (and the other hand's action, and the height): exactly the hull a splice with that
+    context tests a target against at contact; a target inside it is reached."""
     height = state.limits.check_height(height)
     if locomotion is not None and not backend.has_locomotion(locomotion):
         known = sorted(backend.db.locomotion)
         raise ServiceError("unknown_locomotion", f"no locomotion {locomotion!r}", status=404, details={"known": known})
-    if not backend.has_action(hand.value, action):
-        known = sorted(backend.db.actions.get(hand.value, {}))
+    other = "right" if hand.value == "left" else "left"
+    for side, name in ((hand.value, action), (other, other_action)):
+        if name is not None and not backend.has_action(side, name):
+            known = sorted(backend.db.actions.get(side, {}))
+            raise ServiceError(
+                "unknown_action", f"no {side}-hand action {name!r}", status=404, details={"known": known}
+            )
+    if other_action is not None and locomotion is None:
         raise ServiceError(
-            "unknown_action", f"no {hand.value}-hand action {action!r}", status=404, details={"known": known}
+            "invalid_request", "other_action needs a locomotion: it shapes the splice's hull", status=422
         )
-    space = await state.compute("action_space", backend.action_space, hand.value, action, height, locomotion)
+    space = await state.compute(
+        "action_space", backend.action_space, hand.value, action, height, locomotion, other_action
+    )
     body = {**space.to_dict(), "action": action, "height_m": height}
     if locomotion is not None:
         body["locomotion"] = locomotion
+    if other_action is not None:
+        body["other_action"] = other_action
     return body
