@@ -53,3 +53,14 @@ def test_cli_splice_on_a_manifest_and_its_errors(cmu_dir, tmp_path, capsys):
     assert "3 numbers" in capsys.readouterr().err
     task = parse_hand_spec("reach:0.5,1.2,2.0@1.25", "left")
     assert (task.action, list(task.target), task.contact_time_s) == ("reach", [0.5, 1.2, 2.0], 1.25)
+
+
+def test_cli_unreachable_target_says_how_to_clamp(capsys):
+    from motionsplice.cli import main
+
+    assert main(["splice", "--locomotion", "walk", "--duration", "3", "--left", "reach:0.6,3.3,2.0"]) == 1
+    err = capsys.readouterr().err
+    assert "outside the left hand's action space" in err and "--clamp" in err and "on_unreachable" not in err
+    assert main(["splice", "--locomotion", "walk", "--duration", "3", "--left", "reach:0.6,3.3,2.0", "--clamp"]) == 0
+    info = json.loads(capsys.readouterr().out)["hands"]["left"]
+    assert info["reachable"] is False and info["contact_error_m"] > 1.0  # honest: far from what was asked

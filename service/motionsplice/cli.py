@@ -21,7 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from motionsplice.errors import MotionspliceError
+from motionsplice.errors import MotionspliceError, UnreachableTargetError
 
 
 @dataclass(frozen=True)
@@ -366,6 +366,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ServeError as err:
         print(f"motionsplice {args.command}: error: {err}", file=sys.stderr)
         return err.exit_code
+    except UnreachableTargetError as err:
+        # the library's hint names the API's field; on the command line it is a flag
+        hint = str(err).replace(
+            '(send "on_unreachable": "clamp" to aim at it instead)', "(pass --clamp to aim at it instead)"
+        )
+        print(f"motionsplice {args.command}: error: {hint}", file=sys.stderr)
+        return 1
     except MotionspliceError as err:
         print(f"motionsplice {args.command}: error: {err}", file=sys.stderr)
         return 1

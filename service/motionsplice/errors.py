@@ -57,12 +57,12 @@ class UnreachableTargetError(RequestError):
     """A target outside the hand's action space while the request asked for an error."""
 
     code = "target_unreachable"
+    hint = '(send "on_unreachable": "clamp" to aim at it instead)'  # the API's way; the CLI says --clamp
 
     def __init__(self, hand: str, target, nearest, distance_m: float):
         super().__init__(
             f"{hand} target {list(map(float, target))} is outside the {hand} hand's action space; "
-            f"nearest reachable point {list(map(float, nearest))} is {distance_m:.3f} m away "
-            '(send "on_unreachable": "clamp" to aim at it instead)',
+            f"nearest reachable point {list(map(float, nearest))} is {distance_m:.3f} m away {self.hint}",
             details={
                 "hand": hand,
                 "target": [float(v) for v in target],
