@@ -347,7 +347,7 @@ def contact_stats(clip, splicer, hand: str, info: dict) -> dict:
     target = np.asarray(info["target"])
     eff = effector_path(clip, splicer, hand, info["effector"]["kind"])
     distance = np.linalg.norm(eff - target, axis=1)
-    frame = int(round(info["contact_time_s"] * clip.fps))
+    frame = round(info["contact_time_s"] * clip.fps)
     within = distance < 0.02
     runs, run = [], 0
     for inside in within:
@@ -550,7 +550,7 @@ def print_table(results: dict) -> None:
         hands = per_mode[MODES[0]]["hands"]
         for hand in hands:
 
-            def pick(*path):
+            def pick(*path, per_mode=per_mode, hand=hand):
                 out = {}
                 for mode in MODES:
                     node = per_mode.get(mode, {}).get("hands", {}).get(hand)

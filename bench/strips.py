@@ -102,9 +102,9 @@ def render(name: str, result, plain, splicer, step: int = 6, out: Path = OUT) ->
     ax = fig.add_subplot(grid[2, :])
     _curves(ax, clip, plain, splicer, report, effectors)
     modes = report.get("modes", {})
+    shown = ", ".join(f"{k}={v}" for k, v in modes.items() if k in ("trunk", "alignment", "tempo", "transitions"))
     fig.suptitle(
-        f"{name} [{', '.join(f'{k}={v}' for k, v in modes.items() if k in ('trunk', 'alignment', 'tempo', 'transitions'))}]"
-        "  top: side view (facing right), middle: from behind; grey = plain locomotion, x = target",
+        f"{name} [{shown}]  top: side view (facing right), middle: from behind; grey = plain locomotion, x = target",
         fontsize=9,
     )
     fig.tight_layout()
