@@ -214,7 +214,8 @@ def transition_stats(clip, plain, splicer, hand: str, info: dict, source) -> dic
     transition joins (the source action's own peak at the splice's tempo, the plain gait's swing in
     the same window): above 1, the transition is the fastest thing the arm does."""
     kind = info["effector"]["kind"]
-    v = speed(body_frame_points(clip, splicer, effector_path(clip, splicer, hand, kind)), clip.fps)
+    body = body_frame_points(clip, splicer, effector_path(clip, splicer, hand, kind))
+    v = speed(body, clip.fps)
     v_plain = speed(body_frame_points(plain, splicer, effector_path(plain, splicer, hand, kind)), clip.fps)
     src = body_frame_points(source, splicer, effector_path(source, splicer, hand, kind))
     source_peak = float(speed(src, source.fps).max()) / info["time_scale"]
@@ -229,10 +230,15 @@ def transition_stats(clip, plain, splicer, hand: str, info: dict, source) -> dic
         e = elbow[window]
         change = float(np.abs(e[span:] - e[: len(e) - span]).max()) if len(e) > span else float(np.ptp(e))
         joined = max(source_peak, float(v_plain[window].max()))
+        path = body[window]
+        straight = float(np.linalg.norm(path[-1] - path[0]))
+        travelled = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
         out[name] = {
             "elbow_change_deg": change,
             "peak_speed_mps": float(v[window].max()),
             "speed_over_joined_peak": float(v[window].max() / max(joined, 1e-9)),
+            # a detour (e.g. through a rest pose) makes the effector travel much more than the way
+            "path_over_straight": travelled / max(straight, 0.05),
         }
     return out
 
@@ -463,15 +469,19 @@ def update_step(splicer) -> dict:
         info = first.report["hands"]["left"]
         switch = round((info["start_time_s"] + 0.25) * first.clip.fps)  # the hand is on its way
         moved = splicer.resplice(req, first, switch, "left", new_target)
-        steps = {}
+        steps, peaks = {}, {}
         for label, result in (("without", first), ("with", moved)):
             eff = effector_path(result.clip, splicer, "left", "palm")
             acc = np.diff(eff, n=2, axis=0) * result.clip.fps**2  # acc[i]: at frame i + 1
             jump = np.linalg.norm(np.diff(acc, axis=0), axis=1)  # jump[i]: from frame i + 1 to i + 2
             steps[label] = float(jump[switch - 3 : switch + 1].max())
+            peaks[label] = float(np.linalg.norm(acc[switch - 1 : switch + 3], axis=1).max())
         out[name] = {
             "acc_step_with_update": steps["with"],
             "acc_step_without": steps["without"],
+            "acc_before_mps2": float(np.linalg.norm(acc[switch - 3])),
+            "acc_after_with_update_mps2": peaks["with"],
+            "acc_after_without_mps2": peaks["without"],
             "frame": int(switch),
         }
     return out
