@@ -4,7 +4,10 @@
 
 Prints the median wall and CPU time of `build_builtin_database()` over the repeats (the
 machine is shared: CPU time is the steadier figure; the target is a wall median < 2 s on an
-otherwise idle machine) and quality figures of one build, and writes bench/out/builtin_build.json.
+otherwise idle machine), the median time to load the same database from a baked .npz archive
+(`motionsplice bake`; it must stay faster than building), and quality figures of one build, and
+writes bench/out/builtin_build.json. Apex errors are the palm's (the examples' effector: halfway
+from the wrist to the knuckles).
 """
 
 from __future__ import annotations
@@ -14,11 +17,13 @@ import json
 import os
 import platform
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 from motionsplice.core import quat
+from motionsplice.data.archive import load_database_archive, save_database
 from motionsplice.data.builtin.database import action_targets, build_builtin_database
 from scipy.spatial import ConvexHull
 
@@ -41,6 +46,28 @@ def timings(repeats: int) -> dict:
         "median_cpu_s": round(statistics.median(cpu), 4),
         "load_average_1min": os.getloadavg()[0],
     }
+
+
+def archive_timings(repeats: int) -> dict:
+    """Median wall time to load the built-in database from a .npz archive, and the file's size."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "builtin.npz"
+        save_database(build_builtin_database(), path)
+        wall = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            load_database_archive(path)
+            wall.append(time.perf_counter() - t0)
+        size = path.stat().st_size
+    return {"wall_s": [round(x, 4) for x in wall], "median_wall_s": round(statistics.median(wall), 4), "bytes": size}
+
+
+def palm(db, clip, hand: str) -> np.ndarray:
+    """(F, 3) the palm: halfway from the wrist joint to the knuckles, in the wrist's frame."""
+    wrist = db.partition.hand(hand)
+    knuckles = db.skeleton.children(wrist)[0]
+    pos, rot = clip.global_transforms()
+    return pos[:, wrist] + quat.rotate(rot[:, wrist], 0.5 * db.skeleton.offsets[knuckles])
 
 
 def content(db) -> dict:
@@ -71,7 +98,7 @@ def content(db) -> dict:
         for action, examples in ((k, a.examples) for k, a in db.actions[hand].items()):
             targets = action_targets(hand, action)
             for ex, t in zip(examples, targets, strict=True):
-                p = ex.clip.global_positions()[ex.apex_frame, db.partition.hand(hand)]
+                p = palm(db, ex.clip, hand)[ex.apex_frame]
                 out["apex_error_mm_max"] = max(out["apex_error_mm_max"], float(np.linalg.norm(p - t)) * 1000)
                 if action == "reach":
                     apex.append(p)
@@ -105,12 +132,15 @@ def main() -> None:
     args = parser.parse_args()
     result = {"machine": platform.machine(), "python": platform.python_version()}
     result["build"] = timings(args.repeats)
+    result["archive_load"] = archive_timings(args.repeats)
     result["content"] = content(build_builtin_database())
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2))
     b = result["build"]
     print(f"build_builtin_database: median wall {b['median_wall_s']:.3f} s, median CPU {b['median_cpu_s']:.3f} s "
           f"over {b['repeats']} builds (load average {b['load_average_1min']:.1f})")  # fmt: skip
+    a = result["archive_load"]
+    print(f"load from a baked .npz ({a['bytes'] / 1e6:.1f} MB): median wall {a['median_wall_s']:.3f} s")
     print(json.dumps(result["content"], indent=2))
     print(f"wrote {OUT}")
 

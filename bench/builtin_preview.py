@@ -4,8 +4,8 @@
 
 Each panel draws the skeleton as sticks from the side (Z-Y), from the front (X-Y) or from
 above (X-Z); the ground is the line y = 0. Locomotion sheets show frames across one cycle
-with stance feet marked; action sheets show examples at their apex frames (the target as a
-red cross) and the hand's path over the whole example.
+with stance feet marked; action sheets show examples at their apex frames (the palm target as
+a red cross) and the palm's path (halfway from the wrist to the knuckles) over the example.
 """
 
 from __future__ import annotations
@@ -90,6 +90,7 @@ def action_sheet(db, hand: str, action: str, count: int = 6, views=("side", "fro
     targets = action_targets(hand, action)
     picks = np.linspace(0, len(examples) - 1, min(count, len(examples))).round().astype(int)
     hand_j = db.partition.hand(hand)
+    knuckles = db.skeleton.children(hand_j)[0]  # the finger base: the palm lies halfway to it
     fig, axes = plt.subplots(len(views), len(picks), figsize=(2.6 * len(picks), 2.6 * len(views)), squeeze=False)
     for col, i in enumerate(picks):
         ex = examples[i]
@@ -98,7 +99,8 @@ def action_sheet(db, hand: str, action: str, count: int = 6, views=("side", "fro
             ax = axes[row, col]
             a, b = VIEWS[view]
             draw_pose(ax, db.skeleton, pos[ex.apex_frame], _frame_ends(ex.clip, ex.apex_frame), view)
-            ax.plot(pos[:, hand_j, a], pos[:, hand_j, b], color="tab:green", lw=0.8)
+            palm = 0.5 * (pos[:, hand_j] + pos[:, knuckles])
+            ax.plot(palm[:, a], palm[:, b], color="tab:green", lw=0.8)
             ax.plot(targets[i, a], targets[i, b], "x", color="red", ms=8)
             if view != "top":
                 ax.axhline(0.0, color="0.6", lw=0.8)
@@ -110,7 +112,7 @@ def action_sheet(db, hand: str, action: str, count: int = 6, views=("side", "fro
             ax.set_yticks([])
             if row == 0:
                 ax.set_title(f"{hand} {action} #{i} apex f{ex.apex_frame}", fontsize=8)
-    fig.suptitle(f"{hand} {action}: apex poses (side, front, top); green = wrist path, x = target")
+    fig.suptitle(f"{hand} {action}: apex poses (side, front, top); green = palm path, x = palm target")
     fig.tight_layout()
     out = OUT / f"builtin_{action}_{hand}.png"
     fig.savefig(out, dpi=80)
