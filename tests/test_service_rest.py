@@ -154,11 +154,13 @@ def test_the_action_space_for_a_splices_context_holds_the_targets_that_splice_re
     rng = np.random.default_rng(3)
     for tetra in rng.choice(len(tetrahedra), 3, replace=False):
         local = rng.dirichlet(np.ones(4)) @ vertices[tetrahedra[tetra]]  # inside the hull
-        world = origin + [
-            local[0] * np.cos(yaw) + local[2] * np.sin(yaw),
-            local[1],
-            -local[0] * np.sin(yaw) + local[2] * np.cos(yaw),
-        ]
+        world = origin + np.array(
+            [
+                local[0] * np.cos(yaw) + local[2] * np.sin(yaw),
+                local[1],
+                -local[0] * np.sin(yaw) + local[2] * np.cos(yaw),
+            ]
+        )
         request = {
             "locomotion": "walk",
             "left": {"action": "reach", "target": world.tolist(), "contact_time_s": 2.0},

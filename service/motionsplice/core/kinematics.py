@@ -19,11 +19,6 @@ from functools import lru_cache
 import numpy as np
 
 
-def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
-    """Joint indices grouped by depth (root first), each group in ascending order."""
-    return list(_levels(tuple(int(p) for p in parents))[0])
-
-
 @lru_cache(maxsize=64)
 def _levels(parents: tuple[int, ...]) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
     """(levels, level-major joint order, joint -> slot in that order) of a hierarchy, computed once."""

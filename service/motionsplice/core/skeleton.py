@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,12 +64,6 @@ class Skeleton:
             return self._index[name]  # type: ignore[attr-defined]
         except KeyError:
             raise KeyError(f"no joint named {name!r}") from None
-
-    def has(self, name: str) -> bool:
-        return name in self._index  # type: ignore[attr-defined]
-
-    def indices(self, names: Sequence[str]) -> np.ndarray:
-        return np.array([self.index(n) for n in names], dtype=np.int64)
 
     def children(self, joint: int) -> list[int]:
         return [int(j) for j in np.nonzero(self.parents == joint)[0]]

@@ -9,8 +9,8 @@ API (stable; the splicer and the server use it):
 - ``ActionSpace.from_examples(examples, partition, hand)`` / ``ActionSpace.from_action(action,
   partition)``: vertex i is example i (same order as ``action.examples``), so the weights the
   blending solvers return index the examples directly.
-- ``ActionSpace.from_vertices(hand, vertices)`` (= ``ActionSpace(hand, vertices, sources=None)``):
-  the same from precomputed points, e.g. the examples' hands measured in a splice context.
+- ``ActionSpace(hand, vertices)``: the same from precomputed points, e.g. the examples' hands
+  measured in a splice context.
 - ``space.contains(points) -> bool | (N,) bool``, ``space.find_tetrahedron(p) -> int`` (simplex
   index, -1 outside), ``space.nearest_tetrahedron(p)`` (the enclosing one, else the one at the
   nearest hull point), ``space.tetrahedron_vertices(t) -> (4,) vertex indices``,
@@ -212,10 +212,6 @@ class ActionSpace:
     @classmethod
     def from_action(cls, action: Action, partition: BodyPartition, effector=None) -> ActionSpace:
         return cls.from_examples(action.examples, partition, action.hand, effector)
-
-    @classmethod
-    def from_vertices(cls, hand: str, vertices: np.ndarray) -> ActionSpace:
-        return cls(hand, vertices)
 
     # -- queries -------------------------------------------------------------------------------
     @property

@@ -136,21 +136,3 @@ def inertialize_rotations(
     x = decay(coeffs[:, None], t[:, None, None], t1[None])  # (F, J, 3)
     return quat.mul(quat.from_rotvec(x), new), t1[:, 0]
 
-
-def inertialize_vectors(
-    prev: np.ndarray, new: np.ndarray, fps: float, duration_s: float, match_acceleration: bool = True
-) -> np.ndarray:
-    """The same for vectors (e.g. a root position): prev (k, ..., 3), new (F, ..., 3)."""
-    prev = np.asarray(prev, dtype=float)
-    new = np.asarray(new, dtype=float)
-    v_a = (prev[-1] - prev[-2]) * fps if len(prev) >= 2 else np.zeros_like(new[0])
-    acc_a = (prev[-1] - 2 * prev[-2] + prev[-3]) * fps**2 if len(prev) >= 3 else np.zeros_like(new[0])
-    x0 = prev[-1] + v_a / fps - new[0]
-    v_b = (new[1] - new[0]) * fps if len(new) >= 2 else np.zeros_like(x0)
-    acc_b = (new[2] - 2 * new[1] + new[0]) * fps**2 if len(new) >= 3 else np.zeros_like(x0)
-    v0 = v_a - v_b
-    t1 = transition_time_s(x0, v0, duration_s)
-    a0 = acc_a - acc_b if match_acceleration else (-8.0 * v0 * t1 - 20.0 * x0) / t1**2
-    coeffs = decay_coefficients(x0, v0, a0, t1)
-    t = np.arange(len(new)) / fps
-    return new + decay(coeffs[:, None], t.reshape((-1,) + (1,) * x0.ndim), t1[None])

@@ -381,16 +381,6 @@ def trunk_error_deg(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
 TRUNK_MODES = ("additive", "replace")
 
 
-def action_trunk_deltas(action_trunk: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """(F, T, 3) what an action adds to the trunk: rotvec(reference^-1 * q(t)) per joint (local space).
-
-    reference (T, 4): the action's own neutral trunk (its first frame, where the hand is at rest),
-    so a standing actor's posture is not carried onto a walking one; only the action's motion is.
-    The same DOFs as eqs. 1-3 (`trunk_deviation`), so the fitted weights apply to them directly.
-    """
-    return trunk_deviation(np.asarray(action_trunk, dtype=float), np.asarray(reference, dtype=float))
-
-
 def additive_trunk(
     locomotion_trunk: np.ndarray,
     left_delta: np.ndarray | None,

@@ -118,10 +118,6 @@ def request_to_json(request: SpliceRequest) -> dict:
     return _REQUEST.dump_python(request, mode="json")
 
 
-def request_json_schema() -> dict:
-    return _REQUEST.json_schema()
-
-
 _VEC3 = TypeAdapter(Vec3)
 
 

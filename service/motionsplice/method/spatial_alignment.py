@@ -243,11 +243,6 @@ def pivot_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "torso"
     return points - points[:, pivot : pivot + 1]
 
 
-def pivot_point_clouds(clips: Sequence[Clip], partition: BodyPartition, cloud: str = "torso") -> list[np.ndarray]:
-    """`pivot_point_cloud` of many clips of one rig, in one vectorised FK pass over all their frames."""
-    return _batched(clips, pivot_point_cloud, partition, cloud)
-
-
 def _batched(clips: Sequence[Clip], per_clip, partition: BodyPartition, cloud: str) -> list[np.ndarray]:
     """per_clip(clip, partition, cloud) of many clips of one rig, in one pass over all their frames."""
     clips = list(clips)

@@ -1083,15 +1083,6 @@ class Splicer:
         origin, heading = character_frame(clip, self.partition, positions=pos)
         return to_character_frame(effector.positions(pos, rot), origin, heading)
 
-    def _pose_distance(self, base: Placement, rot: np.ndarray, frame: int, hand: str, effector: Effector) -> float:
-        """How far the effector travels from the locomotion's arm to the action's at a frame."""
-        frame = int(np.clip(frame, 0, base.clip.num_frames - 1))
-        loco = base.clip.slice(frame, frame + 1)
-        action = loco.with_(local_rot=loco.local_rot.copy())
-        arm = np.asarray(self.partition.arm(hand))
-        action.local_rot[0, arm] = rot[frame, arm]
-        return float(np.linalg.norm(effector.of_clip(loco)[0] - effector.of_clip(action)[0]))
-
     @staticmethod
     def _effector_distance(a: Clip, b: Clip, frame: int, effector: Effector) -> float:
         return float(
