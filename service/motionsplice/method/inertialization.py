@@ -135,4 +135,3 @@ def inertialize_rotations(
     t = np.arange(len(new)) / fps
     x = decay(coeffs[:, None], t[:, None, None], t1[None])  # (F, J, 3)
     return quat.mul(quat.from_rotvec(x), new), t1[:, 0]
-
