@@ -29,8 +29,15 @@ browser:
 	  echo "installing Debian chromium for the browser tests"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
+# serve's own failures are one line that says it all (1: port in use, 3: the database did not
+# load). GNU make would add `make: *** [Makefile:NN: run] Error 1` and has no switch to keep
+# that quiet, so for those two the recipe ends make itself with SIGPIPE, the one signal neither
+# make nor a shell announces: the line stays alone and the exit status non-zero (141). Any other
+# failure is make's to report.
 run: setup
-	$(BIN)/motionsplice serve --host $(HOST) --port $(PORT)
+	@echo "$(BIN)/motionsplice serve --host $(HOST) --port $(PORT)"
+	@$(BIN)/motionsplice serve --host $(HOST) --port $(PORT) || { status=$$?; \
+	  case $$status in 1|3) kill -PIPE $$PPID;; esac; exit $$status; }
 
 test: setup browser
 	$(BIN)/ruff check .
@@ -43,12 +50,17 @@ lint: setup
 openapi: setup
 	$(BIN)/python -m motionsplice.server.export_openapi openapi/openapi.json
 
-bench: setup
+# Every benchmark the README reports, plus its picture (bench/viewer_picture.py needs `browser`).
+bench: setup browser
 	$(BIN)/python bench/bvh_fk.py
+	$(BIN)/python bench/realism.py
+	$(BIN)/python bench/splicer.py
 	$(BIN)/python bench/ipb.py
 	$(BIN)/python bench/layered.py
+	$(BIN)/python bench/naturalness.py
 	$(BIN)/python bench/service.py
 	$(BIN)/python bench/load.py
+	$(BIN)/python bench/viewer_picture.py
 
 soak: setup
 	$(BIN)/python bench/soak.py

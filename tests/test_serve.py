@@ -20,6 +20,7 @@ from conftest_server import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 MOTIONSPLICE = str(Path(sys.executable).with_name("motionsplice"))
+BIN_MOTIONSPLICE = ".venv/bin/motionsplice"  # as the Makefile names it
 # The stamps `make run` depends on count as up to date: the test must not reinstall anything.
 MAKE_RUN = ["make", "-s", "-o", ".venv/.installed", "-o", "viewer/node_modules/.installed", "run"]
 
@@ -115,6 +116,25 @@ def test_make_run_passes_port_and_host_through():
         )
     assert proc.returncode != 0
     assert f"port {port} on 127.0.0.1 is already in use" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="make not installed")
+@pytest.mark.parametrize("case", ["port in use", "database fails to load"])
+def test_make_run_leaves_serves_one_line_alone_and_fails(tmp_path, case):
+    # Plain `make` as a user types it (no -s): make adds no "make: *** [Makefile:NN: run] Error 1".
+    make_run = [arg for arg in MAKE_RUN if arg != "-s"]
+    (tmp_path / "broken.toml").write_text("name = [\n")
+    with occupied_port() as busy:
+        settings = {"port in use": ({}, busy), "database fails to load": ({"data": str(tmp_path / "broken.toml")}, 0)}
+        env, port = settings[case]
+        proc = subprocess.run(
+            [*make_run, f"PORT={port}"], cwd=REPO, env=_env(**env), capture_output=True, text=True, timeout=120
+        )
+    assert proc.returncode != 0
+    lines = error_lines(proc.stderr)
+    assert len(lines) == 1 and lines[0].startswith("motionsplice serve: error: "), proc.stderr
+    assert "make: ***" not in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.stdout.strip() == f"{BIN_MOTIONSPLICE} serve --host 127.0.0.1 --port {port}"  # what make ran
 
 
 # -- a database that does not load --------------------------------------------------------------------
