@@ -257,7 +257,7 @@ def test_unreachable_targets_error_with_a_hint_or_clamp_and_report_the_true_dist
 
 def test_the_advertised_hull_is_the_one_the_splice_tests_and_it_is_reachable(builtin, cmu):
     """Targets sampled inside GET /v1/action-spaces/{hand}?locomotion= (this call) are reached."""
-    for splicer, hand, action in ((builtin, "left", "reach"), (cmu, "right", "punch")):
+    for splicer, hand, action in ((builtin, "left", "reach"), (builtin, "right", "punch"), (cmu, "right", "punch")):
         space = splicer.action_space(hand, action, 1.75, locomotion="walk")
         plain = _plain(splicer, "walk")
         origin, heading = character_frame(plain, splicer.partition)
@@ -378,18 +378,25 @@ def test_trunk_combines_both_layers_by_the_fitted_weights(builtin):
     [("walk", "right", HandTask("drink", start_time_s=0.8)), ("run", "right", HandTask("punch", start_time_s=1.0))],
 )
 def test_transitions_are_never_the_fastest_thing_the_arm_does(builtin, locomotion, hand, task):
-    """Around the action's start and end the effector (body frame) is no faster than the faster
-    of the two motions it joins: the action at its tempo, or the gait's own swing."""
+    """While the arm enters and leaves the action the effector (body frame) is no faster than the
+    faster of the two motions it joins: the action at its tempo, or the gait's own swing."""
     result = builtin.splice(SpliceRequest(locomotion, 4.0, **{hand: task}))
     plain = _plain(builtin, locomotion, duration_s=4.0)
     info = result.report["hands"][hand]
     v = _speed(_body(builtin, result.clip, _effector(result.clip, info)), 60.0)
     v_plain = _speed(_body(builtin, plain, _effector(plain, info)), 60.0)
-    example = builtin.db.actions[hand][task.action].examples[0].clip
+    (played,) = info["examples"]  # a gesture plays one example at the splice's tempo
+    examples = {e.source: e.clip for e in builtin.db.actions[hand][task.action].examples}
+    example = examples[played["source"]]
     v_action = _speed(_body(builtin, example, _effector(example, info)), example.fps).max() / info["time_scale"]
-    for at in (info["start_time_s"], info["end_time_s"]):
-        window = slice(_at(result.clip, at - 0.3), _at(result.clip, at + 0.3))
-        assert v[window].max() <= 1.1 * max(v_action, v_plain[window].max()), (at, v[window].max(), v_action)
+    tr = info["transitions"]
+    # while each transition's offset decays: the entry from its preparation on, the exit after the end
+    for lo, hi in (
+        (tr["prepare_from_s"], tr["prepare_from_s"] + tr["enter_s"]),
+        (info["end_time_s"], info["end_time_s"] + tr["exit_s"]),
+    ):
+        window = slice(_at(result.clip, lo), _at(result.clip, hi) + 1)
+        assert v[window].max() <= 1.1 * max(v_action, v_plain[window].max()), (lo, v[window].max(), v_action)
     # and a hard switch into the action would be
     hard = plain.local_rot.copy()
     arm = np.asarray(builtin.partition.arm(hand))
@@ -447,36 +454,35 @@ def test_a_manifest_tempo_range_bounds_the_scale(db):
 # -- direction ------------------------------------------------------------------------------------
 
 
-def _punch_direction(splicer: Splicer, clip, info: dict, frames, facing_deg: float | None) -> tuple[float, float]:
+def _punch_direction(splicer: Splicer, clip, info: dict, frame: int, facing_deg: float | None) -> tuple[float, float]:
+    """(elevation, azimuth) of shoulder -> effector at a frame, in the facing frame (yaw, degrees)
+    or, without one, in the clip's first character frame."""
     part = splicer.partition
     pos = clip.global_positions()
-    d = (
-        _effector(clip, info)
-        - pos[:, part.shoulder("right" if info["effector"]["joint"].startswith("Right") else "left")]
-    )
-    f = frames[int(np.argmax(np.linalg.norm(d[frames], axis=1)))]
+    hand = "right" if info["effector"]["joint"].startswith("Right") else "left"
+    d = (_effector(clip, info) - pos[:, part.shoulder(hand)])[frame]
     if facing_deg is None:
         _, heading = character_frame(clip.slice(0, 1), part)
-        local = quat.rotate(quat.conj(heading[0]), d[f])
+        local = quat.rotate(quat.conj(heading[0]), d)
     else:
-        local = quat.rotate(quat.conj(quat.from_yaw(np.radians(facing_deg))), d[f])
+        local = quat.rotate(quat.conj(quat.from_yaw(np.radians(facing_deg))), d)
     return float(np.degrees(np.arctan2(local[1], np.hypot(local[0], local[2])))), float(_yaw(local))
 
 
 @pytest.mark.parametrize("which", ["builtin", "cmu"])
 def test_a_punch_keeps_its_direction_on_the_run_and_walk(which, request):
-    """The punch's elevation and azimuth in the body's frame stay within 5 deg of the capture's."""
+    """The punch's elevation and azimuth at its apex, in the body's frame, stay within 5 deg of
+    the capture's (the example it plays, at its apex frame)."""
     splicer = request.getfixturevalue(which)
     locomotion = "run" if which == "builtin" else "walk"
     result = splicer.splice(SpliceRequest(locomotion, 4.0, right=HandTask("punch", start_time_s=1.0)))
     info = result.report["hands"]["right"]
-    window = np.arange(_at(result.clip, info["start_time_s"]), _at(result.clip, info["end_time_s"]))
-    f = window[len(window) // 2]
+    f = _at(result.clip, info["contact_time_s"])
     travel = result.clip.root_pos[min(f + 30, result.clip.num_frames - 1)] - result.clip.root_pos[max(f - 30, 0)]
-    spliced = _punch_direction(splicer, result.clip, info, window, float(_yaw(travel)))
-    view = splicer._view(splicer.base_height_m)
-    example = splicer.db.actions["right"]["punch"].examples[view.actions[("right", "punch")].medoid].clip
-    source = _punch_direction(splicer, example, info, np.arange(example.num_frames), None)
+    spliced = _punch_direction(splicer, result.clip, info, f, float(_yaw(travel)))
+    (played,) = info["examples"]
+    example = next(e for e in splicer.db.actions["right"]["punch"].examples if e.source == played["source"])
+    source = _punch_direction(splicer, example.clip, info, example.apex_frame, None)
     assert abs(spliced[0] - source[0]) < 5.0 and abs((spliced[1] - source[1] + 180) % 360 - 180) < 5.0
 
 

@@ -307,6 +307,7 @@ class HandReport:
     end_time_s: float | None = None
     hold: dict[str, Any] | None = None  # {"start_s", "end_s", "duration_s"}
     effector: Effector | None = None
+    examples: list[dict[str, Any]] = field(default_factory=list)  # [{"source", "weight"}] the arm plays
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @classmethod
@@ -325,6 +326,7 @@ class HandReport:
             end_time_s=d.get("end_time_s"),
             hold=d.get("hold"),
             effector=Effector.from_json(d.get("effector")),
+            examples=[dict(e) for e in d.get("examples") or []],
             raw=dict(d),
         )
 

@@ -419,13 +419,20 @@ class Splicer:
         return _View(factor, db, actions, pairings)
 
     def _action_model(self, db: MotionDatabase, hand: str, action) -> ActionModel:
-        stack = time_normalize(action.examples)
         effector = effector_for(db.skeleton, self.partition, hand, action.effector or DEFAULT_EFFECTOR)
         try:
             space = ActionSpace.from_action(action, self.partition, effector)
             medoid = int(np.argmin(np.linalg.norm(space.vertices - space.vertices.mean(axis=0), axis=1)))
         except DegenerateActionSpaceError:
             space, medoid = None, 0
+        # the common timeline is the medoid's own: a gesture plays its capture unwarped, so the
+        # tempo bounds hold against the captured tempo (the others are warped onto it)
+        reference = action.examples[medoid]
+        stack = time_normalize(
+            action.examples,
+            frame_count=reference.clip.num_frames,
+            apex_fraction=reference.apex_frame / max(reference.clip.num_frames - 1, 1),
+        )
         # the effector relative to the body, per example on the stack's common frames
         paths = self._effector_paths(stack, effector)  # (K, F, 3)
         windows = np.array([motion_window(p, stack.apex_frame, stack.fps) for p in paths])
@@ -1289,6 +1296,12 @@ class Splicer:
                 "clamp_distance_m": float(reach.clamp_distance_m),
                 "hull_centroid": _vec(reach.hull_centroid),
                 "effector": plan.model.effector.to_dict(),
+                # which captured examples the arm plays, and how much of each (non-zero weights)
+                "examples": [
+                    {"source": source, "weight": float(w)}
+                    for source, w in zip(plan.model.stack.sources, reach.weights, strict=True)
+                    if abs(w) > 1e-9
+                ],
                 "contact_time_s": float(sched.contact_time_s),
                 "start_time_s": float(sched.start_time_s),
                 "end_time_s": float(sched.end_time_s),
