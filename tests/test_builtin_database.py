@@ -357,9 +357,13 @@ def test_punches_strike_extended_and_fast_turning_rather_than_bowing(db):
     ms = _bench("motion_stats")
     for hand in HANDS:
         joints = _arm_joints(db, hand)
-        for ex in db.actions[hand]["punch"].examples:
+        for i, ex in enumerate(db.actions[hand]["punch"].examples):
             pos = ex.clip.global_positions()
-            assert _elbow_flex_deg(pos[ex.apex_frame : ex.apex_frame + 1], joints)[0] < 18.0  # CMU 143_23: 14-20
+            elbow = _elbow_flex_deg(pos[ex.apex_frame : ex.apex_frame + 1], joints)[0]
+            if i % 2:
+                assert elbow < 18.0  # CMU 143_23 (shadow boxing, into the air): 14-20
+            else:  # a closer target: the fist lands with the elbow bent, so the hull has depth
+                assert 35.0 < elbow < 60.0
             profile = ms.wrist_speed_profile(ex.clip, joints[2], ex.apex_frame)
             assert profile.peak_speed_mps > 4.0  # m/s: a strike, not a reach
             assert profile.peak_time_ratio > 0.6  # ballistic: fastest just before the impact

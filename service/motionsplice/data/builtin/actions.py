@@ -18,7 +18,8 @@ How the body moves (timings in `_reach`, `_punch`, `_knock`, `_drink`):
 - A punch turns the body into the strike rather than bowing: a designed apex turn (the pelvis
   yaws 12 deg and shifts onto the punching side, the trunk twists 18 deg more and bends 4 deg;
   CMU 143_23's punches turn the pelvis 8-28 deg and the chest 23-41 deg), the target at full
-  extension from it. The body winds up a little first, the pelvis leads the trunk, the fist
+  extension from it, or (every other punch, the first included) at 90% of it, landing with the elbow bent, so the
+  punches' hull has depth that blends can reach. The body winds up a little first, the pelvis leads the trunk, the fist
   speeds up until the impact (ballistic), pronating, and retracts at once.
 - A knock raps three times with the wrist (the hand flexes onto the door and cocks back, the
   forearm following a little); the apex is the first contact.
@@ -57,6 +58,9 @@ from motionsplice.data.builtin.trunk import solve_trunk, trunk_local_rotations
 COMFORT_FRACTION = 0.86  # comfortable reach: this share of the straight arm's length
 REACH_FRACTION = 0.97  # apex wrists keep the elbow a little bent
 PUNCH_FRACTION = 0.998  # punches end at full extension (the palm off the arm line leaves the elbow ~10-17 deg)
+# ... except every other one, at a closer target, lands with the elbow bent: a hull of straight-arm
+# apexes is a shell whose inside no blend of straight arms reaches (targets inside need a bend)
+SHORT_PUNCH_FRACTION = 0.90
 TRUNK_STIFFNESS = np.array([0.08, 0.06, 0.12])  # flexion, twist, lateral bend (m^2 / rad^2)
 # a punch turns the body rather than bowing it: the pelvis yaws and the trunk twists on top
 # (CMU 143_23 at the apex: pelvis 8-28 deg, chest 23-41 deg, flexion change -0.3..12 deg)
@@ -578,7 +582,8 @@ def design(rig: Rig) -> tuple[dict[tuple[str, str], list[Example]], list[Program
                 if kind == "punch":  # a designed turn, the target at full extension from it
                     trunk = PUNCH_TRUNK * np.array([1.0, -SIDE[hand], 1.0])
                     yaw = -SIDE[hand] * PUNCH_PELVIS_YAW_RAD
-                    row = rows.add(target, one, PUNCH_FRACTION, True, yaw, trunk, punch_shift(hand))
+                    fraction = SHORT_PUNCH_FRACTION if i % 2 == 0 else PUNCH_FRACTION
+                    row = rows.add(target, one, fraction, True, yaw, trunk, punch_shift(hand))
                 else:
                     row = rows.add(target, one, REACH_FRACTION, False)
                 plan.append((hand, kind, i, row, knock_normals[i] if kind == "knock" else None))
