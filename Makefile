@@ -29,15 +29,10 @@ browser:
 	  echo "installing Debian chromium for the browser tests"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
-# serve's own failures are one line that says it all (1: port in use, 3: the database did not
-# load). GNU make would add `make: *** [Makefile:NN: run] Error 1` and has no switch to keep
-# that quiet, so for those two the recipe ends make itself with SIGPIPE, the one signal neither
-# make nor a shell announces: the line stays alone and the exit status non-zero (141). Any other
-# failure is make's to report.
+# serve's own failures are one line that says it all (port in use, a database that did not
+# load); make then adds its usual `make: *** [...] Error N` and exits 2, as for any recipe.
 run: setup
-	@echo "$(BIN)/motionsplice serve --host $(HOST) --port $(PORT)"
-	@$(BIN)/motionsplice serve --host $(HOST) --port $(PORT) || { status=$$?; \
-	  case $$status in 1|3) kill -PIPE $$PPID;; esac; exit $$status; }
+	$(BIN)/motionsplice serve --host $(HOST) --port $(PORT)
 
 test: setup browser
 	$(BIN)/ruff check .

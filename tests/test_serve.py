@@ -120,8 +120,9 @@ def test_make_run_passes_port_and_host_through():
 
 @pytest.mark.skipif(shutil.which("make") is None, reason="make not installed")
 @pytest.mark.parametrize("case", ["port in use", "database fails to load"])
-def test_make_run_leaves_serves_one_line_alone_and_fails(tmp_path, case):
-    # Plain `make` as a user types it (no -s): make adds no "make: *** [Makefile:NN: run] Error 1".
+def test_make_run_fails_with_serves_one_line(tmp_path, case):
+    # Plain `make` as a user types it (no -s): serve's one line, then make's own usual trailer
+    # (`make: *** [Makefile:NN: run] Error N`, exit 2), nothing else.
     make_run = [arg for arg in MAKE_RUN if arg != "-s"]
     (tmp_path / "broken.toml").write_text("name = [\n")
     with occupied_port() as busy:
@@ -130,11 +131,33 @@ def test_make_run_leaves_serves_one_line_alone_and_fails(tmp_path, case):
         proc = subprocess.run(
             [*make_run, f"PORT={port}"], cwd=REPO, env=_env(**env), capture_output=True, text=True, timeout=120
         )
-    assert proc.returncode != 0
-    lines = error_lines(proc.stderr)
+    assert proc.returncode == 2  # make's status for a failed recipe
+    lines = [line for line in error_lines(proc.stderr) if not line.startswith("make: *** [")]
     assert len(lines) == 1 and lines[0].startswith("motionsplice serve: error: "), proc.stderr
-    assert "make: ***" not in proc.stderr and "Traceback" not in proc.stderr
+    assert "Traceback" not in proc.stderr
     assert proc.stdout.strip() == f"{BIN_MOTIONSPLICE} serve --host 127.0.0.1 --port {port}"  # what make ran
+
+
+def test_ctrl_c_ends_serve_normally():
+    port = free_port()
+    process = subprocess.Popen(
+        [MOTIONSPLICE, "serve", "--port", str(port)],
+        cwd=REPO,
+        env=_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert healthy(port, process)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    assert process.returncode == 0, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
 
 
 # -- a database that does not load --------------------------------------------------------------------

@@ -101,10 +101,13 @@ def serve(
         "ws_per_message_deflate": settings.ws_compression,
         "timeout_graceful_shutdown": 5,
     }
-    if workers > 1:
-        _serve_workers(uvicorn, options, sock, workers)
-    else:
-        _serve_one(uvicorn, options, sock, settings, app)
+    try:
+        if workers > 1:
+            _serve_workers(uvicorn, options, sock, workers)
+        else:
+            _serve_one(uvicorn, options, sock, settings, app)
+    except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown: that is a normal end
+        log.info("stopped")
 
 
 def _serve_one(uvicorn, options: dict, sock: socket.socket, settings: Settings, app) -> None:
