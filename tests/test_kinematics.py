@@ -24,6 +24,21 @@ def test_global_rotations_compose_locals_and_place_children(cmu_clips):
             np.testing.assert_allclose(world_pos[:, j] - world_pos[:, p], bone, atol=1e-9, err_msg=name)
 
 
+def test_chain_transforms_pose_a_few_joints_exactly_as_the_whole_skeleton(cmu_clips):
+    from motionsplice.core.kinematics import chain_transforms, forward_kinematics
+
+    for clip in cmu_clips.values():
+        clip = clip.slice(0, 60)
+        sk = clip.skeleton
+        pos, rot = forward_kinematics(sk.parents, clip.root_pos, clip.local_rot, sk.offsets)
+        joints = [sk.num_joints - 1, 0, sk.num_joints // 2, 2]  # any order, the root too
+        chain_pos, chain_rot = chain_transforms(sk.parents, clip.root_pos, clip.local_rot, sk.offsets, joints)
+        np.testing.assert_array_equal(chain_pos, pos[:, joints])
+        np.testing.assert_array_equal(chain_rot, rot[:, joints])
+        only_pos, none = chain_transforms(sk.parents, clip.root_pos, clip.local_rot, sk.offsets, joints, False)
+        assert none is None and np.array_equal(only_pos, chain_pos)
+
+
 def test_two_bone_ik_reaches_and_respects_pole():
     from motionsplice.core import quat
     from motionsplice.core.kinematics import two_bone_ik

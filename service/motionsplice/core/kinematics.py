@@ -14,6 +14,7 @@ per-call overhead there by about 20x.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
@@ -84,6 +85,37 @@ def forward_kinematics(
     if not rotations:
         return positions, None
     return positions, np.ascontiguousarray(world[:, slot].transpose(2, 1, 0))
+
+
+@lru_cache(maxsize=256)
+def _chain(parents: tuple[int, ...], joints: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(the joints and their ancestors in topological order, their parents re-indexed, where
+    each asked joint sits in it) of a hierarchy, computed once."""
+    keep: set[int] = set()
+    for j in joints:
+        while j >= 0 and j not in keep:
+            keep.add(j)
+            j = parents[j]
+    chain = np.array(sorted(keep), dtype=np.int64)  # parents precede children in a topological order
+    sub_parents = np.array([-1 if parents[j] < 0 else int(np.searchsorted(chain, parents[j])) for j in chain])
+    return chain, sub_parents, np.searchsorted(chain, np.array(joints, dtype=np.int64))
+
+
+def chain_transforms(
+    parents: np.ndarray,
+    root_pos: np.ndarray,
+    local_rot: np.ndarray,
+    offsets: np.ndarray,
+    joints: Sequence[int],
+    rotations: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """`forward_kinematics` of a few joints only: (F, len(joints), 3) positions and rotations of
+    `joints`, posing just them and their ancestors (an effector or a clavicle needs 5-8 of a rig's
+    31 joints). Arguments as `forward_kinematics`."""
+    chain, sub_parents, where = _chain(tuple(np.asarray(parents).tolist()), tuple(int(j) for j in joints))
+    off = offsets[:, chain] if offsets.ndim == 3 else offsets[chain]
+    pos, rot = forward_kinematics(sub_parents, root_pos, local_rot[:, chain], off, rotations)
+    return pos[:, where], None if rot is None else rot[:, where]
 
 
 def _mul_f(a, b) -> tuple[float, float, float, float]:

@@ -56,7 +56,7 @@ from scipy.optimize import minimize
 from motionsplice.core import quat
 from motionsplice.core.body_partition import BodyPartition, hip_joints
 from motionsplice.core.clip import Clip, character_frame_from_hips, to_character_frame
-from motionsplice.core.kinematics import forward_kinematics, pose_transforms
+from motionsplice.core.kinematics import chain_transforms, pose_transforms
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.data.database import ActionExample
 from motionsplice.errors import MotionspliceError
@@ -295,8 +295,8 @@ def effector_points(stack_rot: np.ndarray, root_pos: np.ndarray, skeleton: Skele
     lead = stack_rot.shape[:-2]
     flat = stack_rot.reshape(-1, skeleton.num_joints, 4)
     roots = np.broadcast_to(root_pos, (*lead, 3)).reshape(-1, 3)
-    pos, rot = forward_kinematics(skeleton.parents, roots, flat, skeleton.offsets)
-    return effector.positions(pos, rot).reshape(*lead, 3)
+    pos, rot = chain_transforms(skeleton.parents, roots, flat, skeleton.offsets, [effector.joint])
+    return (pos[:, 0] + quat.rotate(rot[:, 0], effector.offset_m)).reshape(*lead, 3)
 
 
 class ApexEvaluator:

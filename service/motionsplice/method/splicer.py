@@ -60,7 +60,7 @@ from motionsplice.core.clip import (
     to_character_frame,
     transformed,
 )
-from motionsplice.core.kinematics import forward_kinematics
+from motionsplice.core.kinematics import chain_transforms
 from motionsplice.data.database import MotionDatabase
 from motionsplice.errors import RequestError, UnreachableTargetError
 from motionsplice.method.action_space import ActionSpace, DegenerateActionSpaceError
@@ -993,20 +993,15 @@ class Splicer:
                 spliced = flat.copy()
                 spliced[:, 0] = root_rot
                 zeros = np.zeros((n, 3))
+                parents, offsets = skeleton.parents, skeleton.offsets
                 spliced_clavicle = quat.mul(
-                    quat.conj(facing_here),
-                    forward_kinematics(skeleton.parents, zeros, spliced, skeleton.offsets)[1][:, clavicle],
+                    quat.conj(facing_here), chain_transforms(parents, zeros, spliced, offsets, [clavicle])[1][:, 0]
                 )
                 source = apex.reshape(n, skeleton.num_joints, 4)
-                source_world = forward_kinematics(skeleton.parents, zeros, source, skeleton.offsets)[1][:, clavicle]
-                rest_pos = forward_kinematics(
-                    skeleton.parents,
-                    zeros,
-                    reference.reshape(n, skeleton.num_joints, 4),
-                    skeleton.offsets,
-                    rotations=False,
-                )[0]
-                rest = quat.from_yaw(heading_from_hips(rest_pos[:, hips[0]], rest_pos[:, hips[1]]))
+                source_world = chain_transforms(parents, zeros, source, offsets, [clavicle])[1][:, 0]
+                reference_pose = reference.reshape(n, skeleton.num_joints, 4)
+                rest_pos = chain_transforms(parents, zeros, reference_pose, offsets, hips, rotations=False)[0]
+                rest = quat.from_yaw(heading_from_hips(rest_pos[:, 0], rest_pos[:, 1]))
                 source_clavicle = quat.mul(arm_turn, quat.mul(quat.conj(rest), source_world))
                 flat[:, upper_arm] = quat.mul(arm_attachment(spliced_clavicle, source_clavicle), flat[:, upper_arm])
                 out = flat.reshape(out.shape)
