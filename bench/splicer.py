@@ -1,6 +1,6 @@
 """Splicer compute time per request, per stage, on the built-in database (and the CMU manifest).
 
-Cases (4 s, 60 fps unless said):
+Cases (4 s, 60 fps unless said; every target sampled inside the hull the splice tests):
   walk_both       walk, left reach beside the path + right reach further on (two IPB solves)
   walk_reach_drink walk, left reach + right drink (one IPB solve, one gesture)
   run_reach       run, left reach
@@ -9,8 +9,8 @@ Cases (4 s, 60 fps unless said):
   resplice        walk_both re-spliced toward a new left target from frame 60
   cmu_walk_drink  CMU walk (16_21) with the right drink, if the CMU clips are present
 
-Accuracy sweep: 30 seeded targets beside a walk's path (left reach, x 0.45-0.75 m left of the
-path, shoulder height -0.25..+0.25 m, 1.5-3.0 m ahead): blending error before the IK touch-up
+Accuracy sweep: 30 seeded targets sampled inside the walk's left-reach hull (contact at 2.0 s,
+GET /v1/action-spaces/left?locomotion=walk): blending error before the IK touch-up
 (IPB final error), iterations, converged share, touch-up limited share, and the finished motion's
 contact error (share under 2 cm); unreachable targets are counted, not splices.
 
@@ -34,8 +34,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from motionsplice.core.clip import character_frame, from_character_frame
 from motionsplice.data.builtin.database import build_builtin_database
 from motionsplice.errors import UnreachableTargetError
+from motionsplice.method.request import Character
 from motionsplice.method.splicer import HandTask, Splicer, SpliceRequest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,39 +49,54 @@ def _cmu_dir() -> Path:
     return Path(override) if override else ROOT.parent / "shared" / "mocap" / "cmu"
 
 
+def _target(
+    splicer: Splicer, hand: str, locomotion: str, contact_s: float, seed: int, height_m: float = 1.75, other=None
+):
+    """A world point inside the hull the splice tests (GET /v1/action-spaces/{hand}?locomotion=
+    &other_action=), placed at the locomotion's character frame at contact_s."""
+    space = splicer.action_space(hand, "reach", height_m, locomotion=locomotion, other_action=other)
+    plain = splicer.splice(SpliceRequest(locomotion, 4.0, character=Character(height_m))).clip
+    origins, headings = character_frame(plain, splicer.partition)
+    f = round(contact_s * plain.fps)
+    return from_character_frame(space.sample_interior(1, seed)[0], origins[f], headings[f])
+
+
+def _reach(
+    splicer: Splicer, hand: str, locomotion: str, contact_s: float, seed: int, height_m: float = 1.75, other=None
+):
+    return HandTask("reach", tuple(_target(splicer, hand, locomotion, contact_s, seed, height_m, other)), contact_s)
+
+
 def _cases(splicer: Splicer) -> dict:
-    walk = splicer.splice(SpliceRequest("walk", 1.0)).clip
-    shoulder = float(walk.global_positions()[:, splicer.partition.left_shoulder, 1].mean())
-    left = np.array([0.6, shoulder, 2.0])
-    right = np.array([-0.6, shoulder - 0.15, 3.0])
-    both = SpliceRequest("walk", 4.0, left=HandTask("reach", left), right=HandTask("reach", right))
+    left, right = (
+        _reach(splicer, "left", "walk", 1.5, 1, other="reach"),
+        _reach(splicer, "right", "walk", 2.8, 2, other="reach"),
+    )
+    both = SpliceRequest("walk", 4.0, left=left, right=right)
+    tall = SpliceRequest(
+        "walk",
+        4.0,
+        character=Character(1.95),
+        left=_reach(splicer, "left", "walk", 1.5, 1, 1.95, "reach"),
+        right=_reach(splicer, "right", "walk", 2.8, 2, 1.95, "reach"),
+    )
     return {
         "walk_both": lambda: splicer.splice(both),
         "walk_reach_drink": lambda: splicer.splice(
-            SpliceRequest("walk", 4.0, left=HandTask("reach", left), right=HandTask("drink"))
-        ),
-        "run_reach": lambda: splicer.splice(
-            SpliceRequest("run", 4.0, left=HandTask("reach", np.array([0.6, shoulder, 4.0])))
-        ),
-        "idle_reach": lambda: splicer.splice(
-            SpliceRequest("idle", 4.0, left=HandTask("reach", np.array([0.45, shoulder, 0.3])))
-        ),
-        "walk_1.95m": lambda: splicer.splice(
             SpliceRequest(
-                "walk",
-                4.0,
-                height_m=1.95,
-                left=HandTask("reach", left * [1, 1.95 / 1.75, 1]),
-                right=HandTask("reach", right * [1, 1.95 / 1.75, 1]),
+                "walk", 4.0, left=_reach(splicer, "left", "walk", 1.5, 1, other="drink"), right=HandTask("drink")
             )
         ),
-        "resplice": _resplice_case(splicer, both, shoulder),
+        "run_reach": lambda: splicer.splice(SpliceRequest("run", 4.0, left=_reach(splicer, "left", "run", 2.0, 3))),
+        "idle_reach": lambda: splicer.splice(SpliceRequest("idle", 4.0, left=_reach(splicer, "left", "idle", 1.5, 4))),
+        "walk_1.95m": lambda: splicer.splice(tall),
+        "resplice": _resplice_case(splicer, both),
     }
 
 
-def _resplice_case(splicer: Splicer, request: SpliceRequest, shoulder: float):
+def _resplice_case(splicer: Splicer, request: SpliceRequest):
     previous = splicer.splice(request)
-    target = np.array([0.55, shoulder + 0.15, 2.4])
+    target = _target(splicer, "left", "walk", 1.7, 5, other="reach")
     return lambda: splicer.resplice(request, previous, 60, "left", target)
 
 
@@ -110,14 +127,15 @@ def _measure(fn, runs: int) -> dict:
 
 
 def accuracy_sweep(splicer: Splicer, count: int = 30, seed: int = 5) -> dict:
-    walk = splicer.splice(SpliceRequest("walk", 1.0)).clip
-    shoulder = float(walk.global_positions()[:, splicer.partition.left_shoulder, 1].mean())
-    rng = np.random.default_rng(seed)
+    space = splicer.action_space("left", "reach", 1.75, locomotion="walk")
+    plain = splicer.splice(SpliceRequest("walk", 4.0)).clip
+    origins, headings = character_frame(plain, splicer.partition)
+    f = round(2.0 * plain.fps)
     rows, unreachable = [], 0
-    for _ in range(count):
-        target = np.array([rng.uniform(0.45, 0.75), shoulder + rng.uniform(-0.25, 0.25), rng.uniform(1.5, 3.0)])
+    for point in space.sample_interior(count, seed):
+        target = from_character_frame(point, origins[f], headings[f])
         try:
-            report = splicer.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target))).report
+            report = splicer.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", tuple(target), 2.0))).report
         except UnreachableTargetError:
             unreachable += 1
             continue
