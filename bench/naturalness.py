@@ -12,17 +12,20 @@ bench/out/strips/.
 
 Statistics (per case, per mode):
 - trunk: chest-vs-pelvis twist during the action vs the plain locomotion over the same frames:
-  std ratio and "gait share" (least-squares slope of the spliced twist on the plain twist: 1 = the
-  gait's counter-rotation goes on, 0 = it stopped); forward lean difference (mean, degrees); for
-  punches the largest change in lean (a bow) and in twist (a rotation) against the plain gait.
+  std ratio and "gait share" (least-squares coefficient of the plain twist in the spliced twist,
+  fitted beside the action's own twist: 1 = the gait's counter-rotation goes on, 0 = it stopped);
+  forward lean difference (mean, degrees); the largest change in lean (a bow) and in twist (a
+  rotation) against the plain gait; for gestures on a cyclic gait also the share from a pair of
+  splices half a gait cycle apart (`paired_gait_share`: the action's own turn cancels).
 - transitions: the acting arm's largest elbow-angle change within 0.3 s around its start and its
   end; the effector's peak speed relative to the body (character frame) in those windows over its
   peak inside the action (> 1: the transition is the fastest thing the arm does).
-- tempo: the action's motion time (effector leaving rest to coming back, speed above 5% of its
-  peak, body frame) in the splice over the same in the source example; whether it ends in the clip.
+- tempo: the time scale that best maps the source example's arm motion onto the splice's (a
+  least-squares fit anchored at the apex; > 1: slower than captured), beside the report's
+  time_scale; whether the action ends in the clip.
 - direction: for punches, the effector's direction from the shoulder at the punch's apex
-  (greatest extension) in the character frame, elevation and azimuth, spliced minus source, and
-  the fist's height over the head's.
+  (the splice's contact frame, the example's apex frame) in the character frame, elevation and
+  azimuth, spliced minus source, and the fist's height over the head's.
 - contact: time the effector spends within 2 cm of the requested target (ms), its world speed at
   contact, the fingertip's distance to the target, and the report's contact_error_m minus the
   distance measured from the frames (must be 0: the report tells the truth); an unreachable target
@@ -185,16 +188,33 @@ def _frames(clip, t0: float, t1: float) -> np.ndarray:
     return np.arange(lo, hi + 1)
 
 
-def trunk_stats(clip, plain, splicer, info: dict) -> dict:
+def own_twist_deg(clip, splicer, info: dict, source, scale: float) -> np.ndarray:
+    """(F,) the source action's own chest-vs-pelvis twist (from its first frame) where the splice
+    plays it at `scale`; 0 outside the action."""
+    src = chest_pelvis_twist_deg(source.clip, splicer.partition)
+    t = np.arange(clip.num_frames) / clip.fps
+    at = source_time_s(t, info, scale, source.apex_frame / source.clip.fps)
+    own = np.interp(at, np.arange(source.clip.num_frames) / source.clip.fps, src - src[0])
+    return np.where((t >= info["start_time_s"]) & (t <= info["end_time_s"]), own, 0.0)
+
+
+def trunk_stats(clip, plain, splicer, info: dict, own_twists: list[np.ndarray]) -> dict:
+    """Twist, lean, bow and turn during the action against the plain gait. The gait's share is
+    the least-squares coefficient of the plain gait's twist in the spliced twist, fitted together
+    with each acting hand's own source twist (`own_twist_deg`), so an action's own turn does not
+    pass for (or hide) the gait's counter-rotation."""
     window = _frames(clip, info["start_time_s"], info["end_time_s"])
     twist, twist_plain = (
         chest_pelvis_twist_deg(clip, splicer.partition)[window],
         chest_pelvis_twist_deg(plain, splicer.partition)[window],
     )
     lean, lean_plain = trunk_lean_deg(clip, splicer)[window], trunk_lean_deg(plain, splicer)[window]
-    centred = twist_plain - twist_plain.mean()
     gait = float(np.std(twist_plain)) > 1.0  # standing: no counter-rotation to keep
-    share = float(np.sum((twist - twist.mean()) * centred) / np.sum(centred**2)) if gait else None
+    share = None
+    if gait:
+        owns = [own[window] for own in own_twists if np.std(own[window]) > 1.0]
+        columns = np.stack([twist_plain, np.ones(len(window)), *owns], axis=1)
+        share = float(np.linalg.lstsq(columns, twist, rcond=None)[0][0])
     return {
         "twist_std_deg": float(np.std(twist)),
         "twist_std_plain_deg": float(np.std(twist_plain)),
@@ -206,6 +226,44 @@ def trunk_stats(clip, plain, splicer, info: dict) -> dict:
         "max_bow_deg": float(np.max(np.abs(lean - lean_plain))),
         "max_turn_deg": float(np.max(np.abs(twist - twist_plain))),
     }
+
+
+def paired_gait_share(splicer, case: dict, result, plain) -> dict:
+    """The gait's share of the spliced twist, from a pair of splices: the same gestures started
+    half a gait cycle later, so the gait's twist is reversed under an identical action. The action's
+    own part cancels in the difference, which keeps (share) x the plain gait's difference:
+    1 = the counter-rotation goes on fully, 0 = the action froze it. Per hand, over its window;
+    only for gestures on a cyclic gait (a target fixes its own contact time)."""
+    request = case["request"]
+    loco = splicer.db.locomotion[request["locomotion"]]
+    hands = {h: t for h, t in request.items() if h in ("left", "right")}
+    if not loco.loopable or loco.speed_mps <= 0 or any(t.get("target") is not None for t in hands.values()):
+        return {}
+    shift = round(0.5 * loco.clip.num_frames)  # half a gait cycle (the cycle is two steps)
+    later = json.loads(json.dumps(request))
+    for hand, task in hands.items():
+        later[hand]["start_time_s"] = task.get("start_time_s", 0.0) + shift / loco.clip.fps
+    later["duration_s"] = request.get("duration_s", 4.0) + shift / loco.clip.fps
+    other = run_case(splicer, {"request": later})
+    plain_later = splicer.splice(plain_request({"request": later})).clip
+    twist = chest_pelvis_twist_deg(result.clip, splicer.partition)
+    twist_later = chest_pelvis_twist_deg(other.clip, splicer.partition)
+    gait, gait_later = (chest_pelvis_twist_deg(c, splicer.partition) for c in (plain, plain_later))
+    out = {}
+    for hand, info in result.report["hands"].items():
+        twin = other.report["hands"][hand]
+        moved = twin["start_time_s"] - info["start_time_s"]
+        if (
+            abs(moved - shift / loco.clip.fps) > 0.5 / loco.clip.fps
+            or abs(twin["time_scale"] - info["time_scale"]) > 1e-6
+        ):
+            continue  # not the same action half a cycle later (moved or re-timed): no pair
+        window = _frames(result.clip, info["start_time_s"], info["end_time_s"])
+        d_spliced = twist[window] - twist_later[window + shift]
+        d_plain = gait[window] - gait_later[window + shift]
+        centred = d_plain - d_plain.mean()
+        out[hand] = float(np.sum((d_spliced - d_spliced.mean()) * centred) / np.sum(centred**2))
+    return out
 
 
 def transition_stats(clip, plain, splicer, hand: str, info: dict, source) -> dict:
@@ -243,36 +301,6 @@ def transition_stats(clip, plain, splicer, hand: str, info: dict, source) -> dic
     return out
 
 
-def dtw_rate(spliced: np.ndarray, source: np.ndarray) -> float:
-    """How fast the spliced trajectory plays the source's: dynamic time warping of the two (each
-    (N, 3), same frame rate), then the median slope of the warping path over its middle 60%
-    (source frames per spliced frame: 1 = captured tempo, 0.5 = half speed, 2 = double)."""
-    n, m = len(spliced), len(source)
-    cost = np.linalg.norm(spliced[:, None] - source[None], axis=-1)
-    acc = np.full((n + 1, m + 1), np.inf)
-    acc[0, 0] = 0.0
-    for i in range(1, n + 1):
-        row = cost[i - 1]
-        prev = acc[i - 1]
-        best = np.minimum(prev[1:], prev[:-1])  # from (i-1, j) or (i-1, j-1)
-        out = acc[i]
-        for j in range(1, m + 1):  # (i, j-1) needs the row so far
-            out[j] = row[j - 1] + min(best[j - 1], out[j - 1])
-    i, j, path = n, m, []
-    while i > 0 and j > 0:
-        path.append((i - 1, j - 1))
-        moves = (acc[i - 1, j - 1], acc[i - 1, j], acc[i, j - 1])
-        step = int(np.argmin(moves))
-        i, j = (i - 1, j - 1) if step == 0 else ((i - 1, j) if step == 1 else (i, j - 1))
-    path = np.array(path[::-1])
-    lo, hi = int(0.2 * len(path)), int(0.8 * len(path))
-    middle = path[lo:hi]
-    if len(middle) < 4:
-        return float("nan")
-    slope = np.polyfit(middle[:, 0], middle[:, 1], 1)[0]
-    return float(slope)
-
-
 def arm_path(clip, splicer, hand: str, kind: str) -> np.ndarray:
     """(F, 3) the effector relative to its shoulder, in the character frame: the arm's own motion."""
     pos = clip.global_positions()
@@ -281,39 +309,70 @@ def arm_path(clip, splicer, hand: str, kind: str) -> np.ndarray:
     return body_frame_points(clip, splicer, eff) - body_frame_points(clip, splicer, shoulder)
 
 
+def source_time_s(t: np.ndarray, info: dict, scale: float, source_apex_s: float) -> np.ndarray:
+    """Splice time -> source time for an action played at `scale` (times longer than captured):
+    its apex at the hold's start, frozen through the hold, then on from the apex at its end."""
+    arrival, release = info["hold"]["start_s"], info["hold"]["end_s"]
+    before = source_apex_s + (t - arrival) / scale
+    after = source_apex_s + (t - release) / scale
+    return np.where(t < arrival, before, np.where(t > release, after, source_apex_s))
+
+
+def fitted_time_scale(spliced: np.ndarray, source: np.ndarray, fps: float, info: dict, source_apex_s: float):
+    """The time scale that best maps the source's arm path onto the splice's (least squares over
+    a grid of 0.30..3.00, 0.005 apart), anchored at the apex (the hold's start and end) and fitted
+    where the arm plays the action: from the end of the entry's offset (half the entry runs before
+    the start) to the hold, from the hold to the action's end (the exit follows it). Returns
+    (scale, rms error m)."""
+    t = np.arange(len(spliced)) / fps
+    lo, hi = info["start_time_s"] + 0.5 * info["transitions"]["enter_s"], info["end_time_s"]
+    inside = (t >= lo) & (t <= hi) & ((t <= info["hold"]["start_s"]) | (t >= info["hold"]["end_s"]))
+    if inside.sum() < 4:
+        return float("nan"), float("nan")
+    src_t = np.arange(len(source)) / fps
+    best = (float("nan"), np.inf)
+    for scale in np.arange(0.30, 3.0001, 0.005):
+        at = source_time_s(t[inside], info, scale, source_apex_s)
+        ok = (at >= 0) & (at <= src_t[-1])
+        if ok.sum() < 0.8 * inside.sum():
+            continue
+        sampled = np.stack([np.interp(at[ok], src_t, source[:, k]) for k in range(3)], axis=1)
+        err = float(np.sqrt(np.mean(np.sum((sampled - spliced[inside][ok]) ** 2, axis=1))))
+        if err < best[1]:
+            best = (float(scale), err)
+    return best
+
+
 def tempo_stats(clip, splicer, hand: str, info: dict, source) -> dict:
-    """The spliced action's playback rate against its source (dynamic time warping of the arm's own
-    motion, effector relative to the shoulder in the character frame): tempo_ratio = how many times
-    longer the splice takes than the capture (1 = captured tempo)."""
+    """The spliced action's tempo against its source example, from the frames: the time scale
+    that best maps the source's arm motion (effector relative to the shoulder, character frame)
+    onto the splice's (`fitted_time_scale`); tempo_ratio = how many times longer the splice
+    takes than the capture (1 = captured tempo)."""
     kind = info["effector"]["kind"]
-    window = _frames(clip, info["start_time_s"], info["end_time_s"])
-    spliced = arm_path(clip, splicer, hand, kind)[window]
-    src = arm_path(source, splicer, hand, kind)
-    v = speed(src, source.fps)
-    moving = np.nonzero(v > 0.05 * v.max())[0]  # the source's motion, without its rest before/after
-    src = src[moving[0] : moving[-1] + 1] if len(moving) else src
-    rate = dtw_rate(spliced, src)
+    spliced = arm_path(clip, splicer, hand, kind)
+    src = arm_path(source.clip, splicer, hand, kind)
+    scale, rms = fitted_time_scale(spliced, src, clip.fps, info, source.apex_frame / source.clip.fps)
     return {
-        "playback_rate": rate,
-        "tempo_ratio": 1.0 / rate if rate > 0 else None,
+        "tempo_ratio": scale,
+        "fit_rms_m": rms,
+        "reported_scale": float(info["time_scale"]),
         "finishes_in_clip": bool(info["end_time_s"] <= clip.duration_s + 1e-9),
     }
 
 
 def direction_stats(clip, plain, splicer, hand: str, info: dict, source) -> dict:
-    """Punch direction at its apex (greatest shoulder-effector extension): elevation and azimuth of
-    shoulder -> effector, for the source in the character frame of its first frame (before the
-    punch turns the hips) and for the splice in the plain locomotion's travel frame (its hips sway)."""
+    """Punch direction at its apex: elevation and azimuth of shoulder -> effector, for the source
+    example at its apex frame in the character frame of its first frame (before the punch turns
+    the hips) and for the splice at its contact (apex) frame in the plain locomotion's travel
+    frame (its hips sway)."""
     from motionsplice.core import quat
+    from motionsplice.core.clip import character_frame
 
     part = splicer.partition
     kind = info["effector"]["kind"]
 
-    def apex(c, frames) -> tuple[np.ndarray, int]:
-        pos = c.global_positions()
-        d = effector_path(c, splicer, hand, kind) - pos[:, part.shoulder(hand)]
-        f = frames[int(np.argmax(np.linalg.norm(d[frames], axis=1)))]
-        return d[f], f
+    def direction(c, frame: int) -> np.ndarray:
+        return effector_path(c, splicer, hand, kind)[frame] - c.global_positions()[frame, part.shoulder(hand)]
 
     def angles(d: np.ndarray, heading: np.ndarray) -> tuple[float, float]:
         local = quat.rotate(quat.conj(heading), d)
@@ -321,23 +380,15 @@ def direction_stats(clip, plain, splicer, hand: str, info: dict, source) -> dict
             np.degrees(np.arctan2(local[0], local[2]))
         )
 
-    window = _frames(clip, info["start_time_s"], info["end_time_s"])
-    d1, f1 = apex(clip, window)
+    f1 = min(round(info["contact_time_s"] * clip.fps), clip.num_frames - 1)
     travel = plain.root_pos[min(f1 + 30, plain.num_frames - 1)] - plain.root_pos[max(f1 - 30, 0)]  # over a cycle
-    moving = np.hypot(travel[0], travel[2]) > 0.05
-    yaw = np.arctan2(travel[0], travel[2]) if moving else None
-    from motionsplice.core.clip import character_frame
-
-    if yaw is None:
-        _, headings = character_frame(plain, part)
-        heading = headings[f1]
+    if np.hypot(travel[0], travel[2]) > 0.05:
+        heading = quat.from_yaw(np.arctan2(travel[0], travel[2]))
     else:
-        heading = quat.from_yaw(yaw)
-    e1, a1 = angles(d1, heading)
-    d0, _ = apex(source, np.arange(source.num_frames))
-    _, src_headings = character_frame(source.slice(0, 1), part)
-    e0, a0 = angles(d0, src_headings[0])
-    head = plain.global_positions()  # the fist's height against the spliced head at the apex
+        heading = character_frame(plain, part)[1][f1]
+    e1, a1 = angles(direction(clip, f1), heading)
+    _, src_headings = character_frame(source.clip.slice(0, 1), part)
+    e0, a0 = angles(direction(source.clip, source.apex_frame), src_headings[0])
     pos = clip.global_positions()
     return {
         "elevation_deg": e1,
@@ -345,7 +396,6 @@ def direction_stats(clip, plain, splicer, hand: str, info: dict, source) -> dict
         "elevation_change_deg": e1 - e0,
         "azimuth_change_deg": (a1 - a0 + 180) % 360 - 180,
         "fist_over_head_m": float(effector_path(clip, splicer, hand, kind)[f1, 1] - pos[f1, part.head, 1]),
-        "plain_head_m": float(head[f1, part.head, 1]),
     }
 
 
@@ -369,11 +419,11 @@ def contact_stats(clip, splicer, hand: str, info: dict) -> dict:
     }
 
 
-def source_clip(splicer, hand: str, action: str):
+def source_example(splicer, hand: str, action: str):
     """The example a gesture plays (its medoid), as the tempo/direction reference."""
     view = splicer._view(splicer.base_height_m)
     model = view.actions[(hand, action)]
-    return splicer.db.actions[hand][action].examples[model.medoid].clip
+    return splicer.db.actions[hand][action].examples[model.medoid]
 
 
 # -- the suite --------------------------------------------------------------------------------------
@@ -383,15 +433,24 @@ def case_stats(splicer, case: dict) -> dict:
     result = run_case(splicer, case)
     plain = splicer.splice(plain_request(case)).clip
     out = {"hands": {}}
-    for hand, info in result.report["hands"].items():
-        source = source_clip(splicer, hand, info["action"])
+    hands = result.report["hands"]
+    examples = {hand: source_example(splicer, hand, info["action"]) for hand, info in hands.items()}
+    tempi = {hand: tempo_stats(result.clip, splicer, hand, info, examples[hand]) for hand, info in hands.items()}
+    own_twists = [
+        own_twist_deg(result.clip, splicer, info, examples[hand], tempi[hand]["tempo_ratio"])
+        for hand, info in hands.items()
+        if np.isfinite(tempi[hand]["tempo_ratio"])
+    ]
+    paired = paired_gait_share(splicer, case, result, plain)
+    for hand, info in hands.items():
         stats = {
-            "trunk": trunk_stats(result.clip, plain, splicer, info),
-            "transitions": transition_stats(result.clip, plain, splicer, hand, info, source),
+            "trunk": trunk_stats(result.clip, plain, splicer, info, own_twists)
+            | {"paired_gait_share": paired.get(hand)},
+            "transitions": transition_stats(result.clip, plain, splicer, hand, info, examples[hand].clip),
+            "tempo": tempi[hand],
         }
-        stats["tempo"] = tempo_stats(result.clip, splicer, hand, info, source)
         if info["kind"] == "punch":
-            stats["direction"] = direction_stats(result.clip, plain, splicer, hand, info, source)
+            stats["direction"] = direction_stats(result.clip, plain, splicer, hand, info, examples[hand])
         if info["target"] is not None:
             stats["contact"] = contact_stats(result.clip, splicer, hand, info)
         out["hands"][hand] = stats
@@ -522,6 +581,9 @@ def main() -> None:
         results["hull"].setdefault("builtin walk left reach", {})[mode] = hull_reachability(
             builtin, "left", "reach", "walk", args.hull_samples, 1
         )
+        results["hull"].setdefault("builtin walk right punch", {})[mode] = hull_reachability(
+            builtin, "right", "punch", "walk", args.hull_samples, 3
+        )
         if ("cmu", mode) in splicers:
             cmu = splicers[("cmu", mode)]
             results["hull"].setdefault("cmu walk right punch", {})[mode] = hull_reachability(
@@ -571,7 +633,8 @@ def print_table(results: dict) -> None:
 
             print(f"-- {name} {hand}")
             row("  twist std ratio (spliced / plain, during action)", pick("trunk", "twist_std_ratio"))
-            row("  gait twist share (slope on plain twist)", pick("trunk", "gait_twist_share"))
+            row("  gait twist share (plain twist's coefficient)", pick("trunk", "gait_twist_share"))
+            row("  gait twist share (half-cycle pair)", pick("trunk", "paired_gait_share"))
             row("  lean change vs plain (deg)", pick("trunk", "lean_change_deg"))
             row(
                 "  max bow / max turn vs plain (deg)",
@@ -587,7 +650,8 @@ def print_table(results: dict) -> None:
             row(
                 "  exit: effector speed / faster of action, gait", pick("transitions", "exit", "speed_over_joined_peak")
             )
-            row("  tempo (times longer than captured, DTW)", pick("tempo", "tempo_ratio"))
+            row("  tempo (times longer than captured, fitted)", pick("tempo", "tempo_ratio"))
+            row("  report's time scale", pick("tempo", "reported_scale"))
             row("  finishes inside the clip", pick("tempo", "finishes_in_clip"))
             if pick("direction")[MODES[0]] is not None:
                 row("  punch elevation change (deg)", pick("direction", "elevation_change_deg"))

@@ -9,6 +9,10 @@ of its frame with the plain locomotion's pose in light grey underneath, the targ
 cross and the effector's path in green; and a row of curves over time (the acting arm's elbow
 angle, the effector's speed, the trunk's twist against the pelvis and its forward lean, spliced
 vs plain) with the action's start, arrival, release and end marked.
+
+`<case>_before.png` (10 cases) are the same strips of the splicer and built-in database as they
+were before the natural-splice and realism work (commit 02978f4, run in a worktree of it and
+drawn by this module; the wrist was its effector), kept for comparison; nothing refreshes them.
 """
 
 from __future__ import annotations
