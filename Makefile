@@ -49,6 +49,9 @@ openapi: setup
 bench: setup browser
 	$(BIN)/python bench/bvh_fk.py
 	$(BIN)/python bench/realism.py
+	$(BIN)/python bench/builtin_build.py
+	$(BIN)/python bench/builtin_preview.py
+	$(BIN)/python bench/side_by_side.py
 	$(BIN)/python bench/splicer.py
 	$(BIN)/python bench/ipb.py
 	$(BIN)/python bench/layered.py

@@ -18,8 +18,9 @@ Statistics (per case, per mode):
   rotation) against the plain gait; for gestures on a cyclic gait also the share from a pair of
   splices half a gait cycle apart (`paired_gait_share`: the action's own turn cancels).
 - transitions: the acting arm's largest elbow-angle change within 0.3 s around its start and its
-  end; the effector's peak speed relative to the body (character frame) in those windows over its
-  peak inside the action (> 1: the transition is the fastest thing the arm does).
+  end; while each transition runs (the report's enter_s / exit_s from where it begins), the
+  effector's peak speed relative to the body (character frame) over the faster of the two
+  motions it joins (> 1: the transition is the fastest thing the arm does).
 - tempo: the time scale that best maps the source example's arm motion onto the splice's (a
   least-squares fit anchored at the apex; > 1: slower than captured), beside the report's
   time_scale; whether the action ends in the clip.
@@ -283,20 +284,24 @@ def transition_stats(clip, plain, splicer, hand: str, info: dict, source) -> dic
     src_span = max(round(TRANSITION_WINDOW_S * source.fps / info["time_scale"]), 1)
     src_change = float(np.abs(src_elbow[src_span:] - src_elbow[:-src_span]).max()) if len(src_elbow) > src_span else 0.0
     out = {"action_peak_speed_mps": source_peak, "source_elbow_change_deg": src_change}
+    tr = info["transitions"]
+    enter_from = tr["prepare_from_s"] if tr["prepare_from_s"] is not None else info["start_time_s"] - tr["enter_s"]
+    # where each transition runs: the entry from its preparation (crossfade: the ease-in before the
+    # start), the exit after the action's end (both modes)
+    spans = {
+        "enter": (enter_from, enter_from + tr["enter_s"]),
+        "exit": (info["end_time_s"], info["end_time_s"] + tr["exit_s"]),
+    }
     for name, at in (("enter", info["start_time_s"]), ("exit", info["end_time_s"])):
         window = _frames(clip, at - TRANSITION_WINDOW_S, at + TRANSITION_WINDOW_S)
         e = elbow[window]
         change = float(np.abs(e[span:] - e[: len(e) - span]).max()) if len(e) > span else float(np.ptp(e))
+        window = _frames(clip, *spans[name])
         joined = max(source_peak, float(v_plain[window].max()))
-        path = body[window]
-        straight = float(np.linalg.norm(path[-1] - path[0]))
-        travelled = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
         out[name] = {
             "elbow_change_deg": change,
             "peak_speed_mps": float(v[window].max()),
             "speed_over_joined_peak": float(v[window].max() / max(joined, 1e-9)),
-            # a detour (e.g. through a rest pose) makes the effector travel much more than the way
-            "path_over_straight": travelled / max(straight, 0.05),
         }
     return out
 

@@ -407,6 +407,20 @@ def test_transitions_are_never_the_fastest_thing_the_arm_does(builtin, locomotio
     assert v_hard[start - 2 : start + 3].max() > v[start - 2 : start + 3].max()
 
 
+def test_an_exit_from_rest_into_the_swing_does_not_overshoot(builtin):
+    """A low reach ends with the hand at rest while the walk's arm swings at full speed: the exit
+    takes the time that velocity gap needs, so the hand is no faster than the swing it joins."""
+    task = HandTask("reach", (-0.45, 1.0, 2.6))
+    result = builtin.splice(SpliceRequest("walk", 4.0, right=task))
+    plain = _plain(builtin, "walk")
+    info = result.report["hands"]["right"]
+    v = _speed(_body(builtin, result.clip, _effector(result.clip, info)), 60.0)
+    v_plain = _speed(_body(builtin, plain, _effector(plain, info)), 60.0)
+    end = info["end_time_s"]
+    window = slice(_at(result.clip, end), _at(result.clip, end + info["transitions"]["exit_s"]) + 1)
+    assert v[window].max() <= 1.1 * v_plain[window].max(), (v[window].max(), v_plain[window].max())
+
+
 def test_the_free_arm_keeps_its_swing(builtin):
     result = builtin.splice(SpliceRequest("walk", 4.0, right=HandTask("punch", start_time_s=1.0)))
     plain = _plain(builtin, "walk")

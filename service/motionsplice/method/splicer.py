@@ -125,6 +125,7 @@ CONTACT_SEARCH_FRAMES = 24  # how far (0.4 s) a passing contact may move toward 
 CONTACT_MARGIN_M = 0.02  # how deep inside the splice's hull the target should sit at contact
 CLAMP_INSET_M = 0.02  # a clamped target sits this far inside the splice's hull
 TRANSITION_MIN_S, TRANSITION_MAX_S = 0.2, 0.8
+TRANSITION_GAP_S = 0.5  # an exit from rest into a swing at the gait's pace takes this long
 TRUNK_TRANSITION_S = 0.25  # the trunk's share of an entry or exit
 RESPLICE_TRANSITION_S = 0.5  # an update changes where the arm is heading: its velocity offset needs time to fade
 RESPLICE_CROSSFADE_S = 0.2  # transitions="crossfade": the fixed cross-fade of an update
@@ -618,7 +619,7 @@ class Splicer:
         distance = self._effector_distance(previous.clip, fresh.clip, frame, model.effector)
         scale = fresh.report["hands"][hand]["time_scale"]
         pace = self._transition_pace(self._view(req.character.height_m), req.locomotion, hand, model, scale)
-        return max(self._transition_s(distance, pace), RESPLICE_TRANSITION_S)
+        return max(self._transition_s(distance, 0.0, pace), RESPLICE_TRANSITION_S)
 
     # -- placement -----------------------------------------------------------------------------
     def _placement(self, view: _View, request: SpliceRequest) -> Placement:
@@ -1094,13 +1095,15 @@ class Splicer:
         )
 
     @staticmethod
-    def _transition_s(distance_m: float, pace_mps: float) -> float:
+    def _transition_s(distance_m: float, speed_gap_mps: float, pace_mps: float) -> float:
         """A transition whose length follows the distance to travel at the given pace.
 
         The quintic offset's peak rate is about 1.875 x0 / t1, so t1 = 1.875 d / pace keeps the
-        effector's own speed in the transition at the pace (`_transition_pace`).
+        effector's own speed in the transition at the pace (`_transition_pace`). A velocity gap
+        (an arm at rest joining a swinging one) needs time too, or the offset's decay overshoots:
+        TRANSITION_GAP_S per pace of gap.
         """
-        wanted = 1.875 * distance_m / max(pace_mps, 1e-6)
+        wanted = max(1.875 * distance_m, TRANSITION_GAP_S * speed_gap_mps) / max(pace_mps, 1e-6)
         return float(np.clip(wanted, TRANSITION_MIN_S, TRANSITION_MAX_S))
 
     # -- layered composition (Sec. 3.4) and transitions ---------------------------------------
@@ -1128,10 +1131,11 @@ class Splicer:
                 continue
             arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
             enter, exit_ = int(inside[0]), int(inside[-1])
-            enter_s = self._transition_s(self._arm_distance(loco, raw, enter, arm, track.effector), track.pace_mps)
+            # an entry overlaps the action's own start, which takes up the velocity gap: distance only
+            enter_s = self._transition_s(self._arm_gap(loco, raw, enter, arm, track.effector)[0], 0.0, track.pace_mps)
             # the offset is gone by the time the hand arrives: half the entry runs before the motion
             enter_s = max(min(enter_s, 2.0 * track.reach_s), TRANSITION_MIN_S)
-            exit_s = self._transition_s(self._arm_distance(loco, raw, exit_, arm, track.effector), track.pace_mps)
+            exit_s = self._transition_s(*self._arm_gap(loco, raw, exit_, arm, track.effector), track.pace_mps)
             prep = min(round(0.5 * enter_s * loco.fps), enter)
             actives[hand] = track.active.copy()
             actives[hand][enter - prep : enter] = 1.0
@@ -1194,13 +1198,15 @@ class Splicer:
         return raw
 
     @staticmethod
-    def _arm_distance(loco: Clip, raw: np.ndarray, frame: int, arm: np.ndarray, effector: Effector) -> float:
-        """How far the effector travels from the locomotion's arm to the action's at a frame."""
-        frame = int(np.clip(frame, 0, loco.num_frames - 1))
-        plain = loco.slice(frame, frame + 1)
+    def _arm_gap(loco: Clip, raw: np.ndarray, frame: int, arm: np.ndarray, effector: Effector) -> tuple[float, float]:
+        """(distance m, speed difference m/s) of the effector between the locomotion's arm and the
+        action's at a frame: what a transition there has to close."""
+        frame = int(np.clip(frame, 1, loco.num_frames - 1))
+        plain = loco.slice(frame - 1, frame + 1)
         acting = plain.with_(local_rot=plain.local_rot.copy())
-        acting.local_rot[0, arm] = raw[frame, arm]
-        return float(np.linalg.norm(effector.of_clip(plain)[0] - effector.of_clip(acting)[0]))
+        acting.local_rot[:, arm] = raw[frame - 1 : frame + 1, arm]
+        a, b = effector.of_clip(plain), effector.of_clip(acting)
+        return float(np.linalg.norm(a[1] - b[1])), float(np.linalg.norm(np.diff(a - b, axis=0)) * loco.fps)
 
     def _layered_turn(
         self,
