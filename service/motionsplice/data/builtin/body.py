@@ -146,13 +146,6 @@ def set_trunk(
         local_rot[:, rig.j(name)] = quat.IDENTITY if r is None else quat.from_rotvec(r)
 
 
-def level_gaze(trunk_r: np.ndarray, share: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-    """(neck1, head) rotation vectors that take back `share` of the trunk rotation (the gaze stays
-    roughly level), half each."""
-    counter = -0.5 * share * np.asarray(trunk_r, dtype=float)
-    return counter, counter.copy()
-
-
 # -- arms -------------------------------------------------------------------------------------------
 
 
