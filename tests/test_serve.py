@@ -26,7 +26,13 @@ MAKE_RUN = ["make", "-s", "-o", ".venv/.installed", "-o", "viewer/node_modules/.
 
 
 def _env(**settings: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONSPLICE_")}
+    # A shell as a user has it: no MOTIONSPLICE_* settings, and no make variables from the
+    # `make test` that may be running this suite (they turn `make run` into a sub-make).
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith("MOTIONSPLICE_") and k not in {"MAKELEVEL", "MAKEFLAGS", "MFLAGS", "MAKEOVERRIDES"}
+    }
     env.update({f"MOTIONSPLICE_{k.upper()}": v for k, v in settings.items()})
     return env
 
