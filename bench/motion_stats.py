@@ -18,51 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from motionsplice import BodyPartition, Clip, FootContacts, Skeleton
+from motionsplice.core import quat
 from scipy.signal import find_peaks
-from scipy.spatial.transform import Rotation
 
 SIDES = ("left", "right")
 UP = np.array([0.0, 1.0, 0.0])
 
 
 # == quaternion and vector helpers ===========================================================
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b (b first), broadcasting over leading axes."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=-1,
-    )
-
-
-def _qconj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
-
-
-def _qrotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Vectors v (..., 3) rotated by unit quaternions q (..., 4)."""
-    u, w = q[..., :3], q[..., 3:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
-def _yaw_quat(angle_rad: np.ndarray | float) -> np.ndarray:
-    half = 0.5 * np.asarray(angle_rad, dtype=float)
-    zero = np.zeros_like(half)
-    return np.stack([zero, np.sin(half), zero, np.cos(half)], axis=-1)
-
-
-def _rotvec(q: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3), radians, of quaternions (..., 4)."""
-    return Rotation.from_quat(q.reshape(-1, 4)).as_rotvec().reshape((*q.shape[:-1], 3))
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -103,19 +66,19 @@ def repeat_cycle(clip: Clip, partition: BodyPartition, times: int) -> Clip:
     """
     period = clip.num_frames - 1
     heading = heading_rad(clip, partition)
-    step_q = _yaw_quat(heading[-1] - heading[0])
+    step_q = quat.from_yaw(heading[-1] - heading[0])
     pivot = clip.root_pos[0] * np.array([1.0, 0.0, 1.0])
     shift = (clip.root_pos[-1] - clip.root_pos[0]) * np.array([1.0, 0.0, 1.0])
     roots, rots = [], []
     yaw_k, offset_k = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3)  # T^k(x) = R^k x + offset_k
     for k in range(times):
         count = period + 1 if k == times - 1 else period  # the last repetition keeps its closing frame
-        roots.append(_qrotate(yaw_k, clip.root_pos[:count]) + offset_k)
+        roots.append(quat.rotate(yaw_k, clip.root_pos[:count]) + offset_k)
         rot = clip.local_rot[:count].copy()
-        rot[:, 0] = _qmul(yaw_k, rot[:, 0])
+        rot[:, 0] = quat.mul(yaw_k, rot[:, 0])
         rots.append(rot)
-        offset_k = _qrotate(step_q, offset_k - pivot) + pivot + shift
-        yaw_k = _qmul(step_q, yaw_k)
+        offset_k = quat.rotate(step_q, offset_k - pivot) + pivot + shift
+        yaw_k = quat.mul(step_q, yaw_k)
     lt = clip.local_translation
     if lt is not None:
         lt = np.concatenate([lt[:period]] * (times - 1) + [lt])
@@ -256,8 +219,8 @@ def chest_axes(clip: Clip, partition: BodyPartition) -> tuple[np.ndarray, np.nda
     chest = int(sk.parents[partition.left_arm[0]])
     rest = sk.rest_positions()
     rot = clip.global_rotations()[:, chest]
-    left = _unit(_qrotate(rot, rest[partition.left_shoulder] - rest[partition.right_shoulder]))
-    up = _qrotate(rot, rest[partition.head] - rest[partition.pelvis])
+    left = _unit(quat.rotate(rot, rest[partition.left_shoulder] - rest[partition.right_shoulder]))
+    up = quat.rotate(rot, rest[partition.head] - rest[partition.pelvis])
     up = _unit(up - np.sum(up * left, axis=-1, keepdims=True) * left)
     return left, up, np.cross(left, up)
 
@@ -423,7 +386,7 @@ def _half_frame_angular_velocity(clip: Clip, joints: np.ndarray) -> np.ndarray:
     """(F-1, K, 3) angular velocity (rad/s) of the joints' local rotations between frames t and t+1,
     in the joint's own frame: rotvec(conj(q_t) q_t+1) * fps."""
     q = clip.local_rot[:, joints]
-    return _rotvec(_qmul(_qconj(q[:-1]), q[1:])) * clip.fps
+    return quat.to_rotvec(quat.mul(quat.conj(q[:-1]), q[1:])) * clip.fps
 
 
 def angular_speed_deg_s(clip: Clip, joints: np.ndarray) -> np.ndarray:
