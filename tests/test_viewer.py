@@ -85,8 +85,15 @@ def test_viewer_streams_draws_and_follows_a_dragged_target(live_server, page, tm
     assert changed.sum() > 300, f"only {changed.sum()} pixels changed"
 
     page.wait_for_function("window.__viewer.markerOnCanvas('left')", timeout=30_000)
-    before = page.evaluate("window.__viewer.markerPosition('left')")
+    # With "camera follows" off the view holds still while the figure walks on, so the marker
+    # is where it was seen however long the browser takes to press the button (on a loaded
+    # machine the following camera moved it out from under the cursor: issue 9).
+    page.uncheck("#follow")
+    frames = page.evaluate("window.__viewer.state.framesReceived")
     start = page.evaluate("window.__viewer.markerScreenPosition('left')")
+    page.wait_for_function(f"window.__viewer.state.framesReceived > {frames + 5}", timeout=10_000)
+    assert page.evaluate("window.__viewer.markerScreenPosition('left')") == start
+    before = page.evaluate("window.__viewer.markerPosition('left')")
     page.mouse.move(start["x"], start["y"])
     page.mouse.down()
     # The camera holds still while a target is dragged, so a drag by a world distance is one
@@ -98,6 +105,7 @@ def test_viewer_streams_draws_and_follows_a_dragged_target(live_server, page, tm
         page.mouse.move(start["x"] + (end["x"] - start["x"]) * k / 5, start["y"] + (end["y"] - start["y"]) * k / 5)
         page.wait_for_timeout(30)
     page.mouse.up()
+    page.check("#follow")  # the camera catches up with the character for the picture below
     after = page.evaluate("window.__viewer.markerPosition('left')")
     moved = np.subtract(after, before)
     # The marker moves in the plane facing the camera, so "8 cm up on screen" lands within a

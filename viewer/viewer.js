@@ -101,12 +101,13 @@ function buildFigure(header) {
 }
 
 // The camera follows the character over the ground (the user can still orbit around it).
-// While a target is dragged it holds still, so the drag plane and the cursor stay put; on
-// release it catches up with the character.
+// While a target is dragged, or while "camera follows" is off, it holds still, so a marker
+// stays where the cursor is; then it catches up with the character.
+const followInput = document.getElementById("follow");
 let followed = null;
 function follow(pos) {
   const hips = pos[0];
-  if (dragging) return;
+  if (dragging || !followInput.checked) return;
   if (followed) {
     const dx = hips[0] - followed[0], dz = hips[2] - followed[2];
     camera.position.x += dx; camera.position.z += dz;
