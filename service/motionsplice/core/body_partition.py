@@ -49,6 +49,8 @@ class BodyPartition:
     left_shoulder: int = -1  # upper-arm joint (shoulder joint centre): arm extension for apexes
     right_shoulder: int = -1
     head: int = -1
+    left_elbow: int = -1  # forearm joint (elbow joint centre); -1: the hand's parent
+    right_elbow: int = -1
 
     def arm(self, hand: str) -> np.ndarray:
         return self.left_arm if hand == "left" else self.right_arm
@@ -64,6 +66,9 @@ class BodyPartition:
 
     def shoulder(self, hand: str) -> int:
         return self.left_shoulder if hand == "left" else self.right_shoulder
+
+    def elbow(self, hand: str) -> int:
+        return self.left_elbow if hand == "left" else self.right_elbow
 
     def upper(self, hand: str) -> np.ndarray:
         """The joints one upper layer drives: the trunk plus that arm."""
@@ -118,21 +123,39 @@ _GENERIC_PATTERNS = (
 )
 
 
-def _side_normalised(name: str) -> str:
+def _common_prefix(names: Sequence[str]) -> str:
+    """A prefix every joint's name shares, ending at a separator ("Character1_", "DEF-", "Bip01 ")."""
+    bases = [n.rsplit(":", 1)[-1] for n in names]
+    if len(bases) < 2:
+        return ""
+    first, last = min(bases), max(bases)
+    common = next((first[:i] for i, (a, b) in enumerate(zip(first, last, strict=False)) if a != b), first)
+    cut = max(common.rfind(c) for c in "_- .")
+    return common[: cut + 1] if cut >= 0 else ""
+
+
+def _side_normalised(name: str, prefix: str = "") -> str:
     """Lower-case, namespace-free name with the side as a 'left'/'right' prefix and no separators.
 
     mixamorig:LeftArm -> leftarm, upperarm_l -> leftupperarm, clavicle_r -> rightclavicle,
-    L_Foot -> leftfoot.
+    L_Foot -> leftfoot, upper_arm.L.001 -> leftupperarm001 (a Blender segment number is kept
+    after the side); prefix (shared by every joint, e.g. "DEF-") is dropped.
     """
     base = name.rsplit(":", 1)[-1]
+    if prefix and base.startswith(prefix):
+        base = base[len(prefix) :]
     low = base.lower()
+    segment = re.search(r"[._]\d{3}$", low)
+    number = ""
+    if segment:
+        low, number = low[: segment.start()], low[segment.start() + 1 :]
     for side in ("left", "right"):
         s = side[0]
         for pat in (rf"^{side}[_\-\s.]?", rf"[_\-\s.]{side}$", rf"^{s}[_\-\s.]", rf"[_\-\s.]{s}$"):
             if re.search(pat, low):
                 rest = re.sub(pat, "", low)
-                return side + re.sub(r"[_\-\s.]", "", rest)
-    return re.sub(r"[_\-\s.]", "", low)
+                return side + re.sub(r"[_\-\s.]", "", rest) + number
+    return re.sub(r"[_\-\s.]", "", low) + number
 
 
 def canonical_name_map(skeleton: Skeleton) -> dict[str, str]:
@@ -158,11 +181,14 @@ def canonical_name_map(skeleton: Skeleton) -> dict[str, str]:
                 raise PartitionError(f"joint {name!r} has parent {names[p]!r}, not the CMU topology")
         return mapping
     mapping: dict[str, str] = {}
+    prefix = _common_prefix(names)
     for name in names:
         base = name.rsplit(":", 1)[-1]  # "mixamorig:Spine" -> "Spine"
+        if prefix and base.startswith(prefix):  # "Character1_Hips" -> "Hips"
+            base = base[len(prefix) :]
         if base != name:
             mapping[name] = base
-        key = _side_normalised(name)
+        key = _side_normalised(name, prefix)
         for pattern, target in _GENERIC_PATTERNS:
             m = re.match(pattern, key)
             if m:
@@ -200,16 +226,20 @@ _FOOT = re.compile(r"(foot|ankle)(?!.*(toe|end))", re.I)
 _TOE = re.compile(r"(toe|ball)(?!.*end)", re.I)
 _KEY_FIELDS = (
     "pelvis", "left_hand", "right_hand", "left_foot", "right_foot", "left_toe", "right_toe",
-    "left_hip", "right_hip", "left_shoulder", "right_shoulder", "head",
+    "left_hip", "right_hip", "left_shoulder", "right_shoulder", "head", "left_elbow", "right_elbow",
 )  # fmt: skip
 _LAYER_FIELDS = ("lower", "trunk", "left_arm", "right_arm")
+
+
+_TWIST = re.compile(r"twist|roll|\d{3}$", re.I)  # twist/roll bones, Blender segments (upper_arm.L.001)
 
 
 def _side_of(skeleton: Skeleton, joints: Sequence[int]) -> str | None:
     """'left' / 'right' by the names in a subtree, None if they do not say."""
     votes = {"left": 0, "right": 0}
+    prefix = _common_prefix(skeleton.names)
     for j in joints:
-        key = _side_normalised(skeleton.names[j])
+        key = _side_normalised(skeleton.names[j], prefix)
         for side in votes:
             if key.startswith(side):
                 votes[side] += 1
@@ -233,11 +263,33 @@ def _two_sides(skeleton: Skeleton, subtrees: list[list[int]], what: str) -> tupl
     return (a, b) if xa > xb else (b, a)
 
 
-def _first_match(skeleton: Skeleton, joints: Sequence[int], pattern: re.Pattern) -> int | None:
-    for j in joints:
-        if pattern.search(_side_normalised(skeleton.names[j])):
-            return int(j)
-    return None
+class _Names:
+    """A rig's joint names as the partition reads them: canonical where they have a counterpart."""
+
+    def __init__(self, skeleton: Skeleton):
+        self.skeleton = skeleton
+        self.prefix = _common_prefix(skeleton.names)
+        try:
+            mapping = canonical_name_map(skeleton)
+        except PartitionError:
+            mapping = {}
+        self.canonical = {mapping.get(n, n): i for i, n in enumerate(skeleton.names)}
+
+    def key(self, joint: int) -> str:
+        return _side_normalised(self.skeleton.names[joint], self.prefix)
+
+    def twist(self, joint: int) -> bool:
+        return bool(_TWIST.search(self.key(joint)))
+
+    def named(self, canonical: str, within: Sequence[int]) -> int | None:
+        j = self.canonical.get(canonical)
+        return j if j is not None and j in within else None
+
+    def first_match(self, joints: Sequence[int], pattern: re.Pattern) -> int | None:
+        for j in joints:
+            if not self.twist(j) and pattern.search(self.key(j)):
+                return int(j)
+        return None
 
 
 def _limb_chain(skeleton: Skeleton, subtree: list[int]) -> list[int]:
@@ -250,47 +302,99 @@ def _limb_chain(skeleton: Skeleton, subtree: list[int]) -> list[int]:
         chain.append(max(kids, key=lambda k: len(skeleton.descendants(k))))
 
 
-def _hand_of(skeleton: Skeleton, arm: list[int]) -> int:
-    """The first joint of the arm chain that branches (fingers and thumb) after the elbow.
+def _bone_above(names: _Names, joint: int, within: Sequence[int], steps: int) -> int:
+    """The joint `steps` bones up the chain from joint, not counting twist/roll bones."""
+    sk = names.skeleton
+    j = joint
+    for _ in range(steps):
+        j = int(sk.parents[j])
+        while j in within and names.twist(j) and sk.parents[j] >= 0:
+            j = int(sk.parents[j])
+    return j
 
-    Structure first, because names mislead (3ds Max 'lhand' is below the wrist); a name
-    match decides for unbranched chains.
-    """
-    chain = _limb_chain(skeleton, arm)
-    for j in chain[2:]:
-        if len(skeleton.children(j)) > 1:
-            return j
-    named = _first_match(skeleton, chain, _HAND)
+
+def _hand_of(names: _Names, arm: list[int], side: str) -> int:
+    """The hand: by name (canonical LeftHand, or a hand/wrist name that is no twist bone), else
+    the first joint after the elbow where fingers branch (twist leaves not counted)."""
+    sk = names.skeleton
+    named = names.named(f"{side.capitalize()}Hand", arm)
+    chain = _limb_chain(sk, arm)
+    if named is None:
+        named = names.first_match(chain, _HAND)
     if named is not None:
         return named
+    for j in chain[2:]:
+        if len([c for c in sk.children(j) if not names.twist(c)]) > 1:
+            return j
     if len(chain) < 3:
-        raise PartitionError(f"arm chain {[skeleton.names[j] for j in chain]} too short for a hand")
+        raise PartitionError(f"arm chain {[sk.names[j] for j in chain]} too short for a hand")
     return chain[min(3, len(chain) - 1)]
 
 
-def _foot_and_toe(skeleton: Skeleton, leg: list[int]) -> tuple[int, int]:
-    chain = _limb_chain(skeleton, leg)
-    foot = _first_match(skeleton, chain, _FOOT)
+def _foot_and_toe(names: _Names, leg: list[int], side: str) -> tuple[int, int]:
+    sk = names.skeleton
+    chain = _limb_chain(sk, leg)
+    s = side.capitalize()
+    foot = names.named(f"{s}Foot", leg)
+    if foot is None:
+        foot = names.first_match(chain, _FOOT)
     if foot is None:
         # ...-knee-foot-toe(-end): the toe is the last joint with an end site or the leaf
         if len(chain) < 3:
-            raise PartitionError(f"leg chain {[skeleton.names[j] for j in chain]} too short for a foot")
+            raise PartitionError(f"leg chain {[sk.names[j] for j in chain]} too short for a foot")
         foot = chain[-2]
-    below = chain[chain.index(foot) + 1 :]
-    toe = _first_match(skeleton, below, _TOE)
+    below = [j for j in sk.descendants(foot) if j != foot]
+    toe = names.named(f"{s}ToeBase", below)
+    if toe is None:
+        toe = names.first_match(chain[chain.index(foot) + 1 :] if foot in chain else below, _TOE)
     if toe is None:
         toe = below[0] if below else foot
     return foot, toe
+
+
+def _head_of(names: _Names, upper_root: int) -> int:
+    """The head: by name, else the end of the chain that goes on where the arms branch off.
+
+    At a joint with several children the arms are the pair of equal subtrees and equal bone
+    lengths; the neck is the child left over. No rest-pose direction is assumed (exporters'
+    rest poses need not stand upright)."""
+    sk = names.skeleton
+    named = names.named("Head", range(sk.num_joints))
+    if named is None:
+        named = names.first_match(range(sk.num_joints), _HEAD)
+    if named is not None:
+        return named
+    j = upper_root
+    while True:
+        kids = sk.children(j)
+        if not kids:
+            return j
+        if len(kids) == 1:
+            j = kids[0]
+            continue
+        size = {k: len(sk.descendants(k)) for k in kids}
+        length = {k: float(np.linalg.norm(sk.offsets[k])) for k in kids}
+        paired = {
+            k
+            for k in kids
+            for m in kids
+            if k != m and size[k] == size[m] and abs(length[k] - length[m]) <= 1e-6 * max(length[k], 1e-9)
+        }
+        rest = [k for k in kids if k not in paired]
+        if not rest:
+            return j
+        j = max(rest, key=lambda k: size[k])
 
 
 def _structural_partition(skeleton: Skeleton) -> dict:
     sk = skeleton
     if sk.num_joints < 7:
         raise PartitionError(f"skeleton with {sk.num_joints} joints is too small to partition")
+    names = _Names(sk)
     rest = sk.rest_positions()
-    head = _first_match(sk, range(sk.num_joints), _HEAD)
-    if head is None:  # the highest joint of the rest pose
-        head = int(np.argmax(rest[:, 1]))
+    # the spine starts at the root's child with the most joints below it (arms and head hang there)
+    upper_root = max(sk.children(0), key=lambda k: len(sk.descendants(k)), default=0)
+    head = _head_of(names, upper_root)
     spine_chain = sk.chain(head)[1:]  # root excluded: it belongs to the lower body
     on_spine = set(spine_chain)
     trunk = set(spine_chain) | set(sk.descendants(head))
@@ -305,19 +409,23 @@ def _structural_partition(skeleton: Skeleton) -> dict:
             trunk |= set(sk.descendants(c))
     upper = trunk | set(left_arm) | set(right_arm)
     lower = [j for j in range(sk.num_joints) if j not in upper]
-    # Legs: the root's subtrees outside the upper body that reach lowest.
+    # Legs: the root's subtrees outside the upper body that reach lowest (twigs of 1-2 joints,
+    # e.g. Rigify's pelvis.L, are no legs).
     leg_subtrees = [sk.descendants(c) for c in sk.children(0) if c not in upper]
     if len(leg_subtrees) == 1:  # a pelvis joint between root and legs
         leg_subtrees = [sk.descendants(c) for c in sk.children(leg_subtrees[0][0])]
+    leg_subtrees = [s for s in leg_subtrees if len(s) >= 3] or leg_subtrees
     leg_subtrees = sorted(leg_subtrees, key=lambda s: rest[s, 1].min())[:2]
     left_leg, right_leg = _two_sides(sk, leg_subtrees, "leg")
-    lf, lt = _foot_and_toe(sk, left_leg)
-    rf, rt = _foot_and_toe(sk, right_leg)
-    lh, rh = _hand_of(sk, left_arm), _hand_of(sk, right_arm)
+    lf, lt = _foot_and_toe(names, left_leg, "left")
+    rf, rt = _foot_and_toe(names, right_leg, "right")
+    lh, rh = _hand_of(names, left_arm, "left"), _hand_of(names, right_arm, "right")
 
-    def grandparent(j: int) -> int:
-        p = int(sk.parents[j])
-        return int(sk.parents[p]) if p > 0 else p
+    def limb_joint(canonical: str, limb: list[int], end: int, steps: int = 2) -> int:
+        """The upper arm / thigh (forearm): by name, else two bones (one) above the hand / foot,
+        twist and roll bones not counted."""
+        named = names.named(canonical, limb)
+        return named if named is not None else _bone_above(names, end, limb, steps)
 
     return {
         "lower": lower,
@@ -331,11 +439,13 @@ def _structural_partition(skeleton: Skeleton) -> dict:
         "right_foot": rf,
         "left_toe": lt,
         "right_toe": rt,
-        "left_hip": grandparent(lf),  # foot <- knee <- hip
-        "right_hip": grandparent(rf),
-        "left_shoulder": grandparent(lh),  # hand <- elbow <- shoulder
-        "right_shoulder": grandparent(rh),
+        "left_hip": limb_joint("LeftUpLeg", left_leg, lf),  # foot <- knee <- hip
+        "right_hip": limb_joint("RightUpLeg", right_leg, rf),
+        "left_shoulder": limb_joint("LeftArm", left_arm, lh),  # hand <- elbow <- shoulder
+        "right_shoulder": limb_joint("RightArm", right_arm, rh),
         "head": head,
+        "left_elbow": limb_joint("LeftForeArm", left_arm, lh, 1),
+        "right_elbow": limb_joint("RightForeArm", right_arm, rh, 1),
     }
 
 

@@ -288,6 +288,10 @@ _SIDE_SWAPS = (
     (re.compile(r"_r$"), "_l"),
     (re.compile(r"_L$"), "_R"),
     (re.compile(r"_R$"), "_L"),
+    (re.compile(r"\.L(?=$|\.\d+$)"), ".R"),  # upper_arm.L, upper_arm.L.001 (Blender)
+    (re.compile(r"\.R(?=$|\.\d+$)"), ".L"),
+    (re.compile(r"\.l(?=$|\.\d+$)"), ".r"),
+    (re.compile(r"\.r(?=$|\.\d+$)"), ".l"),
 )
 
 
@@ -515,3 +519,77 @@ def loop_to(clip: Clip, duration_s: float, partition=None, blend_frames: int | N
     rot = np.concatenate(rots)[:count]
     lt = np.concatenate(lts)[:count] if lts else None
     return replace(clip, root_pos=root, local_rot=rot, local_translation=lt)
+
+
+# -- rigs as files have them -> rigs as the method uses them ----------------------------------
+
+# Position channels that move less than this are taken as the bone's fixed length.
+RIGID_TOLERANCE_M = 1e-4
+
+
+def without_static_root(clip: Clip) -> Clip:
+    """The clip with a root above the hips folded into its only child, repeatedly.
+
+    Exporters often put a node above the pelvis (Unity's joint_Root, HumanIK's Reference,
+    Unreal's root). The method takes joint 0 as the pelvis, so the node's transform is composed
+    into its child's and the node removed: world motion of every remaining joint is unchanged.
+    A root with several children (legs and spine hang off it) is the pelvis and stays.
+    """
+    while clip.skeleton.num_joints > 1 and len(clip.skeleton.children(0)) == 1:
+        sk = clip.skeleton
+        child = sk.children(0)[0]
+        if not sk.children(child):
+            break
+        offsets = sk.offsets if clip.local_translation is None else clip.local_translation
+        child_off = np.broadcast_to(offsets[..., child, :], clip.root_pos.shape)
+        root_pos = clip.root_pos + quat.rotate(clip.local_rot[:, 0], child_off)
+        local_rot = np.delete(clip.local_rot, 0, axis=1)
+        local_rot[:, child - 1] = quat.mul(clip.local_rot[:, 0], clip.local_rot[:, child])
+        keep = np.arange(1, sk.num_joints)
+        parents = np.where(sk.parents[keep] <= 0, -1, sk.parents[keep] - 1)
+        # the child is joint 1 (topological order, only child of the root): it becomes the root
+        new_offsets = sk.offsets[keep].copy()
+        new_offsets[0] = 0.0
+        ends = {j - 1: v for j, v in sk.end_sites.items() if j > 0}
+        channels = list(sk.channels[1:])
+        if not any(c.endswith("position") for c in channels[0]):  # the new root carries the translation
+            channels[0] = ("Xposition", "Yposition", "Zposition", *channels[0])
+        skeleton = Skeleton(sk.names[1:], parents, new_offsets, ends, tuple(channels))
+        lt = None if clip.local_translation is None else clip.local_translation[:, 1:].copy()
+        if lt is not None:
+            lt[:, 0] = 0.0
+        clip = Clip(skeleton, root_pos, local_rot, clip.fps, lt)
+    return clip
+
+
+def with_rigid_bones(clip: Clip, tolerance_m: float = RIGID_TOLERANCE_M) -> Clip:
+    """Position channels of non-root joints that hold still become the bones' offsets.
+
+    Many exporters write 6 channels on every joint with the bone length in the position
+    channels (they replace OFFSET). The method moves rigid bones, so a constant translation is
+    the offset; a joint whose translation moves by more than tolerance_m is an error naming it.
+    """
+    if clip.local_translation is None:
+        return clip
+    lt = clip.local_translation
+    mean = lt.mean(axis=0)
+    spread = np.abs(lt - mean).max(axis=0).max(axis=-1)
+    spread[0] = 0.0  # the root's translation is root_pos
+    moving = np.nonzero(spread > tolerance_m)[0]
+    if len(moving):
+        names = [f"{clip.skeleton.names[j]} ({spread[j] * 100:.2g} cm)" for j in moving[:4]]
+        raise MotionDataError(
+            f"position channels of {', '.join(names)} move: bones that stretch or slide are not supported "
+            "(keep only rotation channels on those joints)"
+        )
+    sk = clip.skeleton
+    offsets = mean.copy()
+    offsets[0] = sk.offsets[0]
+    skeleton = Skeleton(sk.names, sk.parents, offsets, sk.end_sites, sk.channels)
+    return replace(clip, skeleton=skeleton, local_translation=None)
+
+
+def as_method_rig(clip: Clip) -> Clip:
+    """A clip as a file gives it, on a rig the method can use: no static node above the pelvis,
+    rigid bones (`without_static_root`, `with_rigid_bones`). World motion is unchanged."""
+    return with_rigid_bones(without_static_root(clip))

@@ -23,7 +23,7 @@ from motionsplice.data.database import (
     MotionDatabase,
     ground_speed_mps,
 )
-from motionsplice.errors import ManifestError, MotionspliceError
+from motionsplice.errors import ManifestError, MotionDataError, MotionspliceError
 
 # == manifests =================================================================================
 #
@@ -117,6 +117,7 @@ class _Source:
 def _load_source(entry: dict, where: str, base: Path, manifest: dict, fps: float) -> _Source:
     from motionsplice.core.body_partition import PartitionError, canonical_joint_names
     from motionsplice.core.bvh import load_bvh
+    from motionsplice.core.clip import as_method_rig
 
     file = _typed(entry, "file", str, where, required=True)
     path = base / file
@@ -141,9 +142,10 @@ def _load_source(entry: dict, where: str, base: Path, manifest: dict, fps: float
         raise _fail(where, f"frames {frames} leave fewer than 3 frames")
     clip = clip.slice(start, stop)
     try:
+        clip = as_method_rig(clip)
         clip = clip.with_(skeleton=canonical_joint_names(clip.skeleton))
-    except PartitionError as err:
-        raise _fail(where, str(err)) from None
+    except (PartitionError, MotionDataError) as err:
+        raise _fail(where, f"{file!r}: {err}") from None
     file_fps = clip.fps
     return _Source(clip.resample(fps), file_fps, start)
 
@@ -196,10 +198,12 @@ def detect_apex_frames(
 ) -> np.ndarray:
     """Frames of the hand's apexes: each prominent extremum of its reach, refined to its slowest frame.
 
-    Reach-like kinds (reach, punch, knock, other): greatest extension of the hand from the
-    shoulder. Drink: the hand nearest the head (the arm is flexed at the apex). A peak counts
-    when it stands out by a quarter of the arm length; within 0.1 s of it, the frame with the
-    lowest hand speed is the apex (the hand stops at a target).
+    Reach: the greatest distance of the hand from its place at the take's first frame, in the
+    character frame (a reach from a straight, hanging arm does not extend it). Punch, knock,
+    other: greatest extension of the hand from the shoulder. Drink: the hand nearest the head
+    (the arm is flexed at the apex). A peak counts when it stands out by a quarter of the arm
+    length; within 0.1 s of it, the frame with the lowest hand speed is the apex (the hand
+    stops at a target).
     """
     from scipy.signal import find_peaks
 
@@ -215,11 +219,20 @@ def detect_apex_frames(
         float(sum(np.linalg.norm(sk.offsets[j]) for j in sk.chain(hand_j) if j not in sk.chain(shoulder_j)))
         or arm_length
     )
+    distance = max(1, int(min_separation_s * clip.fps))
     if kind == "drink" and partition.head >= 0:
         signal = -np.linalg.norm(pos[:, hand_j] - pos[:, partition.head], axis=-1)
+    elif kind == "reach":
+        # A reach need not extend the arm (the hanging arm is already straight): its apex is
+        # where the hand is farthest from where the take starts it, in the character frame.
+        from motionsplice.core.clip import character_frame, to_character_frame
+
+        origin, heading = character_frame(clip, partition, positions=pos)
+        hand_body = to_character_frame(pos[:, hand_j], origin, heading)
+        signal = np.linalg.norm(hand_body - hand_body[0], axis=-1)
     else:
         signal = np.linalg.norm(pos[:, hand_j] - pos[:, shoulder_j], axis=-1)
-    peaks, _ = find_peaks(signal, prominence=0.25 * arm_length, distance=max(1, int(min_separation_s * clip.fps)))
+    peaks, _ = find_peaks(signal, prominence=0.25 * arm_length, distance=distance)
     speed = joint_speeds(pos[:, hand_j], clip.fps)
     half = max(1, round(0.1 * clip.fps))
     apexes = []

@@ -149,13 +149,16 @@ def track_target(
         return clip, Tracking((0, 0), 0.0, 0.0, False, 0.0, 0.0, 0.0)
     sk = clip.skeleton
     end_j = partition.hand(hand)
-    fore_j = int(sk.parents[end_j])
-    upper_j = int(sk.parents[fore_j])
+    # the elbow and shoulder as the partition found them: roll bones may sit between them
+    fore_j = partition.elbow(hand) if partition.elbow(hand) >= 0 else int(sk.parents[end_j])
+    upper_j = partition.shoulder(hand) if partition.shoulder(hand) >= 0 else int(sk.parents[fore_j])
     parent_j = int(sk.parents[upper_j])
+    fore_parent_j = int(sk.parents[fore_j])  # upper_j, or a roll bone below it
     window = clip.slice(first, last + 1)
     base = window.local_rot
     base_pos, base_rot = window.global_transforms()
-    g_parent, g_upper = base_rot[:, parent_j], base_rot[:, upper_j]
+    g_parent = base_rot[:, parent_j]
+    g_fore_parent = base_rot[:, fore_parent_j]
     goal = np.broadcast_to(np.asarray(target, dtype=float), (last - first + 1, 3))
     limit = np.radians(max_angle_deg)
     residual = np.linalg.norm(effector.positions(base_pos, base_rot) - goal, axis=-1)
@@ -164,8 +167,8 @@ def track_target(
         # world deltas about the shoulder, then about the elbow after the shoulder's turn:
         # G_upper' = D_s G_upper, G_fore' = D_e D_s G_fore; back to parent-space local rotations
         upper = quat.mul(quat.conj(g_parent), quat.mul(d_shoulder, quat.mul(g_parent, base[:, upper_j])))
-        g_upper_new = quat.mul(d_shoulder, g_upper)
-        fore = quat.mul(quat.conj(g_upper_new), quat.mul(d_elbow, quat.mul(g_upper_new, base[:, fore_j])))
+        g_above_new = quat.mul(d_shoulder, g_fore_parent)
+        fore = quat.mul(quat.conj(g_above_new), quat.mul(d_elbow, quat.mul(g_above_new, base[:, fore_j])))
         return upper, fore
 
     d_s = np.broadcast_to(quat.IDENTITY, (last - first + 1, 4)).copy()
