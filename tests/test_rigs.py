@@ -16,9 +16,10 @@ from motionsplice.core import quat
 from motionsplice.core.body_partition import partition_summary
 from motionsplice.core.clip import character_frame, from_character_frame
 from motionsplice.data.manifest import load_manifest
+from motionsplice.errors import ManifestError
 from motionsplice.method.request import HandTask, SpliceRequest
 from motionsplice.method.splicer import Splicer
-from rig_styles import STYLES, write_session
+from rig_styles import STYLES, write_session, write_takes
 
 CONTACT_TOL_M = 0.02
 
@@ -108,3 +109,87 @@ def test_a_reach_spliced_onto_the_walk_meets_its_target(loaded):
     assert np.linalg.norm(effector[at] - target) < CONTACT_TOL_M, style.name
     # the hand got there by moving: at the start it is far from the target
     assert np.linalg.norm(effector[0] - target) > 0.2
+
+
+# -- many takes per action --------------------------------------------------------------------------
+
+
+def _takes_manifest(folder, style, files: str, extra: str = "") -> str:
+    text = f"""name = "takes"
+scale = {style.unit_m}
+
+[[locomotion]]
+id = "walk"
+file = "walk.bvh"
+loop = true
+
+[[actions]]
+id = "raise"
+hand = "right"
+kind = "reach"
+files = {files}
+{extra}"""
+    (folder / "takes.toml").write_text(text)
+    return folder / "takes.toml"
+
+
+@pytest.fixture(scope="module")
+def unity_takes(tmp_path_factory):
+    """The issue's rig: the walk and one reach per take (eight files)."""
+    folder = tmp_path_factory.mktemp("takes")
+    walk, takes = write_takes(STYLES["unity"], folder / "session")
+    (folder / "session" / walk.name).rename(folder / "walk.bvh")
+    return folder, takes
+
+
+def test_many_takes_per_action_from_globs_and_tables(unity_takes):
+    folder, takes = unity_takes
+    style = STYLES["unity"]
+    # a glob for the lot; one take given its own frames and apex (a table replaces the glob's entry)
+    last = takes[-1].name
+    table = f'{{file = "session/{last}", frames = [5, 120], apex = [60], mirror = false}}'
+    db = load_manifest(_takes_manifest(folder, style, f'["session/reach_*.bvh", {table}]', "mirror = true"))
+    right = db.actions["right"]["raise"].examples
+    assert len(right) == len(takes)  # one raise per take, apex detected in each file
+    sources = [e.source for e in right]
+    assert [s.rsplit("@", 1)[0] for s in sources] == [f"session/{t.name}" for t in takes]
+    # the given apex (file frame 60, the cut starts at 5) is the example's apex frame
+    first = int(sources[-1].rsplit("@", 1)[1])
+    assert right[-1].apex_frame + first == 60
+    # mirror is the entry's default, and the table's own mirror = false holds for its file
+    assert len(db.actions["left"]["raise"].examples) == len(takes) - 1
+    # and the raises span a reach space a splice can aim into
+    splicer = Splicer(db)
+    space = splicer.action_space("right", "raise", 1.75)
+    assert space.num_vertices == len(takes)
+
+
+@pytest.mark.parametrize(
+    ("files", "extra", "message"),
+    [
+        (
+            '["session/punch_*.bvh"]',
+            "",
+            r"actions\[0\] \(id 'raise'\): files\[0\]: pattern 'session/punch_\*\.bvh' matches no",
+        ),
+        ('["session/reach_00.bvh", "session/none.bvh"]', "", r"'raise'.*session/none\.bvh.*not found"),
+        ('["session/reach_*.bvh"]', "apex = [40]", r"'apex' is per file with 'files'"),
+        (
+            '[{file = "session/reach_03.bvh", apex = [900]}]',
+            "",
+            r"'session/reach_03\.bvh': apex frames \[900\] outside",
+        ),
+        (
+            '[{file = "session/reach_03.bvh", frames = [0, 20]}]',
+            "",
+            r"'session/reach_03\.bvh': no right-hand apex found",
+        ),
+        ('[{file = "session/reach_03.bvh", fps = 30}]', "", r"files\[0\]: unknown key.*fps"),
+        ('"session/reach_*.bvh"', "", r"'files' must be a non-empty list"),
+        ('["session/reach_00.bvh"]\nfile = "walk.bvh"', "", r"give 'file' \(one take\) or 'files'"),
+    ],
+)
+def test_take_errors_name_the_file(unity_takes, files, extra, message):
+    folder, _ = unity_takes
+    with pytest.raises(ManifestError, match=message):
+        load_manifest(_takes_manifest(folder, STYLES["unity"], files, extra))

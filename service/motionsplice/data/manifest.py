@@ -58,12 +58,21 @@ from motionsplice.errors import ManifestError, MotionDataError, MotionspliceErro
 #                                     # knock 0.85-1.15, drink and other 0.75-1.25)
 #   effector = "palm"                 # optional: palm (default) | wrist | fingertip meets the target
 #
-# Each apex gives one example, split from the clip around it (see split_examples).
+#   [[actions]]                       # many takes: `files` instead of `file` (one of the two)
+#   id = "reach"; hand = "right"; kind = "reach"; mirror = true
+#   files = ["reach/*.bvh",           # glob patterns (sorted; each must match a file) and paths;
+#            {file = "reach/r07.bvh", frames = [10, 200], apex = [88], mirror = false}]
+#                                     # a table gives one file its own frames / apex / mirror
+#                                     # (replacing the glob's entry for that file); `frames` and
+#                                     # `apex` are per file only, `mirror` is the entry's default
+#
+# Each apex gives one example, split from the clip around it (see split_examples); with
+# `files`, apexes are detected per file.
 
 _TOP_KEYS = {"name", "root", "scale", "height_m", "fps", "retarget", "reference", "partition",
              "locomotion", "actions", "description"}  # fmt: skip
 _LOCO_KEYS = {"id", "file", "frames", "loop", "cycle", "scale", "height_m", "description"}
-_ACTION_KEYS = {"id", "hand", "kind", "file", "frames", "apex", "mirror", "window_s", "scale", "height_m",
+_ACTION_KEYS = {"id", "hand", "kind", "file", "files", "frames", "apex", "mirror", "window_s", "scale", "height_m",
                 "tempo_range", "effector",
                 "description"}  # fmt: skip
 
@@ -91,6 +100,53 @@ def _typed(table: dict, key: str, types, where: str, default=None, required: boo
     return value
 
 
+_TAKE_KEYS = {"file", "frames", "apex", "mirror"}
+
+
+def _takes(entry: dict, where: str, base: Path) -> list[dict]:
+    """An action's files as one table per take ({"file", "frames", "apex", "mirror"}).
+
+    `file` gives one take with the entry's own frames/apex/mirror; `files` gives paths, glob
+    patterns (relative to base, sorted) and tables with per-file settings.
+    """
+    if ("file" in entry) == ("files" in entry):
+        raise _fail(where, "give 'file' (one take) or 'files' (a list of takes), exactly one")
+    if "file" in entry:
+        _typed(entry, "file", str, where, required=True)
+        return [{k: entry[k] for k in _TAKE_KEYS if k in entry}]
+    for key in ("frames", "apex"):
+        if key in entry:
+            raise _fail(where, f"'{key}' is per file with 'files': write {{file = ..., {key} = [...]}} in the list")
+    items = entry["files"]
+    if not isinstance(items, list) or not items:
+        raise _fail(where, f"'files' must be a non-empty list of paths, glob patterns or tables, got {items!r}")
+    mirror = entry.get("mirror", False)
+    takes: dict[str, dict] = {}  # by path: a table replaces the glob's entry for its file
+    explicit: list[dict] = []
+    for k, item in enumerate(items):
+        if isinstance(item, str):
+            if any(c in item for c in "*?["):
+                matches = sorted(p for p in base.glob(item) if p.is_file())
+                if not matches:
+                    raise _fail(where, f"files[{k}]: pattern {item!r} matches no file in {str(base)!r}")
+                for path in matches:
+                    rel = path.relative_to(base).as_posix()
+                    takes.setdefault(rel, {"file": rel, "mirror": mirror})
+            else:
+                takes.setdefault(item, {"file": item, "mirror": mirror})
+        elif isinstance(item, dict):
+            take_where = f"{where}: files[{k}]"
+            _check_keys(item, _TAKE_KEYS, take_where)
+            file = _typed(item, "file", str, take_where, required=True)
+            _typed(item, "mirror", bool, take_where, False)
+            takes.pop(Path(file).as_posix(), None)
+            takes.pop(file, None)
+            explicit.append({"mirror": mirror, **item})
+        else:
+            raise _fail(where, f"files[{k}] must be a path, a glob pattern or a table, got {item!r}")
+    return list(takes.values()) + explicit
+
+
 def _frame_list(table: dict, key: str, where: str, length: int | None = None) -> list[int] | None:
     value = table.get(key)
     if value is None:
@@ -114,11 +170,14 @@ class _Source:
         return round((file_frame - self.start) * fps / self.file_fps)
 
 
-def _load_source(entry: dict, where: str, base: Path, manifest: dict, fps: float) -> _Source:
+def _load_source(entry: dict, where: str, base: Path, manifest: dict, fps: float, take: dict | None = None) -> _Source:
+    """The clip of a locomotion entry, or of one take of an action entry (take: from `_takes`)."""
     from motionsplice.core.body_partition import PartitionError, canonical_joint_names
     from motionsplice.core.bvh import load_bvh
     from motionsplice.core.clip import as_method_rig
 
+    if take is not None:
+        entry = {**{k: v for k, v in entry.items() if k not in _TAKE_KEYS and k != "files"}, **take}
     file = _typed(entry, "file", str, where, required=True)
     path = base / file
     if not path.is_file():
@@ -274,13 +333,13 @@ def split_examples(
 
 
 def _build_action_examples(
-    entry: dict, where: str, src: _Source, partition: BodyPartition, fps: float
+    entry: dict, where: str, take: dict, src: _Source, partition: BodyPartition, fps: float
 ) -> list[ActionExample]:
     hand, kind = entry["hand"], entry["kind"]
     window_s = _typed(entry, "window_s", (int, float), where, 1.0)
     if not window_s > 0:
         raise _fail(where, f"window_s must be positive, got {window_s!r}")
-    apex_file = _frame_list(entry, "apex", where)
+    apex_file = _frame_list(take, "apex", where)
     clip = src.clip
     if apex_file is not None:
         if not apex_file:
@@ -288,15 +347,15 @@ def _build_action_examples(
         apexes = np.array([src.to_db_frame(f, fps) for f in apex_file])
         bad = [f for f, a in zip(apex_file, apexes, strict=True) if not 0 <= a < clip.num_frames]
         if bad:
-            raise _fail(where, f"apex frames {bad} outside 'frames'")
+            raise _fail(where, f"{take['file']!r}: apex frames {bad} outside 'frames'")
     else:
         apexes = detect_apex_frames(clip, partition, hand, kind)
         if len(apexes) == 0:
-            raise _fail(where, f"no {hand}-hand apex found; give 'apex' frames")
+            raise _fail(where, f"{take['file']!r}: no {hand}-hand apex found; give 'apex' frames")
     examples = []
     for example, apex, first in split_examples(clip, partition, hand, apexes, window_s):
         file_frame = src.start + round(first * src.file_fps / fps)
-        source = f"{entry['file']}@{file_frame}"
+        source = f"{take['file']}@{file_frame}"
         examples.append(ActionExample(example, apex, source))
     return examples
 
@@ -366,6 +425,7 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
             raise _fail(where, f"duplicate locomotion id {lid!r}")
         loco_ids.add(lid)
     seen_actions: set[tuple[str, str]] = set()
+    action_takes: dict[int, list[dict]] = {}
     for i, entry in enumerate(action_entries):
         where = entry_where("actions", i, entry)
         _check_keys(entry, _ACTION_KEYS, where)
@@ -373,14 +433,14 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
         hand = _typed(entry, "hand", str, where, required=True)
         kind = _typed(entry, "kind", str, where, "other")
         entry.setdefault("kind", kind)
-        _typed(entry, "file", str, where, required=True)
         _typed(entry, "mirror", bool, where, False)
+        action_takes[i] = _takes(entry, where, base)
         if hand not in HANDS:
             raise _fail(where, f"unknown hand {hand!r}; use one of {list(HANDS)}")
         if kind not in ACTION_KINDS:
             raise _fail(where, f"unknown kind {kind!r}; use one of {list(ACTION_KINDS)}")
         if (hand, aid) in seen_actions:
-            raise _fail(where, f"duplicate {hand}-hand action {aid!r}")
+            raise _fail(where, f"duplicate {hand}-hand action {aid!r} (several takes: files = [...] in one entry)")
         tempo = entry.get("tempo_range")
         if tempo is not None and not (
             isinstance(tempo, list)
@@ -399,12 +459,15 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
     if reference_id not in loco_ids:
         raise _fail(name, f"reference {reference_id!r} is not a locomotion id")
 
-    sources = {}
-    for kind, entries in (("locomotion", loco_entries), ("actions", action_entries)):
-        for i, entry in enumerate(entries):
-            sources[(kind, i)] = _load_source(entry, entry_where(kind, i, entry), base, data, fps)
+    sources = {}  # (kind, entry index, take index) -> source
+    for i, entry in enumerate(loco_entries):
+        sources[("locomotion", i, 0)] = _load_source(entry, entry_where("locomotion", i, entry), base, data, fps)
+    for i, entry in enumerate(action_entries):
+        for k, take in enumerate(action_takes[i]):
+            where = entry_where("actions", i, entry)
+            sources[("actions", i, k)] = _load_source(entry, where, base, data, fps, take)
     ref_index = next(i for i, e in enumerate(loco_entries) if e["id"] == reference_id)
-    skeleton = sources[("locomotion", ref_index)].clip.skeleton
+    skeleton = sources[("locomotion", ref_index, 0)].clip.skeleton
     try:
         partition = partition_skeleton(skeleton, overrides)
     except PartitionError as err:
@@ -424,21 +487,23 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
     locomotion = {}
     for i, entry in enumerate(loco_entries):
         where = entry_where("locomotion", i, entry)
-        src = sources[("locomotion", i)]
+        src = sources[("locomotion", i, 0)]
         locomotion[entry["id"]] = _build_locomotion(entry, where, src, partition_for(src.clip, where), fps)
     actions: dict[str, dict[str, Action]] = {hand: {} for hand in HANDS}
     for i, entry in enumerate(action_entries):
         where = entry_where("actions", i, entry)
-        src = sources[("actions", i)]
-        examples = _build_action_examples(entry, where, src, partition_for(src.clip, where), fps)
         hand, aid = entry["hand"], entry["id"]
+        other = "left" if hand == "right" else "right"
         options = {
             "tempo_range": tuple(float(v) for v in entry["tempo_range"]) if "tempo_range" in entry else None,
             "effector": entry.get("effector"),
         }
-        actions[hand].setdefault(aid, Action(aid, hand, entry["kind"], [], **options)).examples.extend(examples)
-        if entry.get("mirror", False):
-            other = "left" if hand == "right" else "right"
+        for k, take in enumerate(action_takes[i]):
+            src = sources[("actions", i, k)]
+            examples = _build_action_examples(entry, where, take, src, partition_for(src.clip, where), fps)
+            actions[hand].setdefault(aid, Action(aid, hand, entry["kind"], [], **options)).examples.extend(examples)
+            if not take.get("mirror", False):
+                continue
             mirrored = [ActionExample(mirror(ex.clip), ex.apex_frame, f"{ex.source} (mirrored)") for ex in examples]
             if retarget:  # the mirror of an asymmetric rig is another rig: back onto the reference
                 mirrored = [
