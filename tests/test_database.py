@@ -267,3 +267,34 @@ def test_info_reports_errors_with_exit_code(tmp_path, capsys):
     bad.write_text('name = "x"\n')
     assert cli.main(["info", str(bad)]) == 1
     assert "locomotion" in capsys.readouterr().err
+
+
+def test_clips_list_the_speed_splices_travel(db):
+    """GET /v1/clips' speed is the splice's (at the default 1.75 m character), measured from the
+    frames of a plain splice: on CMU the rig stands 1.45 m, so the walk's 1.70 m/s in the
+    database is 2.05 m/s in a splice."""
+    from motionsplice.data.database import ground_speed_mps
+    from motionsplice.method.request import SpliceRequest
+    from motionsplice.method.splicer import Splicer
+    from motionsplice.server.backend import Backend
+
+    splicer = Splicer(db)
+    listed = {c["id"]: c["speed_mps"] for c in Backend(db, splicer).clips_json()["locomotion"]}
+    for lid in ("walk", "run"):
+        clip = splicer.splice(SpliceRequest(lid, 8.0)).clip
+        travelled = ground_speed_mps(clip, loopable=False)  # along the path (the run's loop curves)
+        assert listed[lid] == pytest.approx(travelled, rel=0.01), lid
+    assert listed["walk"] == pytest.approx(2.05, abs=0.02)
+
+
+def test_ground_speed_of_a_clip_is_unbiased_by_its_smoothing():
+    """A root moving at exactly 1.2 m/s for 3 s is 1.2 m/s (the 0.5 s smoothing shortens the path)."""
+    from motionsplice.core.clip import Clip
+    from motionsplice.core.skeleton import Skeleton
+    from motionsplice.data.database import ground_speed_mps
+
+    t = np.arange(181) / 60.0
+    root = np.stack([0.03 * np.sin(2 * np.pi * t), np.full_like(t, 1.0), 1.2 * t], axis=-1)  # with sway
+    sk = Skeleton(("root", "a"), np.array([-1, 0]), np.array([[0, 0, 0], [0, 1, 0]], dtype=float))
+    clip = Clip(sk, root, np.tile([0.0, 0.0, 0.0, 1.0], (181, 2, 1)), 60.0)
+    assert ground_speed_mps(clip, loopable=False) == pytest.approx(1.2, rel=0.005)

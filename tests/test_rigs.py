@@ -10,16 +10,19 @@ onto the walk must put the palm on its target, measured from the frames.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from motionsplice.core import quat
 from motionsplice.core.body_partition import partition_summary
 from motionsplice.core.clip import character_frame, from_character_frame
+from motionsplice.core.stature import measured_standing_height
 from motionsplice.data.manifest import load_manifest
 from motionsplice.errors import ManifestError
 from motionsplice.method.request import HandTask, SpliceRequest
 from motionsplice.method.splicer import Splicer
-from rig_styles import STYLES, write_session, write_takes
+from rig_styles import STYLES, builtin_motion, carry, write_session, write_takes
 
 CONTACT_TOL_M = 0.02
 
@@ -193,3 +196,39 @@ def test_take_errors_name_the_file(unity_takes, files, extra, message):
     folder, _ = unity_takes
     with pytest.raises(ManifestError, match=message):
         load_manifest(_takes_manifest(folder, STYLES["unity"], files, extra))
+
+
+# -- units, height and speed from the motion ---------------------------------------------------------
+
+
+UNIT_SETTINGS = {  # manifest line -> how `info` says the units were decided
+    "scale = 0.01": "scale = 0.01 m per unit",
+    'units = "cm"': "units = 'cm' (centimetres)",
+    "": "centimetres, guessed from a standing height of",
+    "height_m = 1.75": "height_m = 1.75 (standing height",
+}
+
+
+@pytest.mark.parametrize("setting", list(UNIT_SETTINGS), ids=["scale", "units", "guessed", "height"])
+def test_units_and_height_come_from_the_motion_not_a_lying_rest_pose(unity_takes, setting):
+    """The issue's rig lies on its back in its rest pose (0.3 m tall): its standing height, its
+    walk's speed and the size of a splice come from the motion it stands in."""
+    folder, _ = unity_takes
+    style = STYLES["unity"]
+    text = _takes_manifest(folder, style, '["session/reach_*.bvh"]').read_text()
+    path = folder / "units.toml"
+    path.write_text(text.replace(f"scale = {style.unit_m}", setting))
+    db = load_manifest(path)
+    assert db.skeleton.height() < 0.5  # the rest pose gives no standing height
+    # the same rig standing upright in its rest pose is this tall (in metres)
+    walk_m, _ = builtin_motion()
+    upright = carry(walk_m, replace(style, rest_turn=None)).skeleton.height()
+    standing = 1.75 if setting.startswith("height") else upright
+    assert db.standing_height_m() == pytest.approx(standing, rel=0.015)
+    walk = db.locomotion["walk"]
+    assert walk.speed_mps == pytest.approx(1.3 * db.standing_height_m() / upright, rel=0.02)
+    assert walk.units.startswith(UNIT_SETTINGS[setting]), walk.units
+    # a splice at 1.75 m stands 1.75 m tall in its frames
+    splicer = Splicer(db)
+    clip = splicer.splice(SpliceRequest("walk", 3.0)).clip
+    assert measured_standing_height(clip, splicer.partition) == pytest.approx(1.75, rel=0.02)

@@ -19,13 +19,14 @@ import math
 import os
 import re
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 
 from motionsplice.core import quat
 from motionsplice.core.clip import Clip
 from motionsplice.core.skeleton import Skeleton
-from motionsplice.errors import BVHError
+from motionsplice.errors import BVHError, MotionspliceError
 
 CMU_UNIT_M = 0.056444  # cgspeed CMU conversion: one unit is (1/0.45)*2.54 cm
 
@@ -286,32 +287,100 @@ def _read_motion(f, body_bytes: int, first_line: int, frames: int, width: int, p
     return values
 
 
-def _scale_factor(skeleton_u: Skeleton, scale: float | None, height_m: float | None, path: str) -> float:
-    if scale is not None and height_m is not None:
-        raise BVHError("give scale or height_m, not both", None, path)
-    if height_m is not None:
-        if not (np.isfinite(height_m) and height_m > 0):
-            raise BVHError(f"height_m must be a positive number, got {height_m}", None, path)
-        rig_height = skeleton_u.height()
-        if rig_height <= 0:
-            raise BVHError("cannot scale by height: the rest pose has zero height", None, path)
-        return float(height_m) / rig_height
+# Metres per file unit of the unit hints a manifest or caller may give.
+UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "cmu": CMU_UNIT_M}
+_UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres", "in": "inches", "cmu": "CMU cgspeed units"}
+
+
+def guess_unit(standing_height: float) -> str:
+    """The unit hint (a key of UNITS_M) of a rig standing this many file units tall."""
+    if 0.5 <= standing_height <= 3.0:
+        return "m"
+    if 15.0 <= standing_height <= 45.0:
+        return "cmu"
+    if 50.0 <= standing_height <= 300.0:
+        return "cm"
+    if 500.0 <= standing_height <= 3000.0:
+        return "mm"
+    raise BVHError(
+        f"cannot guess the units of a rig standing {standing_height:.3g} units tall; give scale, units or height_m"
+    )
+
+
+def unit_name(unit: str) -> str:
+    return _UNIT_NAMES[unit]
+
+
+def file_standing_height(clip_u: Clip) -> tuple[float, str]:
+    """(standing height in file units, how it was found) of a clip as read: the rest pose's when
+    it stands upright, else measured in the motion (`core.stature.rig_height`)."""
+    from motionsplice.core.body_partition import partition_skeleton
+    from motionsplice.core.clip import as_method_rig
+    from motionsplice.core.stature import rig_height
+
+    rig = as_method_rig(clip_u)
+    return rig_height(rig, partition_skeleton(rig.skeleton))
+
+
+def _scale_factor(
+    clip_u: Callable[[], Clip], scale: float | None, height_m: float | None, units: str | None, path: str
+) -> tuple[float, str]:
+    """(metres per file unit, how it was decided); clip_u() is the clip in file units."""
+    given = [k for k, v in (("scale", scale), ("height_m", height_m), ("units", units)) if v is not None]
+    if len(given) > 1:
+        raise BVHError(f"give one of scale, height_m and units, not {' and '.join(given)}", None, path)
+    if units is not None:
+        if units not in UNITS_M:
+            raise BVHError(f"unknown units {units!r}; use one of {list(UNITS_M)}", None, path)
+        return UNITS_M[units], f"units = {units!r} ({unit_name(units)})"
     if scale is not None:
         if not (np.isfinite(scale) and scale > 0):
             raise BVHError(f"scale must be a positive number, got {scale}", None, path)
-        return float(scale)
-    return 1.0
+        return float(scale), f"scale = {scale:g} m per unit"
+    if height_m is not None and not (np.isfinite(height_m) and height_m > 0):
+        raise BVHError(f"height_m must be a positive number, got {height_m}", None, path)
+    try:
+        standing, how = file_standing_height(clip_u())
+    except MotionspliceError as err:
+        what = "scale by height" if height_m is not None else "guess the units"
+        raise BVHError(f"cannot {what}: {err}; give scale or units", None, path) from None
+    if height_m is not None:
+        if standing <= 0:
+            raise BVHError("cannot scale by height: the rig has zero height", None, path)
+        return float(height_m) / standing, f"height_m = {height_m:g} (standing height {standing:.4g} units, {how})"
+    unit = guess_unit(standing)
+    return UNITS_M[unit], f"{unit_name(unit)}, guessed from a standing height of {standing:.4g} units ({how})"
 
 
-def load_bvh(path: str | os.PathLike, scale: float | None = None, height_m: float | None = None) -> Clip:
+def load_bvh(
+    path: str | os.PathLike,
+    scale: float | None = None,
+    height_m: float | None = None,
+    units: str | None = None,
+    guess_units: bool = False,
+) -> Clip:
     """Read a BVH file into a Clip in metres.
 
     scale:    metres per file unit (e.g. CMU_UNIT_M for the cgspeed CMU files, 0.01 for cm).
-    height_m: alternatively, the standing height (rest pose, end sites included) to scale to.
-    Neither:  the file's units are taken as metres.
+    height_m: alternatively, the standing height to scale to: the rest pose's (end sites
+              included) when it stands upright, else measured in the motion (`core.stature`).
+    units:    alternatively, a unit hint: "m", "cm", "mm", "in" or "cmu" (UNITS_M).
+    None:     the file's units are taken as metres; guess_units=True guesses them from the
+              standing height instead (`guess_unit`). `load_bvh_with_units` also says which.
     The frame rate is snapped to an integer when within 0.01% of one.
     Raises BVHError (with the line number where there is one) for any malformed file.
     """
+    return load_bvh_with_units(path, scale, height_m, units, guess_units)[0]
+
+
+def load_bvh_with_units(
+    path: str | os.PathLike,
+    scale: float | None = None,
+    height_m: float | None = None,
+    units: str | None = None,
+    guess_units: bool = False,
+) -> tuple[Clip, str]:
+    """`load_bvh`, and a line saying how the file's units were decided (for `motionsplice info`)."""
     path_s = str(path)
     try:
         with open(path, "rb") as f:
@@ -362,8 +431,11 @@ def load_bvh(path: str | os.PathLike, scale: float | None = None, height_m: floa
     skeleton_u = Skeleton(
         tuple(names), np.asarray(parents, dtype=np.int64), np.asarray(offsets, dtype=float), ends, tuple(channels)
     )
-    factor = _scale_factor(skeleton_u, scale, height_m, path_s)
-    return clip_from_channels(skeleton_u, values, snap_fps(frame_time), factor)
+    fps = snap_fps(frame_time)
+    if scale is None and height_m is None and units is None and not guess_units:
+        return clip_from_channels(skeleton_u, values, fps), "metres (no scale, height_m or units given)"
+    factor, how = _scale_factor(lambda: clip_from_channels(skeleton_u, values, fps), scale, height_m, units, path_s)
+    return clip_from_channels(skeleton_u, values, fps, factor), how
 
 
 def _expect_blank_rest(lines: _Lines) -> None:

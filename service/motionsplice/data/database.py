@@ -27,7 +27,8 @@ class Locomotion:
     clip: Clip  # 60 fps; one seamless cycle when loopable
     loopable: bool
     contacts: FootContacts
-    speed_mps: float  # mean ground speed of the root
+    speed_mps: float  # mean ground speed of the root, at the database rig's height
+    units: str = ""  # how the source file's units were decided (manifests), e.g. "units = 'cm'"
 
 
 @dataclass
@@ -67,8 +68,14 @@ class MotionDatabase:
     locomotion: dict[str, Locomotion]
     actions: dict[str, dict[str, Action]] = field(default_factory=lambda: {"left": {}, "right": {}})
     two_handed: list[TwoHandedSample] = field(default_factory=list)
+    # standing height of the rig, metres (`core.stature.rig_height`); None: the rest pose's
+    height_m: float | None = None
 
     # -- helpers -------------------------------------------------------------------------
+    def standing_height_m(self) -> float:
+        """The rig's standing height: what character heights scale from."""
+        return float(self.height_m) if self.height_m is not None else self.skeleton.height()
+
     def action(self, hand: str, action_id: str) -> Action:
         """The action of one hand, or RequestError naming what exists."""
         if hand not in HANDS:
@@ -91,7 +98,7 @@ class MotionDatabase:
             "name": self.name,
             "fps": self.fps,
             "joints": len(self.skeleton.names),
-            "height_m": round(self.skeleton.height(), 4),
+            "height_m": round(self.standing_height_m(), 4),
             "locomotion": {
                 lid: {
                     "frames": loco.clip.num_frames,
@@ -126,9 +133,11 @@ def ground_speed_mps(clip: Clip, loopable: bool) -> float:
     ground = clip.root_pos[:, [0, 2]]
     if loopable:
         return float(np.linalg.norm(ground[-1] - ground[0]) / clip.duration_s)
-    # a 0.5 s moving average removes the side-to-side sway of the pelvis
+    # a 0.5 s moving average removes the side-to-side sway of the pelvis; the smoothed path is
+    # width - 1 frames shorter, so its length is divided by the time it covers
     width = max(1, int(0.5 * clip.fps))
     kernel = np.ones(width) / width
     if len(ground) > width:
         ground = np.stack([np.convolve(ground[:, i], kernel, mode="valid") for i in range(2)], axis=-1)
-    return float(np.linalg.norm(np.diff(ground, axis=0), axis=-1).sum() / clip.duration_s)
+    covered_s = (len(ground) - 1) / clip.fps
+    return float(np.linalg.norm(np.diff(ground, axis=0), axis=-1).sum() / covered_s)

@@ -34,8 +34,11 @@ from motionsplice.errors import ManifestError, MotionDataError, MotionspliceErro
 #
 #   name = "cmu-subset"               # required
 #   root = "../../../shared/mocap/cmu"  # optional
-#   scale = 0.056444                  # metres per file unit; or height_m = 1.75 (per clip); default:
-#                                     # bvh.load_bvh's own guess
+#   scale = 0.056444                  # metres per file unit; or units = "cm" (m, cm, mm, in, cmu);
+#                                     # or height_m = 1.75 (each clip scaled to that standing height:
+#                                     # its rest pose's if upright, else measured in its motion);
+#                                     # default: units guessed from the standing height. An entry's
+#                                     # own scale / units / height_m replaces the manifest's.
 #   fps = 60                          # database rate (default 60)
 #   retarget = true                   # clips with the reference rig's topology are put on its
 #                                     # skeleton (rotations kept, root translation scaled by leg length)
@@ -69,11 +72,12 @@ from motionsplice.errors import ManifestError, MotionDataError, MotionspliceErro
 # Each apex gives one example, split from the clip around it (see split_examples); with
 # `files`, apexes are detected per file.
 
-_TOP_KEYS = {"name", "root", "scale", "height_m", "fps", "retarget", "reference", "partition",
+_UNIT_KEYS = ("scale", "height_m", "units")
+_TOP_KEYS = {"name", "root", "scale", "height_m", "units", "fps", "retarget", "reference", "partition",
              "locomotion", "actions", "description"}  # fmt: skip
-_LOCO_KEYS = {"id", "file", "frames", "loop", "cycle", "scale", "height_m", "description"}
+_LOCO_KEYS = {"id", "file", "frames", "loop", "cycle", "scale", "height_m", "units", "description"}
 _ACTION_KEYS = {"id", "hand", "kind", "file", "files", "frames", "apex", "mirror", "window_s", "scale", "height_m",
-                "tempo_range", "effector",
+                "units", "tempo_range", "effector",
                 "description"}  # fmt: skip
 
 
@@ -165,6 +169,7 @@ class _Source:
     clip: Clip  # database rate, canonical names
     file_fps: float
     start: int  # first file frame kept
+    units: str = ""  # how the file's units were decided (`bvh.load_bvh_with_units`)
 
     def to_db_frame(self, file_frame: int, fps: float) -> int:
         return round((file_frame - self.start) * fps / self.file_fps)
@@ -173,7 +178,7 @@ class _Source:
 def _load_source(entry: dict, where: str, base: Path, manifest: dict, fps: float, take: dict | None = None) -> _Source:
     """The clip of a locomotion entry, or of one take of an action entry (take: from `_takes`)."""
     from motionsplice.core.body_partition import PartitionError, canonical_joint_names
-    from motionsplice.core.bvh import load_bvh
+    from motionsplice.core.bvh import UNITS_M, load_bvh_with_units
     from motionsplice.core.clip import as_method_rig
 
     if take is not None:
@@ -182,15 +187,22 @@ def _load_source(entry: dict, where: str, base: Path, manifest: dict, fps: float
     path = base / file
     if not path.is_file():
         raise _fail(where, f"file {str(path)!r} not found")
-    scale = _typed(entry, "scale", (int, float), where, manifest.get("scale"))
-    height = _typed(entry, "height_m", (int, float), where, manifest.get("height_m"))
-    if scale is not None and height is not None:
-        raise _fail(where, "give scale or height_m, not both")
+    # the entry's own unit setting replaces the manifest's; with none, the units are guessed
+    own = [k for k in _UNIT_KEYS if k in entry]
+    units_from = entry if own else manifest
+    scale = _typed(units_from, "scale", (int, float), where)
+    height = _typed(units_from, "height_m", (int, float), where)
+    units = _typed(units_from, "units", str, where)
+    given = [k for k in _UNIT_KEYS if k in units_from]
+    if len(given) > 1:
+        raise _fail(where, f"give one of scale, height_m and units, not {' and '.join(given)}")
     for key, value in (("scale", scale), ("height_m", height)):
         if value is not None and not value > 0:
             raise _fail(where, f"{key} must be positive, got {value!r}")
+    if units is not None and units not in UNITS_M:
+        raise _fail(where, f"unknown units {units!r}; use one of {list(UNITS_M)}")
     try:
-        clip = load_bvh(path, scale=scale, height_m=height)
+        clip, how = load_bvh_with_units(path, scale=scale, height_m=height, units=units, guess_units=True)
     except MotionspliceError as err:
         raise _fail(where, f"cannot read {file!r}: {err}") from None
     frames = _frame_list(entry, "frames", where, 2) or [0, clip.num_frames]
@@ -206,7 +218,7 @@ def _load_source(entry: dict, where: str, base: Path, manifest: dict, fps: float
     except (PartitionError, MotionDataError) as err:
         raise _fail(where, f"{file!r}: {err}") from None
     file_fps = clip.fps
-    return _Source(clip.resample(fps), file_fps, start)
+    return _Source(clip.resample(fps), file_fps, start, how)
 
 
 def _on_reference(clip: Clip, reference: Skeleton) -> Clip:
@@ -245,7 +257,7 @@ def _build_locomotion(entry: dict, where: str, src: _Source, partition: BodyPart
                 raise _fail(where, f"loop = true but {err}") from None
         clip = close_cycle(clip.slice(first, last + 1), partition)
         contacts = detect_cycle_contacts(clip, partition)
-    return Locomotion(entry["id"], clip, loop, contacts, ground_speed_mps(clip, loop))
+    return Locomotion(entry["id"], clip, loop, contacts, ground_speed_mps(clip, loop), src.units)
 
 
 def detect_apex_frames(
@@ -513,4 +525,7 @@ def load_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
             if target.kind != entry["kind"]:
                 raise _fail(where, f"mirrored {other}-hand action {aid!r} has kind {target.kind!r}")
             target.examples.extend(mirrored)
-    return MotionDatabase(db_name, skeleton, partition, fps, locomotion, actions, [])
+    from motionsplice.core.stature import rig_height
+
+    height_m, _ = rig_height(locomotion[reference_id].clip, partition)
+    return MotionDatabase(db_name, skeleton, partition, fps, locomotion, actions, [], height_m=height_m)

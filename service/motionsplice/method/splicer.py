@@ -333,7 +333,7 @@ class Splicer:
         self.modes = modes
         self.limits = Limits() if limits is None else limits
         self.ease_s = float(ease_s)
-        self.base_height_m = float(db.skeleton.height())
+        self.base_height_m = db.standing_height_m()  # what character heights scale from
         self._trunk = np.asarray(self.partition.trunk, dtype=np.int64)
         self._base_joint = base_joint(self.partition)
         self.alignments = precompute_alignments(db, rotation=modes.alignment)

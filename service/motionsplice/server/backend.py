@@ -18,7 +18,7 @@ from motionsplice.core.skeleton import Skeleton
 from motionsplice.data.database import MotionDatabase
 from motionsplice.data.sources import load_database
 from motionsplice.method.action_space import ActionSpace
-from motionsplice.method.request import SpliceRequest
+from motionsplice.method.request import Character, SpliceRequest
 from motionsplice.method.retargeting import height_scale
 from motionsplice.method.splicer import Splicer, SpliceResult
 
@@ -56,7 +56,7 @@ class Backend:
 
     def skeleton_at(self, height_m: float) -> Skeleton:
         """The database's rig scaled to a character height (what a splice at that height uses)."""
-        return self.db.skeleton.scaled(height_scale(self.db.skeleton.height(), height_m))
+        return self.db.skeleton.scaled(height_scale(self.db.standing_height_m(), height_m))
 
     def skeleton_json(self, sk: Skeleton) -> dict:
         """Joints (name, parent, offset, layer) and the rest pose of a rig with the database's joints."""
@@ -71,18 +71,22 @@ class Backend:
             for j, name in enumerate(sk.names)
         ]
         return {
-            "height_m": round(float(sk.height()), JSON_DECIMALS),
+            # the rig's standing height scaled with it (a rest pose need not stand: not sk.height())
+            "height_m": round(self.db.standing_height_m() * _scale_of(sk, self.db.skeleton), JSON_DECIMALS),
             "fps": float(self.db.fps),
             "joints": joints,
             "rest_pose": np.round(sk.rest_positions(), JSON_DECIMALS).tolist(),
         }
 
     def clips_json(self) -> dict:
+        # speeds as splices travel them: at the default character height (a walk's speed scales
+        # with the character), not at the database rig's own
+        to_default = Character().height_m / self.db.standing_height_m()
         locomotion = [
             {
                 "id": loco.id,
                 "duration_s": float(loco.clip.duration_s),
-                "speed_mps": float(loco.speed_mps),
+                "speed_mps": float(loco.speed_mps * to_default),
                 "fps": float(loco.clip.fps),
                 "loopable": bool(loco.loopable),
             }
@@ -101,6 +105,12 @@ class Backend:
         """The hand's goal hull at a character height (character frame, metres); with a locomotion
         (and the other hand's action), the hull a splice with that context tests targets against."""
         return self.splicer.action_space(hand, action, height_m, locomotion=locomotion, other_action=other_action)
+
+
+def _scale_of(skeleton: Skeleton, reference: Skeleton) -> float:
+    """The uniform scale that makes reference into skeleton (same joints)."""
+    ref = float(np.linalg.norm(reference.offsets))
+    return float(np.linalg.norm(skeleton.offsets)) / ref if ref > 0 else 1.0
 
 
 BackendLoader = Callable[[Settings], Backend]

@@ -103,7 +103,10 @@ class SkeletonResponse(BaseModel):
 class LocomotionInfo(BaseModel):
     id: str
     duration_s: float
-    speed_mps: float
+    speed_mps: float = Field(
+        description="Ground speed a splice of it travels at the default character height (1.75 m); "
+        "it scales with the height"
+    )
     fps: float
     loopable: bool
 
