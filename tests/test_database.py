@@ -239,7 +239,9 @@ def test_info_on_a_bvh_clip(cmu_dir):
     info = json.loads(run.stdout)
     assert info["joints"] == 31 and info["frames"] == 312 and info["file_frames"] == 313
     assert info["fps"] == 120.0 and info["duration_s"] == pytest.approx(311 / 120, abs=1e-3)
-    assert info["unit"] == "CMU cgspeed units" and 1.3 < info["height_m"] < 1.6
+    assert info["unit"].startswith("CMU cgspeed units, guessed from a standing height of 25.6")
+    assert 1.3 < info["height_m"] < 1.6 and info["height_from"] == "rest pose (upright)"
+    assert 1.3 < info["standing_height_m"] < 1.6 and info["speed_mps"] == pytest.approx(1.71, abs=0.02)
     assert len(info["contacts"]["left"]) == 3 and len(info["contacts"]["right"]) == 3
     text = _cli("info", str(cmu_dir / "131_01.bvh"))
     assert text.returncode == 0 and "renamed to canonical" in text.stdout
@@ -258,6 +260,10 @@ def test_info_on_the_manifest(cmu_dir, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert len(summary["actions"]["right"]["punch"]["examples"]) == 4
     assert summary["locomotion"]["run"]["loopable"] is True
+    # real capture: four punches whose apexes nearly lie in a plane; one drink has no hull
+    assert any(w.startswith("right punch: goal hull is a sliver") for w in summary["warnings"])
+    assert any(w.startswith("right drink: no goal hull") for w in summary["warnings"])
+    assert summary["locomotion"]["walk"]["splice_speed_mps"] == pytest.approx(2.05, abs=0.02)
 
 
 def test_info_reports_errors_with_exit_code(tmp_path, capsys):

@@ -10,6 +10,7 @@ onto the walk must put the palm on its target, measured from the frames.
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -232,3 +233,47 @@ def test_units_and_height_come_from_the_motion_not_a_lying_rest_pose(unity_takes
     splicer = Splicer(db)
     clip = splicer.splice(SpliceRequest("walk", 3.0)).clip
     assert measured_standing_height(clip, splicer.partition) == pytest.approx(1.75, rel=0.02)
+
+
+# -- motionsplice info on a manifest and on its baked archive ----------------------------------------
+
+
+def test_info_prints_partition_examples_hulls_units_and_warnings(unity_takes, tmp_path, capsys):
+    from motionsplice import cli
+
+    folder, _ = unity_takes
+    style = STYLES["unity"]
+    # the raises for the right hand; a left-hand action of three takes only: too few for a hull
+    three = ", ".join(f'{{file = "session/reach_0{k}.bvh", apex = [50]}}' for k in range(3))
+    manifest = _takes_manifest(
+        folder, style, '["session/reach_*.bvh"]', f'\n[[actions]]\nid = "wave"\nhand = "left"\nfiles = [{three}]\n'
+    )
+    manifest.write_text(manifest.read_text().replace(f"scale = {style.unit_m}", 'units = "cm"'))
+    assert cli.main(["info", str(manifest), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    part = report["partition"]
+    assert part["right_hand"] == "RightHand" and "RightForeArm" in part["right_arm"]
+    assert len(part["lower"]) == 9 and "Head" in part["trunk"]  # joint_Root folded away
+    hull = report["actions"]["right"]["raise"]["hull"]
+    assert len(report["actions"]["right"]["raise"]["examples"]) == 8 and hull["vertices"] == 8
+    assert hull["volume_m3"] > 1e-3 and hull["thickness_m"] > 0.05
+    (lo, hi) = np.array(hull["bounds_m"])
+    assert np.all(hi > lo) and 0.8 < lo[1] < hi[1] < 2.2  # apex heights of a 1.65 m rig, in metres
+    assert report["actions"]["left"]["wave"]["hull"] is None
+    assert report["warnings"] == [
+        "left wave: no goal hull (left action 'wave' has too few distinct examples for a goal hull); "
+        "targets cannot be aimed at"
+    ]
+    walk = report["locomotion"]["walk"]
+    assert walk["units"] == "units = 'cm' (centimetres)" and walk["standing_height_m"] == pytest.approx(1.65, abs=0.02)
+    # the text says the same
+    assert cli.main(["info", str(manifest)]) == 0
+    out = capsys.readouterr().out
+    for line in ("right_arm", "8 apexes", "warning: left wave: no goal hull", "units: units = 'cm'"):
+        assert line in out, line
+    # a baked archive, by its suffix and by any other name, reports the same
+    for name in ("takes.npz", "takes.db"):
+        assert cli.main(["bake", str(tmp_path / name), "--data", str(manifest)]) == 0
+        capsys.readouterr()
+        assert cli.main(["info", str(tmp_path / name), "--json"]) == 0
+        assert json.loads(capsys.readouterr().out) == report, name

@@ -57,24 +57,10 @@ def _info_arguments(parser: argparse.ArgumentParser) -> None:
     units = parser.add_mutually_exclusive_group()
     units.add_argument("--scale", type=float, default=None, help="BVH: metres per file unit")
     units.add_argument("--height-m", type=float, default=None, help="BVH: scale to this standing height")
+    units.add_argument("--units", default=None, choices=("m", "cm", "mm", "in", "cmu"), help="BVH: the file's unit")
     parser.add_argument(
         "--frames", type=int, nargs=2, metavar=("START", "STOP"), default=None, help="BVH: frames [START, STOP)"
     )
-
-
-def guess_unit_m(file_height: float) -> tuple[float, str]:
-    """Metres per file unit from a rig's rest height in file units, with the reason."""
-    from motionsplice.core.bvh import CMU_UNIT_M
-
-    if 0.5 <= file_height <= 3.0:
-        return 1.0, "metres"
-    if 15.0 <= file_height <= 45.0:
-        return CMU_UNIT_M, "CMU cgspeed units"
-    if 50.0 <= file_height <= 300.0:
-        return 0.01, "centimetres"
-    if 500.0 <= file_height <= 3000.0:
-        return 0.001, "millimetres"
-    raise MotionspliceError(f"cannot guess the units of a rig {file_height:.3g} units tall; pass --scale or --height-m")
 
 
 def bvh_summary(
@@ -82,26 +68,28 @@ def bvh_summary(
     scale: float | None = None,
     height_m: float | None = None,
     frames: Sequence[int] | None = None,
+    units: str | None = None,
 ) -> dict:
-    """Joints, frames, fps, duration, height and foot contacts of one BVH file."""
+    """Joints, frames, fps, duration, units, standing height, speed and foot contacts of one BVH file."""
     from motionsplice.core.body_partition import canonical_joint_names, partition_skeleton, partition_summary
-    from motionsplice.core.bvh import load_bvh
+    from motionsplice.core.bvh import load_bvh_with_units
+    from motionsplice.core.clip import as_method_rig
     from motionsplice.core.footsteps import detect_foot_contacts
+    from motionsplice.core.stature import measured_standing_height, rig_height
+    from motionsplice.data.database import ground_speed_mps
 
-    unit = "given"
-    if scale is None and height_m is None:
-        scale, unit = guess_unit_m(load_bvh(path).skeleton.height())
-    clip = load_bvh(path, scale=scale, height_m=height_m)
+    clip, unit = load_bvh_with_units(path, scale=scale, height_m=height_m, units=units, guess_units=True)
     total = clip.num_frames
     start, stop = (0, total) if frames is None else frames
     if not 0 <= start < stop <= total:
         raise MotionspliceError(f"frames [{start}, {stop}) outside the file's {total} frames")
-    clip = clip.slice(start, stop)
+    clip = as_method_rig(clip.slice(start, stop))
     canonical = canonical_joint_names(clip.skeleton)
     renamed = canonical.names != clip.skeleton.names
     clip = clip.with_(skeleton=canonical)
     partition = partition_skeleton(clip.skeleton)
     contacts = detect_foot_contacts(clip, partition) if clip.num_frames >= 3 else None
+    height, how = rig_height(clip, partition)
     return {
         "file": str(path),
         "joints": clip.skeleton.num_joints,
@@ -113,7 +101,10 @@ def bvh_summary(
         "fps": round(clip.fps, 4),
         "duration_s": round(clip.duration_s, 4),
         "unit": unit,
-        "height_m": round(clip.skeleton.height(), 4),
+        "height_m": round(height, 4),
+        "height_from": how,
+        "standing_height_m": round(measured_standing_height(clip, partition), 4),
+        "speed_mps": round(ground_speed_mps(clip, loopable=False), 4),
         "partition": partition_summary(clip.skeleton, partition),
         "contacts": None if contacts is None else contacts.to_dict(),
     }
@@ -127,7 +118,10 @@ def _print_bvh(info: dict) -> None:
     print(f"  frames    {info['frames']} of {info['file_frames']} (from frame {info['first_frame']})")
     print(f"  fps       {info['fps']:g}")
     print(f"  duration  {info['duration_s']:.3f} s")
-    print(f"  height    {info['height_m']:.3f} m (rest pose; units: {info['unit']})")
+    print(f"  units     {info['unit']}")
+    print(f"  height    {info['height_m']:.3f} m ({info['height_from']}); standing in the motion "
+          f"{info['standing_height_m']:.3f} m")  # fmt: skip
+    print(f"  speed     {info['speed_mps']:.2f} m/s (root over the ground)")
     part = info["partition"]
     print(f"  hands     {part['left_hand']} / {part['right_hand']}; feet {part['left_foot']} / {part['right_foot']}")
     c = info["contacts"]
@@ -137,9 +131,68 @@ def _print_bvh(info: dict) -> None:
             print(f"  {side:5s} foot contacts ({len(c[side])}): {spans}")
 
 
+def database_report(db) -> dict:
+    """`MotionDatabase.summary` plus what a new user checks first: the partition per layer; per
+    locomotion its units, standing height and speed (the database rig's and a splice's at the
+    default 1.75 m); per action and hand its examples and goal hull (volume, bounds, thickness);
+    and warnings for hulls that cannot be built or are slivers."""
+    import numpy as np
+
+    from motionsplice.core.body_partition import partition_summary
+    from motionsplice.core.stature import measured_standing_height
+    from motionsplice.method.request import Character
+    from motionsplice.method.splicer import Splicer
+
+    summary = db.summary()
+    summary["partition"] = partition_summary(db.skeleton, db.partition)
+    to_default = Character().height_m / db.standing_height_m()
+    for lid, loco in db.locomotion.items():
+        summary["locomotion"][lid].update(
+            units=loco.units,
+            standing_height_m=round(measured_standing_height(loco.clip, db.partition), 4),
+            splice_speed_mps=round(loco.speed_mps * to_default, 4),
+        )
+    warnings: list[str] = []
+    splicer = Splicer(db)
+    for hand, actions in summary["actions"].items():
+        for aid, act in actions.items():
+            try:
+                space = splicer.action_space(hand, aid)
+            except MotionspliceError as err:
+                act["hull"] = None
+                warnings.append(f"{hand} {aid}: no goal hull ({err}); targets cannot be aimed at")
+                continue
+            act["hull"] = {
+                "vertices": space.num_vertices,
+                "volume_m3": round(space.volume_m3, 6),
+                "bounds_m": [[round(float(v), 4) for v in row] for row in space.bounds],
+                "thickness_m": round(space.thickness_m, 4),
+            }
+            extent = float(np.max(space.bounds[1] - space.bounds[0]))
+            if space.thickness_m < SLIVER_THICKNESS_M or space.thickness_m < SLIVER_SHARE * extent:
+                warnings.append(
+                    f"{hand} {aid}: goal hull is a sliver ({space.thickness_m * 100:.1f} cm thick, "
+                    f"{extent * 100:.0f} cm long): targets off it are out of reach; add examples that spread it"
+                )
+    summary["warnings"] = warnings
+    return summary
+
+
+# A goal hull thinner than this, or than this share of its length, is a sliver.
+SLIVER_THICKNESS_M = 0.05
+SLIVER_SHARE = 0.1
+
+
 def _print_database(summary: dict) -> None:
     print(f"database {summary['name']!r}: {summary['joints']} joints, {summary['fps']:g} fps, "
-          f"height {summary['height_m']:.3f} m, {summary['two_handed']} two-handed samples")  # fmt: skip
+          f"standing height {summary['height_m']:.3f} m, {summary['two_handed']} two-handed samples")  # fmt: skip
+    part = summary.get("partition")
+    if part:
+        print("partition")
+        for layer in ("lower", "trunk", "left_arm", "right_arm"):
+            print(f"  {layer:9s} ({len(part[layer]):2d}) {_shortened(part[layer], 12)}")
+        keys = ("pelvis", "head", "left_hand", "right_hand", "left_foot", "right_foot")
+        print("  joints    " + ", ".join(f"{k} {part[k]}" for k in keys))
     print("locomotion")
     for lid, loco in summary["locomotion"].items():
         c = loco["contacts"]
@@ -148,6 +201,11 @@ def _print_database(summary: dict) -> None:
             f"{'loop' if loco['loopable'] else 'once'}  {loco['speed_mps']:.2f} m/s  "
             f"contacts L{len(c['left'])} R{len(c['right'])}"
         )
+        if "standing_height_m" in loco:
+            print(
+                f"  {'':18s} stands {loco['standing_height_m']:.3f} m; a splice at 1.75 m travels "
+                f"{loco['splice_speed_mps']:.2f} m/s" + (f"; units: {loco['units']}" if loco["units"] else "")
+            )
     print("actions")
     for hand, actions in summary["actions"].items():
         for aid, act in actions.items():
@@ -155,6 +213,16 @@ def _print_database(summary: dict) -> None:
             apexes = _shortened([f"{e['apex_frame']}/{e['frames']}" for e in examples])
             print(f"  {hand:5s} {aid:12s} {act['kind']:6s} {len(examples)} examples (apex/frames): {apexes}")
             print(f"        sources: {_shortened([e['source'] for e in examples], 4)}")
+            hull = act.get("hull")
+            if hull:
+                (x0, y0, z0), (x1, y1, z1) = hull["bounds_m"]
+                print(
+                    f"        hull: {hull['vertices']} apexes, {hull['volume_m3'] * 1e3:.2f} litres, "
+                    f"{hull['thickness_m'] * 100:.1f} cm thick, x {x0:.2f}..{x1:.2f} y {y0:.2f}..{y1:.2f} "
+                    f"z {z0:.2f}..{z1:.2f} m"
+                )
+    for warning in summary.get("warnings", []):
+        print(f"warning: {warning}")
 
 
 def _shortened(items: list[str], keep: int = 8) -> str:
@@ -167,7 +235,7 @@ def _shortened(items: list[str], keep: int = 8) -> str:
 def _info(args: argparse.Namespace) -> int:
     path = args.path
     if path is not None and path != "builtin" and Path(path).suffix.lower() == ".bvh":
-        info = bvh_summary(path, args.scale, args.height_m, args.frames)
+        info = bvh_summary(path, args.scale, args.height_m, args.frames, args.units)
         if args.json:
             print(json.dumps(info, indent=1))
         else:
@@ -175,7 +243,7 @@ def _info(args: argparse.Namespace) -> int:
         return 0
     from motionsplice.data.sources import load_database
 
-    summary = load_database(path, root=args.root).summary()
+    summary = database_report(load_database(path, root=args.root))
     if args.json:
         print(json.dumps(summary, indent=1))
     else:

@@ -10,11 +10,20 @@ from motionsplice.data.database import MotionDatabase
 BUILTIN = "builtin"
 
 
+def _is_zip(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            return f.read(4) == b"PK\x03\x04"
+    except OSError:
+        return False
+
+
 def load_database(source: str | os.PathLike | None = None, root: str | os.PathLike | None = None) -> MotionDatabase:
     """The database a source names.
 
-    None or "builtin": the built-in, generated database; a path ending in .npz: an archive
-    written by `motionsplice bake` (`archive.save_database`); any other path: a TOML manifest,
+    None or "builtin": the built-in, generated database; a path ending in .npz (or any file that
+    is a zip archive): an archive written by `motionsplice bake` (`archive.save_database`); any
+    other path: a TOML manifest,
     whose clip paths are relative to root when given (`manifest.load_manifest`).
     """
     if source is None or str(source) == BUILTIN:
@@ -22,7 +31,7 @@ def load_database(source: str | os.PathLike | None = None, root: str | os.PathLi
 
         return builtin.build_builtin_database()
     path = Path(source)
-    if path.suffix.lower() == ".npz":
+    if path.suffix.lower() == ".npz" or _is_zip(path):  # a baked archive by any name
         from motionsplice.data.archive import load_database_archive
 
         return load_database_archive(path)

@@ -223,6 +223,19 @@ class ActionSpace:
         """(2, 3): per-axis minimum and maximum of the vertices."""
         return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
 
+    @property
+    def volume_m3(self) -> float:
+        """The hull's volume: the sum of its tetrahedra's."""
+        v = self.vertices[self.tetrahedra]  # (T, 4, 3)
+        edges = v[:, 1:] - v[:, :1]
+        return float(np.abs(np.linalg.det(edges)).sum() / 6.0)
+
+    @property
+    def thickness_m(self) -> float:
+        """The hull's width across its thinnest facet direction (small: a sliver)."""
+        heights = self.vertices @ self.facet_normals.T  # (V, M)
+        return float((heights.max(axis=0) - heights.min(axis=0)).min())
+
     def contains(self, points: np.ndarray) -> bool | np.ndarray:
         """Whether each point (3,) or (N, 3) lies inside the hull (boundary counts as inside)."""
         pts = np.asarray(points, dtype=float)
