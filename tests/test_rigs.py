@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from motionsplice.core import quat
 from motionsplice.core.body_partition import partition_summary
+from motionsplice.core.bvh import save_bvh
 from motionsplice.core.clip import character_frame, from_character_frame
 from motionsplice.core.stature import measured_standing_height
 from motionsplice.data.manifest import load_manifest
@@ -277,3 +278,50 @@ def test_info_prints_partition_examples_hulls_units_and_warnings(unity_takes, tm
         capsys.readouterr()
         assert cli.main(["info", str(tmp_path / name), "--json"]) == 0
         assert json.loads(capsys.readouterr().out) == report, name
+
+
+# -- mixed frame rates --------------------------------------------------------------------------------
+
+
+def test_sources_at_24_30_50_60_120_fps_mix_in_one_database(tmp_path):
+    """The walk at 30 fps, the takes at 24, 50, 60 and 120 fps (as a studio's sessions come): one
+    database at 60 fps whose walk, apexes and given apex frames land where the all-60 fps one has them."""
+    style = STYLES["mixamo"]
+    rates = [24, 50, 60, 120, 24, 50, 60, 120]
+    walk_m, reaches = builtin_motion()
+    for folder, walk_fps, take_fps in (("same", 60, [60] * 8), ("mixed", 30, rates)):
+        (tmp_path / folder).mkdir()
+        save_bvh(carry(walk_m.resample(walk_fps), style), tmp_path / folder / "walk.bvh", precision=6)
+        for k, (clip, fps) in enumerate(zip(reaches, take_fps, strict=True)):
+            save_bvh(carry(clip.resample(fps), style), tmp_path / folder / f"reach_{k:02d}.bvh", precision=6)
+    # one take's apex given in its own file's frames: 1.0 s is frame 24 at 24 fps, 120 at 120 fps
+    dbs = {}
+    for folder, take_fps in (("same", [60] * 8), ("mixed", rates)):
+        table = f'{{file = "reach_03.bvh", apex = [{take_fps[3]}]}}'
+        path = tmp_path / folder / "m.toml"
+        path.write_text(
+            f'name = "{folder}"\nscale = 1.0\n[[locomotion]]\nid = "walk"\nfile = "walk.bvh"\nloop = true\n'
+            f'[[actions]]\nid = "reach"\nhand = "right"\nkind = "reach"\nfiles = ["reach_0[0-2].bvh", {table}, '
+            '"reach_0[4-7].bvh"]\n'
+        )
+        dbs[folder] = load_manifest(path)
+    same, mixed = dbs["same"], dbs["mixed"]
+    assert mixed.fps == 60 and all(e.clip.fps == 60 for e in mixed.actions["right"]["reach"].examples)
+    walk_same, walk_mixed = same.locomotion["walk"], mixed.locomotion["walk"]
+    assert walk_mixed.clip.fps == 60
+    assert walk_mixed.speed_mps == pytest.approx(walk_same.speed_mps, rel=0.01)
+    assert walk_mixed.clip.duration_s == pytest.approx(walk_same.clip.duration_s, abs=2 / 30)
+
+    def apex_times(db):
+        out = []
+        for e in db.actions["right"]["reach"].examples:
+            file, frame = e.source.rsplit("@", 1)
+            k = int(file[6:8])
+            out.append((k, e.apex_frame / 60 + int(frame) / (rates[k] if db is mixed else 60)))
+        return dict(out)
+
+    times_same, times_mixed = apex_times(same), apex_times(mixed)
+    assert sorted(times_mixed) == list(range(8))
+    for k in range(8):  # within a frame of the slowest file
+        assert times_mixed[k] == pytest.approx(times_same[k], abs=1.5 / 24), k
+    assert times_mixed[3] == pytest.approx(1.0, abs=1 / 120)  # the given apex: one second into its file
