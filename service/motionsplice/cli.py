@@ -48,12 +48,21 @@ def subcommand(name: str, help: str, add_arguments: Callable[[argparse.ArgumentP
 # -- info ---------------------------------------------------------------------------------------
 
 
+def _root_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--root",
+        default=os.environ.get("MOTIONSPLICE_DATA_ROOT") or None,
+        help="manifest: folder its clip paths are relative to, replacing its `root` "
+        "(default: $MOTIONSPLICE_DATA_ROOT, as for serve)",
+    )
+
+
 def _info_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "path", nargs="?", default=None, help="a .bvh clip, a .toml database manifest, or 'builtin' (default)"
     )
     parser.add_argument("--json", action="store_true", help="print JSON instead of text")
-    parser.add_argument("--root", default=None, help="manifest: folder its clip paths are relative to")
+    _root_argument(parser)
     units = parser.add_mutually_exclusive_group()
     units.add_argument("--scale", type=float, default=None, help="BVH: metres per file unit")
     units.add_argument("--height-m", type=float, default=None, help="BVH: scale to this standing height")
@@ -278,7 +287,7 @@ def _splice_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--left", default=None, metavar="SPEC", help="left hand: " + hand_help)
     parser.add_argument("--right", default=None, metavar="SPEC", help="right hand: " + hand_help)
     parser.add_argument("--data", default=None, help="a .toml manifest or .npz archive (default: built-in database)")
-    parser.add_argument("--root", default=None, help="manifest: folder its clip paths are relative to")
+    _root_argument(parser)
     parser.add_argument("--height", type=float, default=None, help="character height in metres (default 1.75)")
     parser.add_argument("--start", default=None, metavar="X,Y,Z", help="start position, metres (default 0,0,0)")
     parser.add_argument("--heading", type=float, default=None, help="start heading, degrees; 0 faces +Z")
@@ -383,6 +392,7 @@ def _splice(args: argparse.Namespace) -> int:
 def _bake_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", help="path of the .npz archive to write")
     parser.add_argument("--data", default=None, help="a .toml manifest to bake instead of the built-in database")
+    _root_argument(parser)
 
 
 @subcommand("bake", "write a database (built-in by default) as a .npz archive the server loads fast", _bake_arguments)
@@ -390,7 +400,7 @@ def _bake(args: argparse.Namespace) -> int:
     from motionsplice.data.archive import save_database
     from motionsplice.data.sources import load_database
 
-    db = load_database(args.data)
+    db = load_database(args.data, root=args.root)
     save_database(db, args.out)
     print(f"baked database {db.name!r} to {args.out}")
     return 0

@@ -107,6 +107,14 @@ def _typed(table: dict, key: str, types, where: str, default=None, required: boo
 _TAKE_KEYS = {"file", "frames", "apex", "mirror"}
 
 
+def _relative_to(base: Path) -> str:
+    """Where clip paths were looked for, and how to point elsewhere (for not-found errors)."""
+    return (
+        f"clip paths are relative to {str(base)!r}: the manifest's `root`, or --root / "
+        "MOTIONSPLICE_DATA_ROOT when given"
+    )
+
+
 def _takes(entry: dict, where: str, base: Path) -> list[dict]:
     """An action's files as one table per take ({"file", "frames", "apex", "mirror"}).
 
@@ -132,7 +140,7 @@ def _takes(entry: dict, where: str, base: Path) -> list[dict]:
             if any(c in item for c in "*?["):
                 matches = sorted(p for p in base.glob(item) if p.is_file())
                 if not matches:
-                    raise _fail(where, f"files[{k}]: pattern {item!r} matches no file in {str(base)!r}")
+                    raise _fail(where, f"files[{k}]: pattern {item!r} matches no file ({_relative_to(base)})")
                 for path in matches:
                     rel = path.relative_to(base).as_posix()
                     takes.setdefault(rel, {"file": rel, "mirror": mirror})
@@ -186,7 +194,7 @@ def _load_source(entry: dict, where: str, base: Path, manifest: dict, fps: float
     file = _typed(entry, "file", str, where, required=True)
     path = base / file
     if not path.is_file():
-        raise _fail(where, f"file {str(path)!r} not found")
+        raise _fail(where, f"file {str(path)!r} not found ({_relative_to(base)})")
     # the entry's own unit setting replaces the manifest's; with none, the units are guessed
     own = [k for k in _UNIT_KEYS if k in entry]
     units_from = entry if own else manifest
