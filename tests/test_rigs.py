@@ -325,3 +325,41 @@ def test_sources_at_24_30_50_60_120_fps_mix_in_one_database(tmp_path):
     for k in range(8):  # within a frame of the slowest file
         assert times_mixed[k] == pytest.approx(times_same[k], abs=1.5 / 24), k
     assert times_mixed[3] == pytest.approx(1.0, abs=1 / 120)  # the given apex: one second into its file
+
+
+@pytest.mark.parametrize(("style", "prefix"), [("humanik", "Character1_"), ("rigify", "DEF-")])
+def test_a_prefix_every_joint_shares_is_no_part_of_the_names(tmp_path, style, prefix):
+    """Maya's Character1_LeftArm and Rigify's DEF-upper_arm.L partition as LeftArm and upper_arm.L do."""
+    base = STYLES[style]
+    joints = tuple(
+        replace(j, name=prefix + j.name, parent=None if j.parent is None else prefix + j.parent) for j in base.joints
+    )
+    write_session(replace(base, joints=joints), tmp_path)
+    db = load_manifest(_manifest(tmp_path, base))
+    got = partition_summary(db.skeleton, db.partition)
+    for side in ("left", "right"):
+        s = side.capitalize()
+        assert (got[f"{side}_hand"], got[f"{side}_elbow"], got[f"{side}_shoulder"]) == (
+            f"{s}Hand",
+            f"{s}ForeArm",
+            f"{s}Arm",
+        )
+        assert (got[f"{side}_hip"], got[f"{side}_foot"]) == (f"{s}UpLeg", f"{s}Foot")
+    assert len(db.actions["left"]["reach"].examples) == 8  # mirrored: the sides pair up under the prefix
+
+
+def test_position_channels_that_move_are_an_error_naming_the_joint(tmp_path):
+    """6 channels whose bone lengths change frame to frame (a stretchy export) cannot be moved rigidly."""
+    from motionsplice.core.bvh import load_bvh
+
+    style = STYLES["humanik"]
+    walk, _ = write_session(style, tmp_path)
+    clip = load_bvh(walk, scale=style.unit_m)
+    moving = clip.local_translation.copy()
+    j = clip.skeleton.index("LeftForeArm")
+    moving[:, j] *= 1.0 + 0.05 * np.sin(np.arange(clip.num_frames) / 10.0)[:, None]  # the upper arm stretches
+    save_bvh(clip.with_(local_translation=moving), walk, scale=style.unit_m, precision=6)
+    with pytest.raises(
+        ManifestError, match=r"locomotion\[0\] \(id 'walk'\): 'walk\.bvh': position channels of LeftForeArm"
+    ):
+        load_manifest(_manifest(tmp_path, style))
