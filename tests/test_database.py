@@ -239,7 +239,9 @@ def test_info_on_a_bvh_clip(cmu_dir):
     info = json.loads(run.stdout)
     assert info["joints"] == 31 and info["frames"] == 312 and info["file_frames"] == 313
     assert info["fps"] == 120.0 and info["duration_s"] == pytest.approx(311 / 120, abs=1e-3)
-    assert info["unit"] == "CMU cgspeed units" and 1.3 < info["height_m"] < 1.6
+    assert info["unit"].startswith("CMU cgspeed units, guessed from a standing height of 25.6")
+    assert 1.3 < info["height_m"] < 1.6 and info["height_from"] == "rest pose (upright)"
+    assert 1.3 < info["standing_height_m"] < 1.6 and info["speed_mps"] == pytest.approx(1.71, abs=0.02)
     assert len(info["contacts"]["left"]) == 3 and len(info["contacts"]["right"]) == 3
     text = _cli("info", str(cmu_dir / "131_01.bvh"))
     assert text.returncode == 0 and "renamed to canonical" in text.stdout
@@ -258,6 +260,10 @@ def test_info_on_the_manifest(cmu_dir, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert len(summary["actions"]["right"]["punch"]["examples"]) == 4
     assert summary["locomotion"]["run"]["loopable"] is True
+    # real capture: four punches whose apexes nearly lie in a plane; one drink has no hull
+    assert any(w.startswith("right punch: goal hull is a sliver") for w in summary["warnings"])
+    assert any(w.startswith("right drink: no goal hull") for w in summary["warnings"])
+    assert summary["locomotion"]["walk"]["splice_speed_mps"] == pytest.approx(2.05, abs=0.02)
 
 
 def test_info_reports_errors_with_exit_code(tmp_path, capsys):
@@ -267,3 +273,34 @@ def test_info_reports_errors_with_exit_code(tmp_path, capsys):
     bad.write_text('name = "x"\n')
     assert cli.main(["info", str(bad)]) == 1
     assert "locomotion" in capsys.readouterr().err
+
+
+def test_clips_list_the_speed_splices_travel(db):
+    """GET /v1/clips' speed is the splice's (at the default 1.75 m character), measured from the
+    frames of a plain splice: on CMU the rig stands 1.45 m, so the walk's 1.70 m/s in the
+    database is 2.05 m/s in a splice."""
+    from motionsplice.data.database import ground_speed_mps
+    from motionsplice.method.request import SpliceRequest
+    from motionsplice.method.splicer import Splicer
+    from motionsplice.server.backend import Backend
+
+    splicer = Splicer(db)
+    listed = {c["id"]: c["speed_mps"] for c in Backend(db, splicer).clips_json()["locomotion"]}
+    for lid in ("walk", "run"):
+        clip = splicer.splice(SpliceRequest(lid, 8.0)).clip
+        travelled = ground_speed_mps(clip, loopable=False)  # along the path (the run's loop curves)
+        assert listed[lid] == pytest.approx(travelled, rel=0.01), lid
+    assert listed["walk"] == pytest.approx(2.05, abs=0.02)
+
+
+def test_ground_speed_of_a_clip_is_unbiased_by_its_smoothing():
+    """A root moving at exactly 1.2 m/s for 3 s is 1.2 m/s (the 0.5 s smoothing shortens the path)."""
+    from motionsplice.core.clip import Clip
+    from motionsplice.core.skeleton import Skeleton
+    from motionsplice.data.database import ground_speed_mps
+
+    t = np.arange(181) / 60.0
+    root = np.stack([0.03 * np.sin(2 * np.pi * t), np.full_like(t, 1.0), 1.2 * t], axis=-1)  # with sway
+    sk = Skeleton(("root", "a"), np.array([-1, 0]), np.array([[0, 0, 0], [0, 1, 0]], dtype=float))
+    clip = Clip(sk, root, np.tile([0.0, 0.0, 0.0, 1.0], (181, 2, 1)), 60.0)
+    assert ground_speed_mps(clip, loopable=False) == pytest.approx(1.2, rel=0.005)
