@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import itertools
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from motionsplice.core import quat
-from motionsplice.core.kinematics import forward_kinematics
+from motionsplice.core.kinematics import chain_transforms, forward_kinematics
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.errors import MotionDataError, MotionspliceError
 
@@ -84,6 +85,13 @@ class Clip:
     def global_rotations(self) -> np.ndarray:
         """(F, J, 4) world joint orientations."""
         return self.global_transforms()[1]
+
+    def joint_transforms(self, joints: Sequence[int], rotations: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """World (positions (F, n, 3), rotations (F, n, 4)) of a few joints only: FK along their
+        chains (an effector or a clavicle needs a quarter of a rig's joints); same values as
+        `global_transforms` at those joints."""
+        offsets = self.skeleton.offsets if self.local_translation is None else self.local_translation
+        return chain_transforms(self.skeleton.parents, self.root_pos, self.local_rot, offsets, joints, rotations)
 
     def end_site_positions(self) -> dict[int, np.ndarray]:
         """World positions (F, 3) of each end site, keyed by its joint index."""

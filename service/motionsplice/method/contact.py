@@ -43,8 +43,9 @@ class Effector:
         return positions[:, self.joint] + quat.rotate(rotations[:, self.joint], self.offset_m)
 
     def of_clip(self, clip: Clip) -> np.ndarray:
-        pos, rot = clip.global_transforms()
-        return self.positions(pos, rot)
+        """(F, 3) the effector's world path (FK along its joint's chain only)."""
+        pos, rot = clip.joint_transforms([self.joint])
+        return pos[:, 0] + quat.rotate(rot[:, 0], self.offset_m)
 
     def scaled(self, factor: float) -> Effector:
         return Effector(self.kind, self.joint, self.joint_name, self.offset_m * factor)
@@ -154,11 +155,18 @@ def track_target(
     parent_j = int(sk.parents[upper_j])
     window = clip.slice(first, last + 1)
     base = window.local_rot
-    base_pos, base_rot = window.global_transforms()
-    g_parent, g_upper = base_rot[:, parent_j], base_rot[:, upper_j]
+    # FK of the joints read here only (their chains: a quarter of the rig), slots as in `joints`
+    joints = [parent_j, upper_j, fore_j, effector.joint]
+
+    def arm(c: Clip) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        pos, rot = c.joint_transforms(joints)
+        end = pos[:, 3] + quat.rotate(rot[:, 3], effector.offset_m)
+        return pos[:, 1], pos[:, 2], end, rot[:, 0], rot[:, 1]
+
+    _, _, base_end, g_parent, g_upper = arm(window)
     goal = np.broadcast_to(np.asarray(target, dtype=float), (last - first + 1, 3))
     limit = np.radians(max_angle_deg)
-    residual = np.linalg.norm(effector.positions(base_pos, base_rot) - goal, axis=-1)
+    residual = np.linalg.norm(base_end - goal, axis=-1)
 
     def corrected(d_shoulder: np.ndarray, d_elbow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # world deltas about the shoulder, then about the elbow after the shoulder's turn:
@@ -174,8 +182,8 @@ def track_target(
     local = base.copy()
     for _ in range(passes):
         local[:, upper_j], local[:, fore_j] = corrected(d_s, d_e)
-        pos, rot = window.with_(local_rot=local).global_transforms()
-        step_s, step_e = two_bone_ik(pos[:, upper_j], pos[:, fore_j], effector.positions(pos, rot), goal)
+        upper_pos, fore_pos, end, _, _ = arm(window.with_(local_rot=local))
+        step_s, step_e = two_bone_ik(upper_pos, fore_pos, end, goal)
         # the IK's convention (forearm' = s e forearm) in corrected()'s: D_s' = s D_s, D_e' = s e D_e s^-1
         d_e = quat.mul(step_s, quat.mul(step_e, quat.mul(d_e, quat.conj(step_s))))
         d_s = quat.mul(step_s, d_s)
@@ -201,8 +209,7 @@ def track_target(
             partial = quat.slerp(np.broadcast_to(quat.IDENTITY, (len(where), 4)), correction, fade)
             out_rot[where, joint] = quat.mul(partial, clip.local_rot[where, joint])
     out = clip.with_(local_rot=out_rot)
-    pos, rot = out.slice(first, last + 1).global_transforms()
-    error = np.linalg.norm(effector.positions(pos, rot) - goal, axis=-1)
+    error = np.linalg.norm(arm(out.slice(first, last + 1))[2] - goal, axis=-1)
     return out, Tracking(
         (first, last),
         float(np.degrees(quat.angle_between(d_s, quat.IDENTITY).max())),

@@ -1039,7 +1039,7 @@ class Splicer:
             trunk_delta = trunk_deviation(rot[:, self._trunk], blended.local_rot[0, self._trunk])
             pelvis_delta = pelvis_turn(rot[:, 0], blended.local_rot[0, 0])
             clavicle = int(self.db.skeleton.parents[int(self.partition.shoulder(plan.hand))])
-            world = sampled.global_rotations()[:, clavicle]
+            world = sampled.joint_transforms([clavicle])[1][:, 0]
             _, rest = character_frame(blended.slice(0, 1), self.partition)  # where the actor faced at rest
             source_clavicle = quat.mul(self._arm_turn(plan.pairing), quat.mul(quat.conj(rest[0]), world))
         else:  # the paper: the action's own trunk, aligned, replaces the locomotion's (eased by `active`)
@@ -1178,15 +1178,17 @@ class Splicer:
             raw[:, self._base_joint] = carry_pelvis_turn(
                 loco.local_rot[:, 0], base.headings, turn, raw[:, self._base_joint]
             )
-            world = loco.with_(local_rot=raw).global_rotations()  # the spliced chest
-        for hand, track in tracks.items():
+            parents = loco.skeleton.parents
+            chests = [int(parents[parents[int(self.partition.shoulder(h))]]) for h in tracks]
+            world = loco.with_(local_rot=raw).joint_transforms(chests)[1]  # the spliced chest(s) only
+        for slot, (hand, track) in enumerate(tracks.items()):
             arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
             action_arm = track.rotations[:, arm].copy()
             if additive:  # each acting arm attached so it points as in its capture
                 upper = int(self.partition.shoulder(hand))
                 clavicle = int(loco.skeleton.parents[upper])
                 # the clavicle's world rotation with the action's own clavicle on the spliced chest
-                action_clavicle = quat.mul(world[:, int(loco.skeleton.parents[clavicle])], track.rotations[:, clavicle])
+                action_clavicle = quat.mul(world[:, slot], track.rotations[:, clavicle])
                 spliced = quat.mul(quat.conj(base.facings), action_clavicle)
                 slot = int(np.nonzero(arm == upper)[0][0])
                 action_arm[:, slot] = quat.mul(arm_attachment(spliced, track.source_clavicle), action_arm[:, slot])
@@ -1203,9 +1205,16 @@ class Splicer:
         action's at a frame: what a transition there has to close."""
         frame = int(np.clip(frame, 1, loco.num_frames - 1))
         plain = loco.slice(frame - 1, frame + 1)
-        acting = plain.with_(local_rot=plain.local_rot.copy())
-        acting.local_rot[:, arm] = raw[frame - 1 : frame + 1, arm]
-        a, b = effector.of_clip(plain), effector.of_clip(acting)
+        acting = plain.local_rot.copy()
+        acting[:, arm] = raw[frame - 1 : frame + 1, arm]
+        # both poses in one FK call (frames are independent): plain's two frames, then acting's
+        lt = plain.local_translation
+        both = plain.with_(
+            root_pos=np.tile(plain.root_pos, (2, 1)),
+            local_rot=np.concatenate([plain.local_rot, acting]),
+            local_translation=None if lt is None else np.tile(lt, (2, 1, 1)),
+        )
+        a, b = np.split(effector.of_clip(both), 2)
         return float(np.linalg.norm(a[1] - b[1])), float(np.linalg.norm(np.diff(a - b, axis=0)) * loco.fps)
 
     def _layered_turn(
@@ -1341,13 +1350,11 @@ class Splicer:
         """Errors measured on the finished clip at the effector: to the requested target
         (contact_error_m, never 0 for a target outside reach) and to the aimed point (aim_error_m);
         the time the effector spends within 2 cm of the requested target."""
-        pos, rot = clip.global_transforms()
         view = self._view(report["height_m"])
         for hand, info in report["hands"].items():
             if info["target"] is None:
                 continue
-            effector = view.actions[(hand, info["action"])].effector
-            path = effector.positions(pos, rot)
+            path = view.actions[(hand, info["action"])].effector.of_clip(clip)
             frame = int(np.clip(round(info["contact_time_s"] * clip.fps), 0, clip.num_frames - 1))
             target = np.asarray(info["target"])
             distance = np.linalg.norm(path - target, axis=-1)
