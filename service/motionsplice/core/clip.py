@@ -105,10 +105,11 @@ class Clip:
         lt = None if self.local_translation is None else self.local_translation[s]
         return replace(self, root_pos=self.root_pos[s], local_rot=self.local_rot[s], local_translation=lt)
 
-    def sample(self, times_s: np.ndarray) -> Clip:
+    def sample(self, times_s: np.ndarray, joints: np.ndarray | None = None) -> Clip:
         """The clip at arbitrary times (clamped to its range): slerp per joint, lerp for the root.
 
-        The result's fps is kept; callers that resample set it (see `resample`).
+        The result's fps is kept; callers that resample set it (see `resample`). joints: slerp
+        only these (a caller that reads only them); the others hold the frame before each time.
         """
         times = np.atleast_1d(np.asarray(times_s, dtype=float))
         if times.ndim != 1 or not np.isfinite(times).all():
@@ -123,7 +124,11 @@ class Clip:
         i1 = np.minimum(i0 + 1, self.num_frames - 1)
         a = (t - i0)[:, None]
         root = self.root_pos[i0] * (1 - a) + self.root_pos[i1] * a
-        rot = quat.slerp(self.local_rot[i0], self.local_rot[i1], a)
+        if joints is None:
+            rot = quat.slerp(self.local_rot[i0], self.local_rot[i1], a)
+        else:
+            rot = self.local_rot[i0]
+            rot[:, joints] = quat.slerp(self.local_rot[i0][:, joints], self.local_rot[i1][:, joints], a)
         lt = None
         if self.local_translation is not None:
             lt = self.local_translation[i0] * (1 - a[..., None]) + self.local_translation[i1] * a[..., None]

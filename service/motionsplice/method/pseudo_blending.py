@@ -339,6 +339,7 @@ class ApexEvaluator:
             )
             self._apex = stack.local_rot[:, apex][:, self._blended]
             self._reference = stack.local_rot[:, 0][:, self._blended]
+            self._apex_and_reference = np.concatenate([self._apex, self._reference], axis=1)  # (K, 2n, 4)
         else:
             self._blended = self._joints
             self._apex = stack.local_rot[:, apex][:, self._joints]
@@ -350,14 +351,16 @@ class ApexEvaluator:
         """Blended (and placed in context) local rotations of the evaluated joints, (n, 4)."""
         w = _check_weights(weights, self.stack.num_examples)
         active = np.nonzero(np.abs(w) > 1e-12)[0]
-        rot = blend_rotations(self._apex[active], w[active])
         if self.context is None or self.context.pose is None:
-            return rot
+            return blend_rotations(self._apex[active], w[active])
+        # the apex and the reference pose in one average (each joint's mean is its own)
+        n = len(self._blended)
+        both = blend_rotations(self._apex_and_reference[active], w[active])
         joints = self.stack.skeleton.num_joints
         apex = np.broadcast_to(quat.IDENTITY, (joints, 4)).copy()
         reference = apex.copy()
-        apex[self._blended] = rot
-        reference[self._blended] = blend_rotations(self._reference[active], w[active])
+        apex[self._blended] = both[:n]
+        reference[self._blended] = both[n:]
         return np.asarray(self.context.pose(apex, reference), dtype=float)[self._joints]
 
     def __call__(self, weights: np.ndarray) -> np.ndarray:

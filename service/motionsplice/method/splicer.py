@@ -993,16 +993,16 @@ class Splicer:
                 flat = out.reshape(n, skeleton.num_joints, 4)
                 spliced = flat.copy()
                 spliced[:, 0] = root_rot
-                zeros = np.zeros((n, 3))
-                parents, offsets = skeleton.parents, skeleton.offsets
-                spliced_clavicle = quat.mul(
-                    quat.conj(facing_here), chain_transforms(parents, zeros, spliced, offsets, [clavicle])[1][:, 0]
+                # one FK for the three poses (spliced, source apex, source rest): poses are independent
+                poses = np.concatenate(
+                    [spliced, apex.reshape(n, skeleton.num_joints, 4), reference.reshape(n, skeleton.num_joints, 4)]
                 )
-                source = apex.reshape(n, skeleton.num_joints, 4)
-                source_world = chain_transforms(parents, zeros, source, offsets, [clavicle])[1][:, 0]
-                reference_pose = reference.reshape(n, skeleton.num_joints, 4)
-                rest_pos = chain_transforms(parents, zeros, reference_pose, offsets, hips, rotations=False)[0]
-                rest = quat.from_yaw(heading_from_hips(rest_pos[:, 0], rest_pos[:, 1]))
+                pos, rot = chain_transforms(
+                    skeleton.parents, np.zeros((3 * n, 3)), poses, skeleton.offsets, [clavicle, *hips]
+                )
+                spliced_clavicle = quat.mul(quat.conj(facing_here), rot[:n, 0])
+                source_world = rot[n : 2 * n, 0]
+                rest = quat.from_yaw(heading_from_hips(pos[2 * n :, 1], pos[2 * n :, 2]))
                 source_clavicle = quat.mul(arm_turn, quat.mul(quat.conj(rest), source_world))
                 flat[:, upper_arm] = quat.mul(arm_attachment(spliced_clavicle, source_clavicle), flat[:, upper_arm])
                 out = flat.reshape(out.shape)
@@ -1026,7 +1026,9 @@ class Splicer:
         times = base.clip.times_s
         clip_start, clip_end = self._clip_window_s(model)
         local_times = action_clip_times(times, plan.schedule, plan.tempo.scale, clip_start, clip_end)
-        sampled = blended.sample(local_times)
+        # the track is read at the blended joints and the acting clavicle's chain only
+        clavicle = int(self.db.skeleton.parents[int(self.partition.shoulder(plan.hand))])
+        sampled = blended.sample(local_times, np.union1d(joints, model.stack.skeleton.chain(clavicle)))
         rot = sampled.local_rot
         sched = plan.schedule
         if self.modes.transitions == "crossfade":
@@ -1038,7 +1040,6 @@ class Splicer:
         if self.modes.trunk == "additive":
             trunk_delta = trunk_deviation(rot[:, self._trunk], blended.local_rot[0, self._trunk])
             pelvis_delta = pelvis_turn(rot[:, 0], blended.local_rot[0, 0])
-            clavicle = int(self.db.skeleton.parents[int(self.partition.shoulder(plan.hand))])
             world = sampled.joint_transforms([clavicle])[1][:, 0]
             _, rest = character_frame(blended.slice(0, 1), self.partition)  # where the actor faced at rest
             source_clavicle = quat.mul(self._arm_turn(plan.pairing), quat.mul(quat.conj(rest[0]), world))
