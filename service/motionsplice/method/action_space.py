@@ -30,6 +30,7 @@ Degenerate inputs (fewer than 4 examples, all apexes coplanar/collinear) raise
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import numpy as np
@@ -200,6 +201,7 @@ class ActionSpace:
         hull = ConvexHull(vertices)
         self.facet_normals = hull.equations[:, :3]  # outward unit normals
         self.facet_offsets = hull.equations[:, 3]
+        self._query_scale = 1.0  # `scaled` hulls locate points in the unscaled triangulation
 
     # -- construction --------------------------------------------------------------------------
     @classmethod
@@ -226,12 +228,12 @@ class ActionSpace:
     def contains(self, points: np.ndarray) -> bool | np.ndarray:
         """Whether each point (3,) or (N, 3) lies inside the hull (boundary counts as inside)."""
         pts = np.asarray(points, dtype=float)
-        inside = self._delaunay.find_simplex(pts.reshape(-1, 3)) >= 0
+        inside = self._delaunay.find_simplex(pts.reshape(-1, 3) / self._query_scale) >= 0
         return bool(inside[0]) if pts.ndim == 1 else inside
 
     def find_tetrahedron(self, p: np.ndarray) -> int:
         """Index of the tetrahedron holding p (3,), or -1 when p is outside the hull."""
-        return int(self._delaunay.find_simplex(np.asarray(p, dtype=float).reshape(1, 3))[0])
+        return int(self._delaunay.find_simplex(np.asarray(p, dtype=float).reshape(1, 3) / self._query_scale)[0])
 
     def tetrahedron_vertices(self, tetra: int) -> np.ndarray:
         """(4,) vertex (= example) indices of a tetrahedron."""
@@ -297,7 +299,13 @@ class ActionSpace:
         """The hull of a character scaled by factor (about the character-frame origin on the ground)."""
         if not factor > 0:
             raise DegenerateActionSpaceError(f"scale factor must be positive, got {factor}")
-        return ActionSpace(self.hand, self.vertices * float(factor), self.sources)
+        # a uniform scale keeps the Delaunay tetrahedra and the facets' normals: no rebuild (another
+        # height costs a multiplication); points are located in the unscaled triangulation
+        out = copy.copy(self)
+        out.vertices = self.vertices * float(factor)
+        out.facet_offsets = self.facet_offsets * float(factor)
+        out._query_scale = self._query_scale * float(factor)
+        return out
 
     def sample_interior(self, count: int, seed: int, margin_m: float = 0.0) -> np.ndarray:
         """Seeded uniform points inside the hull, at least margin_m from its surface (rejection sampling).

@@ -60,10 +60,13 @@ class StartPose:
     )
 
 
+DEFAULT_HEIGHT_M = 1.75
+
+
 @dataclass(frozen=True, config=_SCHEMA)
 class Character:
     height_m: Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0)] = Field(
-        default=1.75, description="Standing height, metres (the server's limits bound it)"
+        default=DEFAULT_HEIGHT_M, description="Standing height, metres (the server's limits bound it)"
     )
 
 

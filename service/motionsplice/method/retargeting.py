@@ -77,6 +77,26 @@ def scale_database(db: MotionDatabase, factor: float) -> MotionDatabase:
     )
 
 
+def scale_locomotion(db: MotionDatabase, factor: float) -> MotionDatabase:
+    """The database's skeleton and locomotion for another height; no action examples (a splicer's
+    height view takes its action stacks and hulls from the base view, scaled: rotations are
+    height-free). Cheap: a few clips, not every example."""
+    if factor == 1.0:
+        return db
+    locomotion = {
+        k: replace(loco, clip=scale_clip(loco.clip, factor), speed_mps=loco.speed_mps * factor)
+        for k, loco in db.locomotion.items()
+    }
+    return replace(
+        db,
+        name=f"{db.name}@x{factor:.4f}",
+        skeleton=db.skeleton.scaled(factor),
+        locomotion=locomotion,
+        actions={},
+        two_handed=[],
+    )
+
+
 def _vertices(space) -> np.ndarray:
     """Hull points of an ActionSpace (its `vertices`) or an (N, 3) array."""
     pts = np.asarray(getattr(space, "vertices", space), dtype=float)

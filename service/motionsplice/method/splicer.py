@@ -4,7 +4,9 @@
 time-normalised example stack, its goal hull (Sec. 4.1) over the effector's apex points, the
 motion window of the examples (where the hand leaves rest and comes back), the effector's path
 d_U; per (locomotion, hand, action) the spatial alignment (Sec. 3.2) and the arm's attachment;
-the layered trunk weights (Sec. 3.4, eqs. 1-3). ``splice(request)`` then reads as its stages::
+the layered trunk weights (Sec. 3.4, eqs. 1-3). Another height is a uniform scale: its view
+scales the base's lengths, hulls and triangulations about the ground point (nothing rebuilt).
+``splice(request)`` then reads as its stages::
 
     req        = validate(request)                      limits, known clips and actions
     base       = placement(view, req)                   the locomotion looped and placed
@@ -88,8 +90,15 @@ from motionsplice.method.pseudo_blending import (
     solve_blend,
     time_normalize,
 )
-from motionsplice.method.request import HandTask, Limits, SpliceRequest, check_request, parse_target
-from motionsplice.method.retargeting import height_scale, scale_database
+from motionsplice.method.request import (
+    DEFAULT_HEIGHT_M,
+    HandTask,
+    Limits,
+    SpliceRequest,
+    check_request,
+    parse_target,
+)
+from motionsplice.method.retargeting import height_scale, scale_locomotion
 from motionsplice.method.spatial_alignment import (
     ROTATIONS,
     UpperBodyAlignment,
@@ -213,6 +222,9 @@ class _View:
     swing: dict[tuple[str, str], tuple[float, float]] = field(default_factory=dict)  # d_hand, t_hand
     swing_speed: dict[tuple[str, str, str], float] = field(default_factory=dict)  # the arm swing's peak, m/s
     hulls: OrderedDict = field(default_factory=OrderedDict)  # (loco, hand, action, other) -> ActionSpace
+    # splice hulls measured in this view's own context (the base and the default height); other
+    # heights scale the base's (the same hull to rounding: 1e-16 relative, so no per-height rebuild)
+    own_hulls: bool = False
 
 
 # -- what a splice's stages return ----------------------------------------------------------------------
@@ -342,6 +354,7 @@ class Splicer:
         self._views: OrderedDict[float, _View] = OrderedDict()
         self._placed: OrderedDict[tuple, Placement] = OrderedDict()
         self._views[1.0] = self._build_view(1.0, db, None)
+        self._views[1.0].own_hulls = True
 
     # -- public helpers ------------------------------------------------------------------------
     @property
@@ -462,8 +475,8 @@ class Splicer:
         return self._body_points(clip, effector).reshape(stack.num_examples, stack.num_frames, 3)
 
     def _view(self, height_m: float) -> _View:
-        # Heights resolve to 1 cm: a view costs up to seconds to build, so requests that differ by
-        # less than anyone can see share one, and a client can't make the server build thousands.
+        # Heights resolve to 1 cm, so requests that differ by less than anyone can see share a view.
+        # A view is cheap: the locomotion scaled, the base's stacks and hulls scaled (no rebuild).
         height = round(float(height_m), 2)
         factor = 1.0 if abs(height - self.base_height_m) < 5e-3 else height_scale(self.base_height_m, height)
         with self._lock:
@@ -471,7 +484,9 @@ class Splicer:
             if view is not None:
                 self._views.move_to_end(factor)
                 return view
-        view = self._build_view(factor, scale_database(self.db, factor), self._views[1.0])
+        # only the locomotion is scaled: action stacks and hulls come from the base view, scaled
+        view = self._build_view(factor, scale_locomotion(self.db, factor), self._views[1.0])
+        view.own_hulls = height == DEFAULT_HEIGHT_M
         with self._lock:
             self._views[factor] = view
             while len(self._views) > _VIEW_CACHE:
@@ -807,6 +822,9 @@ class Splicer:
         model = view.actions[(hand, action)]
         if model.space is None:
             return None
+        if not view.own_hulls:  # another height: the base body's hull, scaled about the ground point
+            base_hull = self._splice_hull(self._views[1.0], locomotion, hand, action, other_action)
+            return self._keep_hull(view, key, None if base_hull is None else base_hull.scaled(view.factor))
         loco = view.db.locomotion[locomotion].clip
         phases = np.unique(np.linspace(0, loco.num_frames - 1, HULL_PHASES).round().astype(int))
         origins, headings = character_frame(loco, self.partition)
@@ -841,6 +859,9 @@ class Splicer:
             space = ActionSpace(hand, vertices, model.space.sources)
         except DegenerateActionSpaceError:
             space = None
+        return self._keep_hull(view, key, space)
+
+    def _keep_hull(self, view: _View, key: tuple, space: ActionSpace | None) -> ActionSpace | None:
         with self._lock:
             view.hulls[key] = space
             while len(view.hulls) > _HULL_CACHE:
