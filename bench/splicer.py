@@ -20,7 +20,15 @@ machine), the median per-stage split from the report's timing_ms (time_alignment
 blending; "other" = placement, composition, touch-up bookkeeping, report), and the share of
 each of the three paper stages (the paper: 12% / 52% / 36%). Goal: walk_both well under 100 ms.
 
-Run: .venv/bin/python bench/splicer.py [--runs 15]   -> table, bench/out/splicer.json
+Heights (issue 15): a client cycling through 100 character heights (1.45-2.44 m, each new to a
+fresh Splicer: its first splice at that height) against the same request repeated at one height;
+medians and their ratio (targets inside each height's hull, computed on a separate Splicer).
+
+Side by side (--compare DIR, e.g. an exported checkout of main): walk_both and the height cycle
+measured in worker processes alternating between this checkout and DIR's `service/` (same bench
+code, same machine load), medians and the ratio.
+
+Run: .venv/bin/python bench/splicer.py [--runs 15] [--compare /tmp/main]   -> table, bench/out/splicer.json
 """
 
 from __future__ import annotations
@@ -30,6 +38,8 @@ import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -42,6 +52,8 @@ from motionsplice.method.splicer import HandTask, Splicer, SpliceRequest
 
 ROOT = Path(__file__).resolve().parents[1]
 GOAL_MS = 100.0
+PAPER_SHARE = {"time_alignment": 0.12, "layered": 0.52, "blending": 0.36}  # the paper's split of its stages
+HEIGHTS = [round(1.45 + 0.01 * i, 2) for i in range(100)]
 
 
 def _cmu_dir() -> Path:
@@ -126,6 +138,77 @@ def _measure(fn, runs: int) -> dict:
     }
 
 
+def height_cycle(db, heights: list[float]) -> dict:
+    """walk_both's first splice at each of `heights` (a fresh Splicer: every height new) against the
+    same request repeated at one height; wall times (ms), medians."""
+    aux = Splicer(db)  # targets inside each height's hull, computed apart from the measured Splicer
+
+    def request(height: float) -> SpliceRequest:
+        return SpliceRequest(
+            "walk",
+            4.0,
+            character=Character(height),
+            left=_reach(aux, "left", "walk", 1.5, 1, height, "reach"),
+            right=_reach(aux, "right", "walk", 2.8, 2, height, "reach"),
+        )
+
+    requests = [request(h) for h in heights]
+    one = request(1.75)
+    fresh = Splicer(db)
+    fresh.splice(one)  # the base's caches warm, as on a server that has served the default height
+    cycling, same = [], []
+    for req in requests:
+        t0 = time.perf_counter()
+        fresh.splice(req)
+        cycling.append((time.perf_counter() - t0) * 1e3)
+        t0 = time.perf_counter()
+        fresh.splice(one)
+        same.append((time.perf_counter() - t0) * 1e3)
+    return {
+        "heights": len(heights),
+        "cycling_ms_median": statistics.median(cycling),
+        "cycling_ms_max": max(cycling),
+        "one_height_ms_median": statistics.median(same),
+        "ratio": statistics.median(cycling) / statistics.median(same),
+    }
+
+
+def _worker(runs: int, heights: int) -> None:
+    """One side of --compare: walk_both and the height cycle, JSON on stdout."""
+    db = build_builtin_database()
+    splicer = Splicer(db)
+    both = _measure(_cases(splicer)["walk_both"], runs)
+    print(json.dumps({"walk_both": both, "heights": height_cycle(db, HEIGHTS[:heights])}))
+
+
+def compare(other: Path, runs: int, rounds: int, heights: int) -> dict:
+    """walk_both and the height cycle, here and in `other`'s service/, in alternating workers."""
+    sides = {"this": ROOT / "service", "other": other / "service"}
+    got: dict[str, list[dict]] = {k: [] for k in sides}
+    for _ in range(rounds):
+        for name, service in sides.items():
+            env = dict(os.environ, PYTHONPATH=str(service))
+            cmd = [sys.executable, __file__, "--worker", "--runs", str(runs), "--heights", str(heights)]
+            out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
+            got[name].append(json.loads(out.strip().splitlines()[-1]))
+    result: dict = {"other": str(other), "rounds": rounds, "runs": runs, "heights": heights}
+    for name, rows in got.items():
+        result[name] = {
+            "walk_both_cpu_ms_median": statistics.median(r["walk_both"]["cpu_ms_median"] for r in rows),
+            "walk_both_wall_ms_median": statistics.median(r["walk_both"]["wall_ms_median"] for r in rows),
+            "walk_both_stage_ms": rows[0]["walk_both"]["stage_ms_median"],
+            "height_cycle_ms_median": statistics.median(r["heights"]["cycling_ms_median"] for r in rows),
+            "height_ratio": statistics.median(r["heights"]["ratio"] for r in rows),
+        }
+    result["walk_both_cpu_speedup"] = (
+        result["other"]["walk_both_cpu_ms_median"] / result["this"]["walk_both_cpu_ms_median"]
+    )
+    result["height_cycle_speedup"] = (
+        result["other"]["height_cycle_ms_median"] / result["this"]["height_cycle_ms_median"]
+    )
+    return result
+
+
 def accuracy_sweep(splicer: Splicer, count: int = 30, seed: int = 5) -> dict:
     space = splicer.action_space("left", "reach", 1.75, locomotion="walk")
     plain = splicer.splice(SpliceRequest("walk", 4.0)).clip
@@ -167,7 +250,14 @@ def accuracy_sweep(splicer: Splicer, count: int = 30, seed: int = 5) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=15)
+    parser.add_argument("--compare", type=Path, help="another checkout whose service/ to measure side by side")
+    parser.add_argument("--rounds", type=int, default=3, help="--compare: alternating worker pairs")
+    parser.add_argument("--heights", type=int, default=len(HEIGHTS), help="heights in the cycle (at most 100)")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.worker:
+        _worker(args.runs, args.heights)
+        return
     t0 = time.perf_counter()
     db = build_builtin_database()
     t1 = time.perf_counter()
@@ -184,6 +274,7 @@ def main() -> None:
     for name, fn in _cases(splicer).items():
         out["cases"][name] = _measure(fn, args.runs)
     out["accuracy_walk_left_reach"] = acc = accuracy_sweep(splicer)
+    out["height_cycle"] = hc = height_cycle(db, HEIGHTS[: args.heights])
     cmu = _cmu_dir()
     if (cmu / "16_21.bvh").is_file():
         from motionsplice.data.manifest import load_manifest
@@ -212,8 +303,31 @@ def main() -> None:
     print(
         f"walk_both: median CPU {both['cpu_ms_median']:.1f} ms = {out['walk_both_cpu_over_goal']:.2f} x the "
         f"{GOAL_MS:.0f} ms goal (wall {both['wall_ms_median']:.1f} ms, load {out['machine']['load'][0]:.1f}); "
-        f"paper-stage shares " + ", ".join(f"{k} {v:.0%}" for k, v in both["paper_stage_share"].items())
+        f"paper-stage shares "
+        + ", ".join(f"{k} {v:.0%}" for k, v in both["paper_stage_share"].items())
+        + " (the paper: "
+        + ", ".join(f"{k} {v:.0%}" for k, v in PAPER_SHARE.items())
+        + ")"
     )
+    out["paper_stage_share"] = PAPER_SHARE
+    print(
+        f"heights: {hc['heights']} new heights median {hc['cycling_ms_median']:.1f} ms (max "
+        f"{hc['cycling_ms_max']:.1f}), one height {hc['one_height_ms_median']:.1f} ms: {hc['ratio']:.2f}x"
+    )
+    if args.compare is not None:
+        out["compare"] = cmp = compare(args.compare, args.runs, args.rounds, min(args.heights, 10))
+        for side in ("other", "this"):
+            r = cmp[side]
+            print(
+                f"{side:5} ({cmp['other'] if side == 'other' else ROOT}): walk_both CPU "
+                f"{r['walk_both_cpu_ms_median']:.1f} ms"
+                f" (wall {r['walk_both_wall_ms_median']:.1f}), new height {r['height_cycle_ms_median']:.1f} ms"
+                f" = {r['height_ratio']:.2f}x one height"
+            )
+        print(
+            f"speed-up: walk_both CPU {cmp['walk_both_cpu_speedup']:.2f}x, first splice at a new height "
+            f"{cmp['height_cycle_speedup']:.2f}x ({cmp['rounds']} alternating rounds)"
+        )
     print(
         f"accuracy ({acc['targets']} targets beside the walk, {acc['unreachable']} unreachable): IPB error median "
         f"{acc['ipb_final_error_m_median'] * 100:.2f} cm, max {acc['ipb_final_error_m_max'] * 100:.2f} cm, "

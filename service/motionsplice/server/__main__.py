@@ -19,6 +19,7 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from .blas import pin_blas_threads
 from .logging import configure_logging
 from .settings import Settings
 
@@ -83,6 +84,8 @@ def serve(
     if workers > 1:
         os.environ["MOTIONSPLICE_LOAD_IN_BACKGROUND"] = "false"
     settings = Settings()
+    # workers inherit the pinned environment and start pinned (their numpy reads it at import)
+    blas = pin_blas_threads(settings.blas_threads)
     host = settings.host if host is None else host
     port = settings.port if port is None else port
     configure_logging(settings.log_level, settings.log_json)
@@ -90,7 +93,7 @@ def serve(
     if settings.socket_send_buffer_bytes:
         # Accepted connections inherit the listener's buffer size (Linux, BSD, macOS).
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, settings.socket_send_buffer_bytes)
-    log.info("listening", extra={"url": f"http://{host}:{sock.getsockname()[1]}", "workers": workers})
+    log.info("listening", extra={"url": f"http://{host}:{sock.getsockname()[1]}", "workers": workers, **blas})
     options = {
         "host": host,
         "port": port,

@@ -19,6 +19,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from .backend import BackendLoader, load_backend
+from .blas import pin_blas_threads
 from .errors import install_error_handlers
 from .middleware import install_middleware
 from .openapi import install_openapi
@@ -68,7 +69,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
 
 def create_app(settings: Settings | None = None, loader: BackendLoader | None = None) -> FastAPI:
     """The service. `loader(settings) -> Backend` defaults to the real database + Splicer."""
-    state = ServiceState(settings or Settings(), loader or load_backend)
+    settings = settings or Settings()
+    pin_blas_threads(settings.blas_threads)  # before the database loads: several processes share the cores
+    state = ServiceState(settings, loader or load_backend)
     app = FastAPI(
         title="motionsplice",
         version="0.1.0",

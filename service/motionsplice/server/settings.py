@@ -103,6 +103,9 @@ class Settings(BaseSettings):
         "cost about a fifth of the event loop's time in profiles, for little gain on float32 frames.",
     )
     compute_threads: int = Field(default=4, ge=1, description="Threads running splice computations.")
+    blas_threads: int = Field(
+        default=1, ge=0, description="BLAS/OpenMP threads per server process (0: numpy's default, one per core)."
+    )
 
     # -- process -------------------------------------------------------------------------
     load_in_background: bool = Field(
