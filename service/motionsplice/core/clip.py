@@ -116,13 +116,8 @@ class Clip:
             raise MotionspliceError("sample times must be a 1-D array of finite seconds")
         if self.num_frames == 0:
             raise MotionspliceError("cannot sample a clip with no frames")
-        t = np.clip(times * self.fps, 0.0, self.num_frames - 1)
-        # times that are frames up to rounding (k/60 s at 120 fps) take that frame exactly
-        nearest = np.round(t)
-        t = np.where(np.abs(t - nearest) < 1e-9, nearest, t)
-        i0 = np.minimum(np.floor(t).astype(np.int64), self.num_frames - 1)
-        i1 = np.minimum(i0 + 1, self.num_frames - 1)
-        a = (t - i0)[:, None]
+        i0, i1, a = sample_indices(times, self.fps, self.num_frames)
+        a = a[:, None]
         root = self.root_pos[i0] * (1 - a) + self.root_pos[i1] * a
         if joints is None:
             rot = quat.slerp(self.local_rot[i0], self.local_rot[i1], a)
@@ -181,6 +176,17 @@ def _partition_for(clip: Clip, partition):
     from motionsplice.core.body_partition import partition_skeleton  # lazy: body_partition sits above clip
 
     return partition_skeleton(clip.skeleton)
+
+
+def sample_indices(times_s: np.ndarray, fps: float, num_frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(i0, i1, fraction) of each time between two frames, clamped to the clip (`Clip.sample`'s)."""
+    t = np.clip(np.asarray(times_s, dtype=float) * fps, 0.0, num_frames - 1)
+    # times that are frames up to rounding (k/60 s at 120 fps) take that frame exactly
+    nearest = np.round(t)
+    t = np.where(np.abs(t - nearest) < 1e-9, nearest, t)
+    i0 = np.minimum(np.floor(t).astype(np.int64), num_frames - 1)
+    i1 = np.minimum(i0 + 1, num_frames - 1)
+    return i0, i1, t - i0
 
 
 def heading_from_hips(left_hip: np.ndarray, right_hip: np.ndarray) -> np.ndarray:

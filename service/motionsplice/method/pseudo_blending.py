@@ -234,6 +234,15 @@ def blend_clip(
     return ActionExample(clip=clip, apex_frame=stack.apex_frame, source=source)
 
 
+def blend_frames(stack: ExampleStack, weights: np.ndarray, frames: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """(len(frames), len(joints), 4) the blend at a few stack frames only: each frame's mean as in
+    `blend_clip` (bit for bit), before blend_clip makes the clip continuous, so up to sign."""
+    w = _check_weights(weights, stack.num_examples)
+    active = np.nonzero(np.abs(w) > 1e-12)[0]
+    frames = np.asarray(frames, dtype=np.int64)
+    return blend_rotations(stack.local_rot[active][:, frames][:, :, np.asarray(joints, dtype=np.int64)], w[active])
+
+
 # -- the apex evaluator ----------------------------------------------------------------------------
 
 PoseInContext = Callable[[np.ndarray, np.ndarray], np.ndarray]

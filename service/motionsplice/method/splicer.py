@@ -59,6 +59,7 @@ from motionsplice.core.clip import (
     character_frame,
     heading_angles,
     heading_from_hips,
+    sample_indices,
     to_character_frame,
     transformed,
 )
@@ -85,6 +86,7 @@ from motionsplice.method.pseudo_blending import (
     ExampleStack,
     IPBResult,
     blend_clip,
+    blend_frames,
     effector_points,
     make_apex_evaluator,
     solve_blend,
@@ -297,6 +299,7 @@ class OtherLayer:
     trunk_delta: np.ndarray  # (T, 3)
     pelvis_turn: np.ndarray  # (3,)
     activity: float
+    hand: str = ""  # whose action it is
 
 
 @dataclass(frozen=True, eq=False)
@@ -884,37 +887,54 @@ class Splicer:
         reaches: dict[str, Reach] = {}
         tracks: dict[str, ActionTrack] = {}
         order = sorted(plans, key=lambda h: plans[h].target is not None)
-        for hand in order:
-            reaches[hand] = self._reach(view, base, req, plans[hand], tracks)
-            tracks[hand] = self._action_track(view, base, plans[hand], reaches[hand])
         targeted = [h for h in order if plans[h].target is not None]
+        first = second = None
         if len(targeted) == 2:
             first, second = targeted
-            if tracks[second].active[base.frame_at(plans[first].schedule.contact_time_s)] > 0:
-                others = {h: t for h, t in tracks.items() if h != first}
-                reaches[first] = self._reach(view, base, req, plans[first], others)
-                tracks[first] = self._action_track(view, base, plans[first], reaches[first])
-        return reaches, tracks
+            # the second acting at the first's contact: the first is solved again in the second's
+            # layer, so its first solve only needs its layer at the second's contact (one frame)
+            if not self._activity(base, plans[second])[base.frame_at(plans[first].schedule.contact_time_s)] > 0:
+                first = second = None
+        for hand in order:
+            other = "right" if hand == "left" else "left"
+            if hand == second:
+                layer = self._layer_at(
+                    base, plans[first], reaches[first], base.frame_at(plans[hand].schedule.contact_time_s)
+                )
+            else:
+                layer = self._layer(tracks.get(other), base.frame_at(plans[hand].schedule.contact_time_s))
+            reaches[hand] = self._reach(view, base, req, plans[hand], layer, final=hand != first)
+            if hand != first:
+                tracks[hand] = self._action_track(view, base, plans[hand], reaches[hand])
+        if first is not None:
+            layer = self._layer(tracks[second], base.frame_at(plans[first].schedule.contact_time_s))
+            reaches[first] = self._reach(view, base, req, plans[first], layer)
+            tracks[first] = self._action_track(view, base, plans[first], reaches[first])
+        return reaches, {h: tracks[h] for h in order}
+
+    @staticmethod
+    def _layer(track: ActionTrack | None, frame: int) -> OtherLayer | None:
+        """What an action's track does to the body at one frame (for the other hand's blend)."""
+        if track is None:
+            return None
+        return OtherLayer(track.trunk_delta[frame], track.pelvis_delta[frame], float(track.active[frame]), track.hand)
 
     def _reach(
-        self, view: _View, base: Placement, req: SpliceRequest, plan: HandPlan, others: dict[str, ActionTrack]
+        self, view: _View, base: Placement, req: SpliceRequest, plan: HandPlan, layer: OtherLayer | None, final=True
     ) -> Reach:
+        """final=False: only the weights are used (solved again later): no in-context hull centroid."""
         model = plan.model
         if plan.target is None:
             return Reach(self._gesture_weights(model), None, None, True, 0.0, None)
         frame = base.frame_at(plan.schedule.contact_time_s)
         origin, heading = base.origins[frame], base.headings[frame]
-        other = others.get("right" if plan.hand == "left" else "left")
-        layer = (
-            None
-            if other is None
-            else OtherLayer(other.trunk_delta[frame], other.pelvis_delta[frame], float(other.active[frame]))
-        )
         context = self._context(base.clip, origin, heading, base.facings[frame], frame, plan.hand, plan.pairing, layer)
-        vertices = self._context_vertices(model, context)
-        centroid = quat.rotate(heading, vertices.mean(axis=0)) + origin
-        other_action = None if other is None else req.task(other.hand).action
+        vertices = self._context_vertices(model, context) if final else None
+        centroid = None if vertices is None else quat.rotate(heading, vertices.mean(axis=0)) + origin
+        other_action = None if layer is None else req.task(layer.hand).action
         hull = self._splice_hull(view, req.locomotion, plan.hand, plan.task.action, other_action)
+        if hull is None and vertices is None:  # the context's own hull stands in: its vertices after all
+            vertices = self._context_vertices(model, context)
         local = to_character_frame(plan.target, origin, heading)
         aimed_local, distance = self._aim(plan.hand, hull, local, vertices)
         aimed = quat.rotate(heading, aimed_local) + origin
@@ -1052,10 +1072,7 @@ class Splicer:
         sampled = blended.sample(local_times, np.union1d(joints, model.stack.skeleton.chain(clavicle)))
         rot = sampled.local_rot
         sched = plan.schedule
-        if self.modes.transitions == "crossfade":
-            active = ease_weights(times, sched)
-        else:
-            active = ((times >= sched.start_time_s - 1e-9) & (times <= sched.end_time_s + 1e-9)).astype(float)
+        active = self._activity(base, plan)
         pelvis_delta = np.zeros((len(times), 3))
         source_clavicle = np.broadcast_to(quat.IDENTITY, (len(times), 4))
         if self.modes.trunk == "additive":
@@ -1079,6 +1096,40 @@ class Splicer:
             model.effector,
             sched.apex_offset_s,
         )
+
+    def _activity(self, base: Placement, plan: HandPlan) -> np.ndarray:
+        """(F,) an action's weight on the output timeline: 1 inside it (crossfade: its ease weights)."""
+        times, sched = base.clip.times_s, plan.schedule
+        if self.modes.transitions == "crossfade":
+            return ease_weights(times, sched)
+        return ((times >= sched.start_time_s - 1e-9) & (times <= sched.end_time_s + 1e-9)).astype(float)
+
+    def _layer_at(self, base: Placement, plan: HandPlan, reach: Reach, frame: int) -> OtherLayer:
+        """`_layer(_action_track(...), frame)` without the track: the blend at the two stack frames
+        around that frame's clip time (and its rest frame) only; the same numbers bit for bit (the
+        deviations below do not see a quaternion's sign, the one thing the whole track adds)."""
+        model = plan.model
+        stack = model.stack
+        arm = np.asarray(self.partition.arm(plan.hand), dtype=np.int64)
+        joints = np.concatenate([[0], self._trunk, arm])
+        clip_start, clip_end = self._clip_window_s(model)
+        times = base.clip.times_s
+        local = action_clip_times(times, plan.schedule, plan.tempo.scale, clip_start, clip_end)[frame : frame + 1]
+        i0, i1, a = sample_indices(local, stack.fps, stack.num_frames)
+        rest, before, after = blend_frames(stack, reach.weights, np.r_[0, i0, i1], joints)
+        rot = quat.slerp(before[None], after[None], a[:, None])[0]  # (n, 4) as Clip.sample's
+        trunk = slice(1, 1 + len(self._trunk))
+        active = float(self._activity(base, plan)[frame])
+        if self.modes.trunk == "additive":
+            trunk_delta = trunk_deviation(rot[None, trunk], rest[trunk])[0]
+            turn = pelvis_turn(rot[None, 0], rest[0])[0]
+        else:
+            aligned = rot.copy()
+            slot = 1 + int(np.nonzero(self._trunk == self._base_joint)[0][0])  # the base joint in `joints`
+            aligned[slot] = quat.mul(plan.pairing.alignment.qr, rot[slot])  # apply_alignment's
+            trunk_delta = trunk_deviation(aligned[None, trunk], base.clip.local_rot[frame : frame + 1, self._trunk])[0]
+            turn = np.zeros(3)
+        return OtherLayer(trunk_delta, turn, active, plan.hand)
 
     def _arm_turn(self, pairing: Pairing) -> np.ndarray:
         """The rotation an acting arm's direction gets on top of its capture (additive trunk).
