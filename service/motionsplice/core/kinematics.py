@@ -21,16 +21,32 @@ import numpy as np
 
 
 @lru_cache(maxsize=64)
-def _levels(parents: tuple[int, ...]) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
-    """(levels, level-major joint order, joint -> slot in that order) of a hierarchy, computed once."""
+def _levels(parents: tuple[int, ...]) -> tuple[tuple[tuple[int, int, np.ndarray | slice], ...], np.ndarray, np.ndarray]:
+    """(per level below the root: (start, stop, parent slots), level-major joint order, joint -> slot
+    in that order) of a hierarchy, computed once; parent slots are a slice where contiguous."""
     depth = np.zeros(len(parents), dtype=np.int64)
     for j in range(1, len(parents)):
         depth[j] = depth[parents[j]] + 1
-    levels = tuple(np.flatnonzero(depth == d) for d in range(int(depth.max(initial=0)) + 1))
+    levels = [np.flatnonzero(depth == d) for d in range(int(depth.max(initial=0)) + 1)]
     order = np.concatenate(levels)
     slot = np.empty_like(order)
     slot[order] = np.arange(len(order))
-    return levels, order, slot
+    steps = []
+    start = len(levels[0])
+    for level in levels[1:]:
+        ps = slot[np.asarray(parents)[level]]
+        contiguous = bool(np.all(np.diff(ps) == 1))
+        steps.append((start, start + len(level), slice(int(ps[0]), int(ps[-1]) + 1) if contiguous else ps))
+        start += len(level)
+    return tuple(steps), order, slot
+
+
+# The Hamilton product a * b, term by term: out = aw P0(b) + ax P1(b) + ay P2(b) + az P3(b), each
+# P a signed permutation of b's components (the same products and sums, in the same order, as
+# `quat.mul`); P(local) is computed once per call, so each level is 7 array operations, not 28.
+_PERM = np.array([[0, 1, 2, 3], [3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2]])
+_SIGN = np.array([[1.0, 1.0, 1.0, 1.0], [1.0, -1.0, 1.0, -1.0], [1.0, 1.0, -1.0, -1.0], [-1.0, 1.0, 1.0, -1.0]])
+_YZX, _ZXY = [1, 2, 0], [2, 0, 1]  # cross(u, v) = u_yzx v_zxy - u_zxy v_yzx
 
 
 def forward_kinematics(
@@ -49,37 +65,31 @@ def forward_kinematics(
     rotations: False skips assembling the world rotations (returned as None)
     """
     parents = np.asarray(parents)
-    levels, order, slot = _levels(tuple(parents.tolist()))  # level-major order; joint -> its position
+    steps, order, slot = _levels(tuple(parents.tolist()))  # level-major order; joint -> its position
     # component-major, level-major copies of the inputs
-    local = local_rot[:, order].transpose(2, 1, 0).copy()  # (4, J, F)
-    world = np.empty_like(local)
+    local = local_rot[:, order].transpose(2, 1, 0)  # (4, J, F)
+    terms = [local[perm] * sign[:, None, None] for perm, sign in zip(_PERM, _SIGN, strict=True)]
+    world = np.empty(local.shape)
     pos = np.empty((3, len(order), local.shape[2]))
     # (3, J, F) per-frame translations, or (3, J, 1) rest offsets broadcasting over frames
     off = offsets[:, order].transpose(2, 1, 0) if offsets.ndim == 3 else offsets[order].T[:, :, None]
     world[:, 0] = local[:, 0]
     pos[:, 0] = root_pos.T
-    start = 1
-    for level in levels[1:]:
-        stop = start + len(level)
-        parent_slots = slot[parents[level]]
-        ax, ay, az, aw = world[:, parent_slots]  # (n, F) each, gathered
-        bx, by, bz, bw = local[:, start:stop]
-        out = world[:, start:stop]
+    for start, stop, parent_slots in steps:
+        a = world[:, parent_slots]  # (4, n, F) the parents' world rotations
+        aw = a[3]
         # Hamilton product parent * local
-        out[0] = aw * bx + ax * bw + ay * bz - az * by
-        out[1] = aw * by - ax * bz + ay * bw + az * bx
-        out[2] = aw * bz + ax * by - ay * bx + az * bw
-        out[3] = aw * bw - ax * bx - ay * by - az * bz
+        world[:, start:stop] = (
+            aw * terms[0][:, start:stop]
+            + a[0] * terms[1][:, start:stop]
+            + a[1] * terms[2][:, start:stop]
+            + a[2] * terms[3][:, start:stop]
+        )
         # offset rotated by the parent's world rotation: v + w t + u x t, with t = 2 u x v
-        vx, vy, vz = off[:, start:stop]
-        tx = 2.0 * (ay * vz - az * vy)
-        ty = 2.0 * (az * vx - ax * vz)
-        tz = 2.0 * (ax * vy - ay * vx)
-        px, py, pz = pos[:, parent_slots]
-        pos[0, start:stop] = px + vx + aw * tx + (ay * tz - az * ty)
-        pos[1, start:stop] = py + vy + aw * ty + (az * tx - ax * tz)
-        pos[2, start:stop] = pz + vz + aw * tz + (ax * ty - ay * tx)
-        start = stop
+        u_yzx, u_zxy = a[_YZX], a[_ZXY]
+        v = off[:, start:stop]
+        t = 2.0 * (u_yzx * v[_ZXY] - u_zxy * v[_YZX])
+        pos[:, start:stop] = pos[:, parent_slots] + v + aw * t + (u_yzx * t[_ZXY] - u_zxy * t[_YZX])
     # back to joint order and (F, J, k) layout, as fresh contiguous arrays
     positions = np.ascontiguousarray(pos[:, slot].transpose(2, 1, 0))
     if not rotations:
