@@ -53,6 +53,8 @@ bench: setup browser
 	$(BIN)/python bench/builtin_preview.py
 	$(BIN)/python bench/side_by_side.py
 	$(BIN)/python bench/splicer.py
+	$(BIN)/python bench/quat_average.py
+	$(BIN)/python bench/startup.py --no-builtin
 	$(BIN)/python bench/ipb.py
 	$(BIN)/python bench/layered.py
 	$(BIN)/python bench/naturalness.py
