@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import itertools
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from motionsplice.core import quat
-from motionsplice.core.kinematics import forward_kinematics
+from motionsplice.core.kinematics import chain_transforms, forward_kinematics
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.errors import MotionDataError, MotionspliceError
 
@@ -85,6 +86,13 @@ class Clip:
         """(F, J, 4) world joint orientations."""
         return self.global_transforms()[1]
 
+    def joint_transforms(self, joints: Sequence[int], rotations: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """World (positions (F, n, 3), rotations (F, n, 4)) of a few joints only: FK along their
+        chains (an effector or a clavicle needs a quarter of a rig's joints); same values as
+        `global_transforms` at those joints."""
+        offsets = self.skeleton.offsets if self.local_translation is None else self.local_translation
+        return chain_transforms(self.skeleton.parents, self.root_pos, self.local_rot, offsets, joints, rotations)
+
     def end_site_positions(self) -> dict[int, np.ndarray]:
         """World positions (F, 3) of each end site, keyed by its joint index."""
         pos, rot = self.global_transforms()
@@ -97,25 +105,25 @@ class Clip:
         lt = None if self.local_translation is None else self.local_translation[s]
         return replace(self, root_pos=self.root_pos[s], local_rot=self.local_rot[s], local_translation=lt)
 
-    def sample(self, times_s: np.ndarray) -> Clip:
+    def sample(self, times_s: np.ndarray, joints: np.ndarray | None = None) -> Clip:
         """The clip at arbitrary times (clamped to its range): slerp per joint, lerp for the root.
 
-        The result's fps is kept; callers that resample set it (see `resample`).
+        The result's fps is kept; callers that resample set it (see `resample`). joints: slerp
+        only these (a caller that reads only them); the others hold the frame before each time.
         """
         times = np.atleast_1d(np.asarray(times_s, dtype=float))
         if times.ndim != 1 or not np.isfinite(times).all():
             raise MotionspliceError("sample times must be a 1-D array of finite seconds")
         if self.num_frames == 0:
             raise MotionspliceError("cannot sample a clip with no frames")
-        t = np.clip(times * self.fps, 0.0, self.num_frames - 1)
-        # times that are frames up to rounding (k/60 s at 120 fps) take that frame exactly
-        nearest = np.round(t)
-        t = np.where(np.abs(t - nearest) < 1e-9, nearest, t)
-        i0 = np.minimum(np.floor(t).astype(np.int64), self.num_frames - 1)
-        i1 = np.minimum(i0 + 1, self.num_frames - 1)
-        a = (t - i0)[:, None]
+        i0, i1, a = sample_indices(times, self.fps, self.num_frames)
+        a = a[:, None]
         root = self.root_pos[i0] * (1 - a) + self.root_pos[i1] * a
-        rot = quat.slerp(self.local_rot[i0], self.local_rot[i1], a)
+        if joints is None:
+            rot = quat.slerp(self.local_rot[i0], self.local_rot[i1], a)
+        else:
+            rot = self.local_rot[i0]
+            rot[:, joints] = quat.slerp(self.local_rot[i0][:, joints], self.local_rot[i1][:, joints], a)
         lt = None
         if self.local_translation is not None:
             lt = self.local_translation[i0] * (1 - a[..., None]) + self.local_translation[i1] * a[..., None]
@@ -168,6 +176,17 @@ def _partition_for(clip: Clip, partition):
     from motionsplice.core.body_partition import partition_skeleton  # lazy: body_partition sits above clip
 
     return partition_skeleton(clip.skeleton)
+
+
+def sample_indices(times_s: np.ndarray, fps: float, num_frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(i0, i1, fraction) of each time between two frames, clamped to the clip (`Clip.sample`'s)."""
+    t = np.clip(np.asarray(times_s, dtype=float) * fps, 0.0, num_frames - 1)
+    # times that are frames up to rounding (k/60 s at 120 fps) take that frame exactly
+    nearest = np.round(t)
+    t = np.where(np.abs(t - nearest) < 1e-9, nearest, t)
+    i0 = np.minimum(np.floor(t).astype(np.int64), num_frames - 1)
+    i1 = np.minimum(i0 + 1, num_frames - 1)
+    return i0, i1, t - i0
 
 
 def heading_from_hips(left_hip: np.ndarray, right_hip: np.ndarray) -> np.ndarray:

@@ -234,6 +234,15 @@ def blend_clip(
     return ActionExample(clip=clip, apex_frame=stack.apex_frame, source=source)
 
 
+def blend_frames(stack: ExampleStack, weights: np.ndarray, frames: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """(len(frames), len(joints), 4) the blend at a few stack frames only: each frame's mean as in
+    `blend_clip` (bit for bit), before blend_clip makes the clip continuous, so up to sign."""
+    w = _check_weights(weights, stack.num_examples)
+    active = np.nonzero(np.abs(w) > 1e-12)[0]
+    frames = np.asarray(frames, dtype=np.int64)
+    return blend_rotations(stack.local_rot[active][:, frames][:, :, np.asarray(joints, dtype=np.int64)], w[active])
+
+
 # -- the apex evaluator ----------------------------------------------------------------------------
 
 PoseInContext = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -339,6 +348,7 @@ class ApexEvaluator:
             )
             self._apex = stack.local_rot[:, apex][:, self._blended]
             self._reference = stack.local_rot[:, 0][:, self._blended]
+            self._apex_and_reference = np.concatenate([self._apex, self._reference], axis=1)  # (K, 2n, 4)
         else:
             self._blended = self._joints
             self._apex = stack.local_rot[:, apex][:, self._joints]
@@ -350,14 +360,16 @@ class ApexEvaluator:
         """Blended (and placed in context) local rotations of the evaluated joints, (n, 4)."""
         w = _check_weights(weights, self.stack.num_examples)
         active = np.nonzero(np.abs(w) > 1e-12)[0]
-        rot = blend_rotations(self._apex[active], w[active])
         if self.context is None or self.context.pose is None:
-            return rot
+            return blend_rotations(self._apex[active], w[active])
+        # the apex and the reference pose in one average (each joint's mean is its own)
+        n = len(self._blended)
+        both = blend_rotations(self._apex_and_reference[active], w[active])
         joints = self.stack.skeleton.num_joints
         apex = np.broadcast_to(quat.IDENTITY, (joints, 4)).copy()
         reference = apex.copy()
-        apex[self._blended] = rot
-        reference[self._blended] = blend_rotations(self._reference[active], w[active])
+        apex[self._blended] = both[:n]
+        reference[self._blended] = both[n:]
         return np.asarray(self.context.pose(apex, reference), dtype=float)[self._joints]
 
     def __call__(self, weights: np.ndarray) -> np.ndarray:

@@ -4,7 +4,9 @@
 time-normalised example stack, its goal hull (Sec. 4.1) over the effector's apex points, the
 motion window of the examples (where the hand leaves rest and comes back), the effector's path
 d_U; per (locomotion, hand, action) the spatial alignment (Sec. 3.2) and the arm's attachment;
-the layered trunk weights (Sec. 3.4, eqs. 1-3). ``splice(request)`` then reads as its stages::
+the layered trunk weights (Sec. 3.4, eqs. 1-3). Another height is a uniform scale: its view
+scales the base's lengths, hulls and triangulations about the ground point (nothing rebuilt).
+``splice(request)`` then reads as its stages::
 
     req        = validate(request)                      limits, known clips and actions
     base       = placement(view, req)                   the locomotion looped and placed
@@ -57,6 +59,7 @@ from motionsplice.core.clip import (
     character_frame,
     heading_angles,
     heading_from_hips,
+    sample_indices,
     to_character_frame,
     transformed,
 )
@@ -83,13 +86,21 @@ from motionsplice.method.pseudo_blending import (
     ExampleStack,
     IPBResult,
     blend_clip,
+    blend_frames,
     effector_points,
     make_apex_evaluator,
     solve_blend,
     time_normalize,
 )
-from motionsplice.method.request import HandTask, Limits, SpliceRequest, check_request, parse_target
-from motionsplice.method.retargeting import height_scale, scale_database
+from motionsplice.method.request import (
+    DEFAULT_HEIGHT_M,
+    HandTask,
+    Limits,
+    SpliceRequest,
+    check_request,
+    parse_target,
+)
+from motionsplice.method.retargeting import height_scale, scale_locomotion
 from motionsplice.method.spatial_alignment import (
     ROTATIONS,
     UpperBodyAlignment,
@@ -213,6 +224,9 @@ class _View:
     swing: dict[tuple[str, str], tuple[float, float]] = field(default_factory=dict)  # d_hand, t_hand
     swing_speed: dict[tuple[str, str, str], float] = field(default_factory=dict)  # the arm swing's peak, m/s
     hulls: OrderedDict = field(default_factory=OrderedDict)  # (loco, hand, action, other) -> ActionSpace
+    # splice hulls measured in this view's own context (the base and the default height); other
+    # heights scale the base's (the same hull to rounding: 1e-16 relative, so no per-height rebuild)
+    own_hulls: bool = False
 
 
 # -- what a splice's stages return ----------------------------------------------------------------------
@@ -285,6 +299,7 @@ class OtherLayer:
     trunk_delta: np.ndarray  # (T, 3)
     pelvis_turn: np.ndarray  # (3,)
     activity: float
+    hand: str = ""  # whose action it is
 
 
 @dataclass(frozen=True, eq=False)
@@ -342,6 +357,7 @@ class Splicer:
         self._views: OrderedDict[float, _View] = OrderedDict()
         self._placed: OrderedDict[tuple, Placement] = OrderedDict()
         self._views[1.0] = self._build_view(1.0, db, None)
+        self._views[1.0].own_hulls = True
 
     # -- public helpers ------------------------------------------------------------------------
     @property
@@ -462,8 +478,8 @@ class Splicer:
         return self._body_points(clip, effector).reshape(stack.num_examples, stack.num_frames, 3)
 
     def _view(self, height_m: float) -> _View:
-        # Heights resolve to 1 cm: a view costs up to seconds to build, so requests that differ by
-        # less than anyone can see share one, and a client can't make the server build thousands.
+        # Heights resolve to 1 cm, so requests that differ by less than anyone can see share a view.
+        # A view is cheap: the locomotion scaled, the base's stacks and hulls scaled (no rebuild).
         height = round(float(height_m), 2)
         factor = 1.0 if abs(height - self.base_height_m) < 5e-3 else height_scale(self.base_height_m, height)
         with self._lock:
@@ -471,7 +487,9 @@ class Splicer:
             if view is not None:
                 self._views.move_to_end(factor)
                 return view
-        view = self._build_view(factor, scale_database(self.db, factor), self._views[1.0])
+        # only the locomotion is scaled: action stacks and hulls come from the base view, scaled
+        view = self._build_view(factor, scale_locomotion(self.db, factor), self._views[1.0])
+        view.own_hulls = height == DEFAULT_HEIGHT_M
         with self._lock:
             self._views[factor] = view
             while len(self._views) > _VIEW_CACHE:
@@ -807,6 +825,9 @@ class Splicer:
         model = view.actions[(hand, action)]
         if model.space is None:
             return None
+        if not view.own_hulls:  # another height: the base body's hull, scaled about the ground point
+            base_hull = self._splice_hull(self._views[1.0], locomotion, hand, action, other_action)
+            return self._keep_hull(view, key, None if base_hull is None else base_hull.scaled(view.factor))
         loco = view.db.locomotion[locomotion].clip
         phases = np.unique(np.linspace(0, loco.num_frames - 1, HULL_PHASES).round().astype(int))
         origins, headings = character_frame(loco, self.partition)
@@ -841,6 +862,9 @@ class Splicer:
             space = ActionSpace(hand, vertices, model.space.sources)
         except DegenerateActionSpaceError:
             space = None
+        return self._keep_hull(view, key, space)
+
+    def _keep_hull(self, view: _View, key: tuple, space: ActionSpace | None) -> ActionSpace | None:
         with self._lock:
             view.hulls[key] = space
             while len(view.hulls) > _HULL_CACHE:
@@ -863,37 +887,54 @@ class Splicer:
         reaches: dict[str, Reach] = {}
         tracks: dict[str, ActionTrack] = {}
         order = sorted(plans, key=lambda h: plans[h].target is not None)
-        for hand in order:
-            reaches[hand] = self._reach(view, base, req, plans[hand], tracks)
-            tracks[hand] = self._action_track(view, base, plans[hand], reaches[hand])
         targeted = [h for h in order if plans[h].target is not None]
+        first = second = None
         if len(targeted) == 2:
             first, second = targeted
-            if tracks[second].active[base.frame_at(plans[first].schedule.contact_time_s)] > 0:
-                others = {h: t for h, t in tracks.items() if h != first}
-                reaches[first] = self._reach(view, base, req, plans[first], others)
-                tracks[first] = self._action_track(view, base, plans[first], reaches[first])
-        return reaches, tracks
+            # the second acting at the first's contact: the first is solved again in the second's
+            # layer, so its first solve only needs its layer at the second's contact (one frame)
+            if not self._activity(base, plans[second])[base.frame_at(plans[first].schedule.contact_time_s)] > 0:
+                first = second = None
+        for hand in order:
+            other = "right" if hand == "left" else "left"
+            if hand == second:
+                layer = self._layer_at(
+                    base, plans[first], reaches[first], base.frame_at(plans[hand].schedule.contact_time_s)
+                )
+            else:
+                layer = self._layer(tracks.get(other), base.frame_at(plans[hand].schedule.contact_time_s))
+            reaches[hand] = self._reach(view, base, req, plans[hand], layer, final=hand != first)
+            if hand != first:
+                tracks[hand] = self._action_track(view, base, plans[hand], reaches[hand])
+        if first is not None:
+            layer = self._layer(tracks[second], base.frame_at(plans[first].schedule.contact_time_s))
+            reaches[first] = self._reach(view, base, req, plans[first], layer)
+            tracks[first] = self._action_track(view, base, plans[first], reaches[first])
+        return reaches, {h: tracks[h] for h in order}
+
+    @staticmethod
+    def _layer(track: ActionTrack | None, frame: int) -> OtherLayer | None:
+        """What an action's track does to the body at one frame (for the other hand's blend)."""
+        if track is None:
+            return None
+        return OtherLayer(track.trunk_delta[frame], track.pelvis_delta[frame], float(track.active[frame]), track.hand)
 
     def _reach(
-        self, view: _View, base: Placement, req: SpliceRequest, plan: HandPlan, others: dict[str, ActionTrack]
+        self, view: _View, base: Placement, req: SpliceRequest, plan: HandPlan, layer: OtherLayer | None, final=True
     ) -> Reach:
+        """final=False: only the weights are used (solved again later): no in-context hull centroid."""
         model = plan.model
         if plan.target is None:
             return Reach(self._gesture_weights(model), None, None, True, 0.0, None)
         frame = base.frame_at(plan.schedule.contact_time_s)
         origin, heading = base.origins[frame], base.headings[frame]
-        other = others.get("right" if plan.hand == "left" else "left")
-        layer = (
-            None
-            if other is None
-            else OtherLayer(other.trunk_delta[frame], other.pelvis_delta[frame], float(other.active[frame]))
-        )
         context = self._context(base.clip, origin, heading, base.facings[frame], frame, plan.hand, plan.pairing, layer)
-        vertices = self._context_vertices(model, context)
-        centroid = quat.rotate(heading, vertices.mean(axis=0)) + origin
-        other_action = None if other is None else req.task(other.hand).action
+        vertices = self._context_vertices(model, context) if final else None
+        centroid = None if vertices is None else quat.rotate(heading, vertices.mean(axis=0)) + origin
+        other_action = None if layer is None else req.task(layer.hand).action
         hull = self._splice_hull(view, req.locomotion, plan.hand, plan.task.action, other_action)
+        if hull is None and vertices is None:  # the context's own hull stands in: its vertices after all
+            vertices = self._context_vertices(model, context)
         local = to_character_frame(plan.target, origin, heading)
         aimed_local, distance = self._aim(plan.hand, hull, local, vertices)
         aimed = quat.rotate(heading, aimed_local) + origin
@@ -993,16 +1034,16 @@ class Splicer:
                 flat = out.reshape(n, skeleton.num_joints, 4)
                 spliced = flat.copy()
                 spliced[:, 0] = root_rot
-                zeros = np.zeros((n, 3))
-                parents, offsets = skeleton.parents, skeleton.offsets
-                spliced_clavicle = quat.mul(
-                    quat.conj(facing_here), chain_transforms(parents, zeros, spliced, offsets, [clavicle])[1][:, 0]
+                # one FK for the three poses (spliced, source apex, source rest): poses are independent
+                poses = np.concatenate(
+                    [spliced, apex.reshape(n, skeleton.num_joints, 4), reference.reshape(n, skeleton.num_joints, 4)]
                 )
-                source = apex.reshape(n, skeleton.num_joints, 4)
-                source_world = chain_transforms(parents, zeros, source, offsets, [clavicle])[1][:, 0]
-                reference_pose = reference.reshape(n, skeleton.num_joints, 4)
-                rest_pos = chain_transforms(parents, zeros, reference_pose, offsets, hips, rotations=False)[0]
-                rest = quat.from_yaw(heading_from_hips(rest_pos[:, 0], rest_pos[:, 1]))
+                pos, rot = chain_transforms(
+                    skeleton.parents, np.zeros((3 * n, 3)), poses, skeleton.offsets, [clavicle, *hips]
+                )
+                spliced_clavicle = quat.mul(quat.conj(facing_here), rot[:n, 0])
+                source_world = rot[n : 2 * n, 0]
+                rest = quat.from_yaw(heading_from_hips(pos[2 * n :, 1], pos[2 * n :, 2]))
                 source_clavicle = quat.mul(arm_turn, quat.mul(quat.conj(rest), source_world))
                 flat[:, upper_arm] = quat.mul(arm_attachment(spliced_clavicle, source_clavicle), flat[:, upper_arm])
                 out = flat.reshape(out.shape)
@@ -1026,20 +1067,18 @@ class Splicer:
         times = base.clip.times_s
         clip_start, clip_end = self._clip_window_s(model)
         local_times = action_clip_times(times, plan.schedule, plan.tempo.scale, clip_start, clip_end)
-        sampled = blended.sample(local_times)
+        # the track is read at the blended joints and the acting clavicle's chain only
+        clavicle = int(self.db.skeleton.parents[int(self.partition.shoulder(plan.hand))])
+        sampled = blended.sample(local_times, np.union1d(joints, model.stack.skeleton.chain(clavicle)))
         rot = sampled.local_rot
         sched = plan.schedule
-        if self.modes.transitions == "crossfade":
-            active = ease_weights(times, sched)
-        else:
-            active = ((times >= sched.start_time_s - 1e-9) & (times <= sched.end_time_s + 1e-9)).astype(float)
+        active = self._activity(base, plan)
         pelvis_delta = np.zeros((len(times), 3))
         source_clavicle = np.broadcast_to(quat.IDENTITY, (len(times), 4))
         if self.modes.trunk == "additive":
             trunk_delta = trunk_deviation(rot[:, self._trunk], blended.local_rot[0, self._trunk])
             pelvis_delta = pelvis_turn(rot[:, 0], blended.local_rot[0, 0])
-            clavicle = int(self.db.skeleton.parents[int(self.partition.shoulder(plan.hand))])
-            world = sampled.global_rotations()[:, clavicle]
+            world = sampled.joint_transforms([clavicle])[1][:, 0]
             _, rest = character_frame(blended.slice(0, 1), self.partition)  # where the actor faced at rest
             source_clavicle = quat.mul(self._arm_turn(plan.pairing), quat.mul(quat.conj(rest[0]), world))
         else:  # the paper: the action's own trunk, aligned, replaces the locomotion's (eased by `active`)
@@ -1057,6 +1096,40 @@ class Splicer:
             model.effector,
             sched.apex_offset_s,
         )
+
+    def _activity(self, base: Placement, plan: HandPlan) -> np.ndarray:
+        """(F,) an action's weight on the output timeline: 1 inside it (crossfade: its ease weights)."""
+        times, sched = base.clip.times_s, plan.schedule
+        if self.modes.transitions == "crossfade":
+            return ease_weights(times, sched)
+        return ((times >= sched.start_time_s - 1e-9) & (times <= sched.end_time_s + 1e-9)).astype(float)
+
+    def _layer_at(self, base: Placement, plan: HandPlan, reach: Reach, frame: int) -> OtherLayer:
+        """`_layer(_action_track(...), frame)` without the track: the blend at the two stack frames
+        around that frame's clip time (and its rest frame) only; the same numbers bit for bit (the
+        deviations below do not see a quaternion's sign, the one thing the whole track adds)."""
+        model = plan.model
+        stack = model.stack
+        arm = np.asarray(self.partition.arm(plan.hand), dtype=np.int64)
+        joints = np.concatenate([[0], self._trunk, arm])
+        clip_start, clip_end = self._clip_window_s(model)
+        times = base.clip.times_s
+        local = action_clip_times(times, plan.schedule, plan.tempo.scale, clip_start, clip_end)[frame : frame + 1]
+        i0, i1, a = sample_indices(local, stack.fps, stack.num_frames)
+        rest, before, after = blend_frames(stack, reach.weights, np.r_[0, i0, i1], joints)
+        rot = quat.slerp(before[None], after[None], a[:, None])[0]  # (n, 4) as Clip.sample's
+        trunk = slice(1, 1 + len(self._trunk))
+        active = float(self._activity(base, plan)[frame])
+        if self.modes.trunk == "additive":
+            trunk_delta = trunk_deviation(rot[None, trunk], rest[trunk])[0]
+            turn = pelvis_turn(rot[None, 0], rest[0])[0]
+        else:
+            aligned = rot.copy()
+            slot = 1 + int(np.nonzero(self._trunk == self._base_joint)[0][0])  # the base joint in `joints`
+            aligned[slot] = quat.mul(plan.pairing.alignment.qr, rot[slot])  # apply_alignment's
+            trunk_delta = trunk_deviation(aligned[None, trunk], base.clip.local_rot[frame : frame + 1, self._trunk])[0]
+            turn = np.zeros(3)
+        return OtherLayer(trunk_delta, turn, active, plan.hand)
 
     def _arm_turn(self, pairing: Pairing) -> np.ndarray:
         """The rotation an acting arm's direction gets on top of its capture (additive trunk).
@@ -1178,15 +1251,17 @@ class Splicer:
             raw[:, self._base_joint] = carry_pelvis_turn(
                 loco.local_rot[:, 0], base.headings, turn, raw[:, self._base_joint]
             )
-            world = loco.with_(local_rot=raw).global_rotations()  # the spliced chest
-        for hand, track in tracks.items():
+            parents = loco.skeleton.parents
+            chests = [int(parents[parents[int(self.partition.shoulder(h))]]) for h in tracks]
+            world = loco.with_(local_rot=raw).joint_transforms(chests)[1]  # the spliced chest(s) only
+        for slot, (hand, track) in enumerate(tracks.items()):
             arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
             action_arm = track.rotations[:, arm].copy()
             if additive:  # each acting arm attached so it points as in its capture
                 upper = int(self.partition.shoulder(hand))
                 clavicle = int(loco.skeleton.parents[upper])
                 # the clavicle's world rotation with the action's own clavicle on the spliced chest
-                action_clavicle = quat.mul(world[:, int(loco.skeleton.parents[clavicle])], track.rotations[:, clavicle])
+                action_clavicle = quat.mul(world[:, slot], track.rotations[:, clavicle])
                 spliced = quat.mul(quat.conj(base.facings), action_clavicle)
                 slot = int(np.nonzero(arm == upper)[0][0])
                 action_arm[:, slot] = quat.mul(arm_attachment(spliced, track.source_clavicle), action_arm[:, slot])
@@ -1203,9 +1278,16 @@ class Splicer:
         action's at a frame: what a transition there has to close."""
         frame = int(np.clip(frame, 1, loco.num_frames - 1))
         plain = loco.slice(frame - 1, frame + 1)
-        acting = plain.with_(local_rot=plain.local_rot.copy())
-        acting.local_rot[:, arm] = raw[frame - 1 : frame + 1, arm]
-        a, b = effector.of_clip(plain), effector.of_clip(acting)
+        acting = plain.local_rot.copy()
+        acting[:, arm] = raw[frame - 1 : frame + 1, arm]
+        # both poses in one FK call (frames are independent): plain's two frames, then acting's
+        lt = plain.local_translation
+        both = plain.with_(
+            root_pos=np.tile(plain.root_pos, (2, 1)),
+            local_rot=np.concatenate([plain.local_rot, acting]),
+            local_translation=None if lt is None else np.tile(lt, (2, 1, 1)),
+        )
+        a, b = np.split(effector.of_clip(both), 2)
         return float(np.linalg.norm(a[1] - b[1])), float(np.linalg.norm(np.diff(a - b, axis=0)) * loco.fps)
 
     def _layered_turn(
@@ -1341,13 +1423,11 @@ class Splicer:
         """Errors measured on the finished clip at the effector: to the requested target
         (contact_error_m, never 0 for a target outside reach) and to the aimed point (aim_error_m);
         the time the effector spends within 2 cm of the requested target."""
-        pos, rot = clip.global_transforms()
         view = self._view(report["height_m"])
         for hand, info in report["hands"].items():
             if info["target"] is None:
                 continue
-            effector = view.actions[(hand, info["action"])].effector
-            path = effector.positions(pos, rot)
+            path = view.actions[(hand, info["action"])].effector.of_clip(clip)
             frame = int(np.clip(round(info["contact_time_s"] * clip.fps), 0, clip.num_frames - 1))
             target = np.asarray(info["target"])
             distance = np.linalg.norm(path - target, axis=-1)
