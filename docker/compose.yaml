@@ -11,7 +11,9 @@ services:
       MOTIONSPLICE_LOG_LEVEL: info
       # Same secret on every replica: any replica can verify and recompute any splice id.
       MOTIONSPLICE_ID_SECRET: ${MOTIONSPLICE_ID_SECRET:-change-me}
-      MOTIONSPLICE_API_KEY: ${MOTIONSPLICE_API_KEY:-}
+      MOTIONSPLICE_API_KEY: ${MOTIONSPLICE_API_KEY:-}  # empty: no key
+      # Only nginx reaches the replicas (no published ports): its X-Forwarded-For names the client.
+      MOTIONSPLICE_FORWARDED_ALLOW_IPS: "*"
     deploy:
       replicas: 3
       resources:

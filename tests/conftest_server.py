@@ -4,6 +4,7 @@ Registered from tests/conftest.py via ``pytest_plugins``. Fixtures:
 
   live_server     session-wide server, no API key, rate limit off          -> LiveServer
   secured_server  session-wide server with API key ``LiveServer.api_key``  -> LiveServer
+  launched_together(name={settings}, ...)  context manager: several servers launched at once
   start_server(**env)  context manager for a server with other settings (env without prefix,
                        e.g. start_server(max_streams="2")); use sparingly, each start costs
                        the database load.
@@ -116,6 +117,18 @@ def start_server(**settings: str):
         yield wait_ready(server)
     finally:
         stop_server(server)
+
+
+@contextlib.contextmanager
+def launched_together(**servers: dict):
+    """Servers named by keyword, each with its settings, launched at once (their database loads
+    overlap) and stopped on exit; yields name -> LiveServer (not yet ready: see `wait_ready`)."""
+    launched = {name: launch_server(**settings) for name, settings in servers.items()}
+    try:
+        yield launched
+    finally:
+        for server in launched.values():
+            stop_server(server)
 
 
 @contextlib.contextmanager

@@ -17,7 +17,7 @@ import httpx
 import numpy as np
 import pytest
 import websockets
-from conftest_server import launch_server, stop_server, wait_ready
+from conftest_server import launched_together, wait_ready
 from service_ws_helpers import run_stream, start_message
 
 REQUEST = {"locomotion": "walk", "duration_s": 1.0}
@@ -25,24 +25,18 @@ REQUEST = {"locomotion": "walk", "duration_s": 1.0}
 
 @pytest.fixture(scope="module")
 def _servers():
-    # Launched together so their database loads overlap.
-    servers = {
-        "limited": launch_server(
-            max_streams="3",
-            max_lag_s="1.0",
-            max_body_bytes="2048",
-            max_ws_message_bytes="2048",
-            max_duration_s="12",
-            socket_send_buffer_bytes="32768",
-        ),
-        "rate": launch_server(rate_limit_per_s="0.2", rate_limit_burst="3"),
-        "raised": launch_server(max_duration_s="120", max_height_m="2.6"),
+    limited = {
+        "max_streams": "3",
+        "max_lag_s": "1.0",
+        "max_body_bytes": "2048",
+        "max_ws_message_bytes": "2048",
+        "max_duration_s": "12",
+        "socket_send_buffer_bytes": "32768",
     }
-    try:
+    rate = {"rate_limit_per_s": "0.2", "rate_limit_burst": "3"}
+    raised = {"max_duration_s": "120", "max_height_m": "2.6"}
+    with launched_together(limited=limited, rate=rate, raised=raised) as servers:
         yield servers
-    finally:
-        for server in servers.values():
-            stop_server(server)
 
 
 @pytest.fixture(scope="module")

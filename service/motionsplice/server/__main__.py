@@ -85,7 +85,7 @@ def serve(
     settings = Settings()
     host = settings.host if host is None else host
     port = settings.port if port is None else port
-    configure_logging(settings.log_level, settings.log_json)
+    configure_logging(settings.log_level, settings.log_json, secrets=(settings.api_key,))
     sock = bind_listener(host, port)
     if settings.socket_send_buffer_bytes:
         # Accepted connections inherit the listener's buffer size (Linux, BSD, macOS).
@@ -100,6 +100,10 @@ def serve(
         "ws_max_size": 4 * settings.max_ws_message_bytes,
         "ws_per_message_deflate": settings.ws_compression,
         "timeout_graceful_shutdown": 5,
+        # X-Forwarded-For only from the proxies named (uvicorn trusts 127.0.0.1 by default: any local
+        # client could pick its own rate-limit bucket with a made-up header).
+        "proxy_headers": settings.forwarded_allow_ips is not None,
+        "forwarded_allow_ips": settings.forwarded_allow_ips,
     }
     try:
         if workers > 1:

@@ -51,6 +51,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     state: ServiceState = app.state.service
     settings = state.settings
     state.executor = ThreadPoolExecutor(settings.compute_threads, thread_name_prefix="splice")
+    if settings.api_key is None:
+        log.info("no API key: /v1 is open to anyone who reaches the server (set MOTIONSPLICE_API_KEY)")
     if settings.load_in_background:
         loading = asyncio.create_task(_load_and_report(state))
     else:
@@ -91,5 +93,5 @@ def create_app_from_env() -> FastAPI:
     from .logging import configure_logging
 
     settings = Settings()
-    configure_logging(settings.log_level, settings.log_json)
+    configure_logging(settings.log_level, settings.log_json, secrets=(settings.api_key,))
     return create_app(settings)

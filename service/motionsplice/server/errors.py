@@ -125,25 +125,40 @@ def error_response(error: ServiceError) -> JSONResponse:
     )
 
 
+def _text_safe(text: str) -> str:
+    # A lone surrogate ("\ud800" in JSON) decodes to a str that UTF-8 cannot encode: escape it.
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def _json_safe(value: Any) -> Any:
-    # Validation errors echo the input, which may hold NaN/inf: JSON cannot carry those.
+    # Validation errors echo the input, which may hold NaN/inf or lone surrogates: JSON cannot carry those.
     if isinstance(value, float):
         return value if value == value and abs(value) != float("inf") else str(value)
     if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
+        return {_text_safe(str(k)): _json_safe(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [_json_safe(v) for v in value]
-    if isinstance(value, str | int | bool) or value is None:
+    if isinstance(value, str):
+        return _text_safe(value)
+    if isinstance(value, int | bool) or value is None:
         return value
-    return str(value)
+    return _text_safe(str(value))
 
 
 def validation_details(errors: list[dict] | tuple[dict, ...]) -> list[dict]:
     return [
-        {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
+        {"loc": _json_safe(list(e.get("loc", ()))), "msg": _text_safe(e.get("msg", "")), "type": e.get("type", "")}
         | ({"input": _json_safe(e["input"])} if "input" in e else {})
         for e in errors
     ]
+
+
+def _body_is_not_json(errors: list[dict] | tuple[dict, ...]) -> bool:
+    """A body JSON could not parse, or one not sent as JSON (FastAPI then hands the route raw bytes)."""
+    return any(
+        e.get("type") == "json_invalid" or (tuple(e.get("loc", ())) == ("body",) and isinstance(e.get("input"), bytes))
+        for e in errors
+    )
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -157,10 +172,9 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = exc.errors()
         details = validation_details(errors)
-        if any(e.get("type") == "json_invalid" for e in errors):
-            return error_response(
-                ServiceError("invalid_json", "request body is not valid JSON", status=400, details=details)
-            )
+        if _body_is_not_json(errors):
+            message = "request body is not valid JSON (send it as Content-Type: application/json)"
+            return error_response(ServiceError("invalid_json", message, status=400, details=details))
         return error_response(ServiceError("validation_error", "request failed validation", details=details))
 
     @app.exception_handler(MotionspliceError)
@@ -172,7 +186,10 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        code = {404: "not_found", 405: "method_not_allowed", 413: "body_too_large"}.get(exc.status_code, "http_error")
+        # Starlette's 400 is a body it could not parse (e.g. JSON nested past Python's recursion limit).
+        code = {400: "invalid_json", 404: "not_found", 405: "method_not_allowed", 413: "body_too_large"}.get(
+            exc.status_code, "http_error"
+        )
         return error_response(ServiceError(code, str(exc.detail), status=exc.status_code, headers=exc.headers))
 
     @app.exception_handler(Exception)

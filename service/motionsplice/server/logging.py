@@ -12,6 +12,8 @@ import logging
 import re
 import sys
 import time
+import urllib.parse
+from collections.abc import Iterable
 
 request_id_var: contextvars.ContextVar[str | None] = contextvars.ContextVar("request_id", default=None)
 stream_id_var: contextvars.ContextVar[str | None] = contextvars.ContextVar("stream_id", default=None)
@@ -20,15 +22,34 @@ stream_id_var: contextvars.ContextVar[str | None] = contextvars.ContextVar("stre
 _STANDARD = set(vars(logging.LogRecord("", 0, "", 0, "", (), None))) | {"message", "asctime", "taskName"}
 
 
-_SECRET_QUERY = re.compile(r"([?&](?:token|api_key)=)[^&\s\"']+", re.IGNORECASE)
+# A query parameter (name=value) in a logged path; names are compared percent-decoded.
+_QUERY_PARAM = re.compile(r"([?&])([^=&\s\"'?]+)=([^&\s\"']*)")
+_SECRET_PARAMS = {"token", "api_key"}
+# uvicorn logs every handshake header at DEBUG ("< authorization: Bearer ...").
+_AUTHORIZATION = re.compile(r"(authorization\s*:\s*)[^\r\n\"']+", re.IGNORECASE)
+
+
+def _redact_param(match: re.Match) -> str:
+    separator, name, value = match.groups()
+    if urllib.parse.unquote_plus(name).lower() in _SECRET_PARAMS:
+        value = "***"
+    return f"{separator}{name}={value}"
 
 
 class RedactSecrets(logging.Filter):
-    """Websocket clients may pass the API key as ?token=...; uvicorn logs the path with its query."""
+    """Keeps secrets out of the logs: `?token=` (however its name is escaped), Authorization
+    headers, and the literal values given (the API key, also percent-encoded)."""
+
+    def __init__(self, secrets: Iterable[str | None] = ()):
+        super().__init__()
+        given = {s for s in secrets if s}
+        self.secrets = sorted(given | {urllib.parse.quote(s, safe="") for s in given}, key=len, reverse=True)
 
     def filter(self, record: logging.LogRecord) -> bool:
         message = record.getMessage()
-        redacted = _SECRET_QUERY.sub(r"\1***", message)
+        redacted = _AUTHORIZATION.sub(r"\1***", _QUERY_PARAM.sub(_redact_param, message))
+        for secret in self.secrets:
+            redacted = redacted.replace(secret, "***")
         if redacted != message:
             record.msg, record.args = redacted, None
         return True
@@ -56,11 +77,11 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(entry, default=str)
 
 
-def configure_logging(level: str = "INFO", json_lines: bool = True) -> None:
-    """Route the root logger (and uvicorn's) to stderr in one format."""
+def configure_logging(level: str = "INFO", json_lines: bool = True, secrets: Iterable[str | None] = ()) -> None:
+    """Route the root logger (and uvicorn's) to stderr in one format; `secrets` never appear in it."""
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(JsonFormatter() if json_lines else logging.Formatter("%(levelname)s %(name)s %(message)s"))
-    handler.addFilter(RedactSecrets())
+    handler.addFilter(RedactSecrets(secrets))
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level.upper())

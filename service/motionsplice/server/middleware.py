@@ -8,7 +8,8 @@ around ours, so ours always run after its error page and before its exception ha
     AccessLogMiddleware     one log line and the route metrics per request, rejections included
     CORSMiddleware          only with MOTIONSPLICE_CORS_ORIGINS; before the limits, so a 429/413
                             still carries CORS headers a browser can read
-    RateLimitMiddleware     per-client token bucket on /v1 (429 with Retry-After)
+    RateLimitMiddleware     per-address token bucket on /v1 (429 with Retry-After); requests
+                            without the API key spend a bucket of their own
     BodySizeLimitMiddleware 413 over MOTIONSPLICE_MAX_BODY_BYTES, by Content-Length or while reading
     ExceptionMiddleware     Starlette: our error handlers (server/errors.py)
     router                  the routes (server/routes/)
@@ -25,13 +26,14 @@ import uuid
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .errors import body_too_large, error_response, rate_limited
 from .logging import request_id_var
 from .metrics import Metrics
-from .security import RateLimiter, client_key
+from .security import RateLimiter, bucket_key, client_key, request_authorized
 from .state import ServiceState
 
 log = logging.getLogger("motionsplice.server")
@@ -111,16 +113,21 @@ class AccessLogMiddleware:
 
 
 class RateLimitMiddleware:
-    """429 for a client over its token bucket on /v1 (probes and metrics are never limited)."""
+    """429 for a client over its token bucket on /v1 (probes and metrics are never limited).
 
-    def __init__(self, app: ASGIApp, limiter: RateLimiter, prefix: str = "/v1/"):
+    Requests without the API key spend a bucket of their own (`bucket_key`); the route's
+    dependency answers them 401."""
+
+    def __init__(self, app: ASGIApp, limiter: RateLimiter, api_key: str | None, prefix: str = "/v1/"):
         self.app = app
         self.limiter = limiter
+        self.api_key = api_key
         self.prefix = prefix
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] == "http" and scope["path"].startswith(self.prefix):
-            wait_s = self.limiter.allow(client_key(scope))
+            authenticated = request_authorized(self.api_key, Headers(scope=scope))
+            wait_s = self.limiter.allow(bucket_key(scope, authenticated))
             if wait_s > 0:
                 return await error_response(rate_limited(wait_s))(scope, receive, send)
         await self.app(scope, receive, send)
@@ -164,7 +171,7 @@ def install_middleware(app: FastAPI, state: ServiceState) -> None:
     """Add ours in the order of the module docstring (add_middleware puts each outside the previous)."""
     settings = state.settings
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
-    app.add_middleware(RateLimitMiddleware, limiter=state.rate)
+    app.add_middleware(RateLimitMiddleware, limiter=state.rate, api_key=settings.api_key)
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,

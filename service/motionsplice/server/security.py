@@ -71,13 +71,21 @@ class RateLimiter:
 
 
 def client_key(scope: Mapping[str, Any]) -> str:
-    """The rate limit's notion of a client: its address."""
+    """The rate limit's notion of a client: its address (the peer's, unless a trusted proxy's
+    X-Forwarded-For replaced it: MOTIONSPLICE_FORWARDED_ALLOW_IPS)."""
     client = scope.get("client")
     return client[0] if client else "unknown"
 
 
+def bucket_key(scope: Mapping[str, Any], authenticated: bool) -> str:
+    """The bucket a request spends: requests without the key have their own per address, so
+    a stranger flooding from an address cannot spend the bucket of the client there."""
+    address = client_key(scope)
+    return address if authenticated else f"unauthenticated {address}"
+
+
 def key_matches(expected: str, given: str | None) -> bool:
-    return given is not None and hmac.compare_digest(expected.encode(), given.encode())
+    return bool(given) and hmac.compare_digest(expected.encode(), given.encode())
 
 
 def bearer_token(headers: Mapping[str, str], query_token: str | None = None) -> str | None:
@@ -107,3 +115,8 @@ def require_api_key(
 def websocket_authorized(expected: str | None, headers: Mapping[str, str], query_token: str | None) -> bool:
     """Websocket: the same key, by header or query."""
     return expected is None or key_matches(expected, bearer_token(headers, query_token))
+
+
+def request_authorized(expected: str | None, headers: Mapping[str, str]) -> bool:
+    """REST: what `require_api_key` will decide, for the rate limiter that runs before it."""
+    return expected is None or key_matches(expected, bearer_token(headers))

@@ -45,6 +45,11 @@ class Settings(BaseSettings):
         description="If set, /v1/* needs 'Authorization: Bearer <key>' (websocket: or ?token=<key>). "
         "/healthz, /readyz and /metrics stay open.",
     )
+    forwarded_allow_ips: str | None = Field(
+        default=None,
+        description="Proxies whose X-Forwarded-For names the client (comma-separated addresses, '*' for any), "
+        "e.g. the compose nginx. Unset: the peer's own address, so a client cannot pick its rate-limit bucket.",
+    )
     id_secret: str = Field(
         default_factory=lambda: secrets.token_hex(32),
         description="HMAC key that signs splice ids. Set the same value on every replica so any "
@@ -130,6 +135,13 @@ class Settings(BaseSettings):
     def _limits_are_consistent(self) -> Self:
         self.limits()  # ValueError (a settings error) when e.g. min_height_m > max_height_m
         return self
+
+    @field_validator("api_key", mode="after")
+    @classmethod
+    def _empty_key_is_no_key(cls, value: str | None) -> str | None:
+        # docker/compose.yaml sets MOTIONSPLICE_API_KEY="" when the host has none: that means no key,
+        # on REST and websockets alike (an empty key matched an empty ?token= on websockets only).
+        return value or None
 
     @field_validator("port", mode="before")
     @classmethod

@@ -52,6 +52,8 @@ def decode_id(splice_id: str, secret: str) -> dict:
     """The payload of a genuine id; InvalidSpliceId for anything else (never a 500)."""
     if len(splice_id) > MAX_ID_CHARS:
         raise InvalidSpliceId("id too long")
+    if not splice_id.isascii():  # ids are base64url; compare_digest refuses non-ASCII str
+        raise InvalidSpliceId("not a splice id")
     parts = splice_id.split(".")
     if len(parts) != 3 or parts[0] != VERSION:
         raise InvalidSpliceId("not a splice id")

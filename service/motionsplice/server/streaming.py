@@ -49,7 +49,7 @@ from .errors import (
 from .frames import FrameData, dumps
 from .logging import stream_id_var
 from .models import MAX_UPDATES_PER_STREAM, Encoding, Pace, StartMessage, UpdateMessage
-from .security import TokenBucket, client_key, websocket_authorized
+from .security import TokenBucket, bucket_key, websocket_authorized
 from .settings import Settings
 from .state import ServiceState
 
@@ -149,6 +149,8 @@ async def receive_json(ws: WebSocket, settings: Settings) -> dict:
         data = json.loads(text)
     except ValueError:
         raise stream_error(CLOSE_UNSUPPORTED, "invalid_json", "message is not valid JSON") from None
+    except RecursionError:  # valid JSON, but nested deeper than the parser's stack
+        raise stream_error(CLOSE_POLICY, "invalid_message", "message nests too deeply") from None
     if not isinstance(data, dict) or not isinstance(data.get("type"), str):
         raise stream_error(CLOSE_POLICY, "invalid_message", "a message is a JSON object with a string 'type'")
     return data
@@ -471,7 +473,7 @@ def admission_error(ws: WebSocket, state: ServiceState) -> ServiceError | None:
     settings = state.settings
     if not websocket_authorized(settings.api_key, ws.headers, ws.query_params.get("token")):
         return unauthorized("missing or wrong API key")
-    wait_s = state.rate.allow(client_key(ws.scope))
+    wait_s = state.rate.allow(bucket_key(ws.scope, authenticated=True))
     if wait_s > 0:
         return rate_limited(wait_s)
     unavailable = state.unavailable()
