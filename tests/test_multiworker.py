@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -11,6 +15,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+import websockets
 from conftest_server import free_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -89,3 +94,68 @@ def test_metrics_are_aggregated_across_workers(two_workers):
     for _ in range(8):
         text = httpx.get(base + "/metrics", headers={"Connection": "close"}).text
         assert _clips_count(text) == requests
+
+
+def _stream_sockets_of(pid: int, server_port: int) -> set[int]:
+    """Client-side ports of the TCP connections process `pid` holds to its listening port."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            target = os.readlink(fd)
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+    ports = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        local_port = int(fields[1].split(":")[1], 16)
+        if fields[9] in inodes and local_port == server_port:
+            ports.add(int(fields[2].split(":")[1], 16))
+    return ports
+
+
+def _active_streams(base: str) -> float:
+    text = httpx.get(base + "/metrics", headers={"Connection": "close"}).text
+    found = re.search(r"^motionsplice_ws_active_streams (\S+)$", text, re.MULTILINE)
+    return float(found.group(1)) if found else 0.0
+
+
+def test_a_killed_workers_streams_leave_the_active_streams_gauge(two_workers):
+    base, proc, _ = two_workers
+    port = int(base.rsplit(":", 1)[1])
+    start = {"type": "start", "request": {"locomotion": "walk", "duration_s": 30.0}, "encoding": "binary"}
+
+    async def scenario() -> tuple[float, int, float]:
+        streams = []
+        for _ in range(6):
+            ws = await websockets.connect(base.replace("http", "ws") + "/v1/stream")
+            await ws.send(json.dumps(start))
+            assert json.loads(await ws.recv())["type"] == "header"
+            streams.append(ws)
+        readers = [asyncio.create_task(_drain(ws)) for ws in streams]
+        by_port = {ws.transport.get_extra_info("sockname")[1]: ws for ws in streams}
+        holding = {pid: _stream_sockets_of(pid, port) & set(by_port) for pid in _children(proc.pid)}
+        victim = max(holding, key=lambda pid: len(holding[pid]))
+        os.kill(victim, signal.SIGKILL)
+        for client_port in holding[victim]:
+            await asyncio.wait_for(by_port[client_port].wait_closed(), 10)
+        await asyncio.sleep(1.0)  # the supervisor notices (and restarts the worker)
+        open_after_kill = sum(ws.close_code is None for ws in streams)
+        during = await asyncio.to_thread(_active_streams, base)
+        for ws in streams:
+            with contextlib.suppress(websockets.ConnectionClosed):
+                await ws.send(json.dumps({"type": "stop"}))
+        await asyncio.gather(*readers)
+        await asyncio.sleep(0.5)
+        return during, open_after_kill, len(holding[victim])
+
+    during, open_after_kill, killed_streams = asyncio.run(scenario())
+    assert killed_streams >= 1 and open_after_kill == 6 - killed_streams
+    assert during == open_after_kill
+    assert _active_streams(base) == 0
+
+
+async def _drain(ws) -> None:
+    with contextlib.suppress(websockets.ConnectionClosed):
+        async for _ in ws:
+            pass
+    await ws.close()

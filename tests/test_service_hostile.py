@@ -11,12 +11,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import signal
 import time
 
 import httpx
 import pytest
 import websockets
-from conftest_server import launched_together, wait_ready
+from conftest_server import launch_server, launched_together, stop_server, wait_ready
 from motionsplice.server.splice_ids import encode_id
 
 KEY = "hostile-key-91e4"
@@ -198,3 +199,47 @@ def test_a_forged_id_for_a_splice_over_the_duration_limit_is_refused(guarded):
         for path in (f"/v1/splices/{forged}", f"/v1/splices/{forged}.bvh"):
             r = client.get(path, headers=AUTH)
             assert r.status_code == 422 and r.json()["error"]["code"] == "duration_too_long", r.text
+
+
+# -- shutdown -------------------------------------------------------------------------------------------
+def test_sigterm_closes_streams_1012_logs_them_so_and_logs_no_tracebacks():
+    """Streams running and streams still computing their splice when the server is told to stop:
+    clients see 1012 (reconnect elsewhere), and the log says 1012 for each, without tracebacks
+    (the grace period ends with compute still running: those tasks are cancelled)."""
+    server = wait_ready(launch_server(shutdown_grace_s="1"))
+
+    async def stream(request: dict) -> int:
+        async with websockets.connect(server.ws_url) as ws:
+            await ws.send(json.dumps({"type": "start", "request": request, "encoding": "binary"}))
+            with contextlib.suppress(websockets.ConnectionClosed):
+                async for _ in ws:
+                    pass
+            return ws.close_code
+
+    async def scenario() -> list[int]:
+        running = [asyncio.create_task(stream({"locomotion": "walk", "duration_s": 20.0})) for _ in range(4)]
+        await asyncio.sleep(1.5)  # playing by now
+        # Fresh long splices (distinct durations: no cache hits) queue on the compute threads.
+        computing = [
+            asyncio.create_task(stream({"locomotion": "walk", "duration_s": 50.0 + i / 10})) for i in range(12)
+        ]
+        async with httpx.AsyncClient(base_url=server.base_url, timeout=60) as client:
+            posts = [
+                asyncio.create_task(client.post("/v1/splices", json={"locomotion": "walk", "duration_s": 45.0 + i}))
+                for i in range(2)
+            ]
+            await asyncio.sleep(0.5)
+            server.process.send_signal(signal.SIGTERM)
+            await asyncio.gather(*posts, return_exceptions=True)  # answered or cut off: either is fine
+        return await asyncio.gather(*running, *computing)
+
+    try:
+        codes = asyncio.run(scenario())
+        server.process.wait(30)
+        lines = server.log_lines()
+    finally:
+        stop_server(server)
+    assert codes == [1012] * 16
+    ended = [json.loads(line)["close_code"] for line in lines if '"stream ended"' in line]
+    assert ended == [1012] * 16, ended
+    assert not [line for line in lines if "Traceback" in line or "CancelledError" in line]

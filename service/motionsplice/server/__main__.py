@@ -99,7 +99,7 @@ def serve(
         # Above the app's own limit, so the app can answer oversize messages with a reason first.
         "ws_max_size": 4 * settings.max_ws_message_bytes,
         "ws_per_message_deflate": settings.ws_compression,
-        "timeout_graceful_shutdown": 5,
+        "timeout_graceful_shutdown": settings.shutdown_grace_s,
         # X-Forwarded-For only from the proxies named (uvicorn trusts 127.0.0.1 by default: any local
         # client could pick its own rate-limit bucket with a made-up header).
         "proxy_headers": settings.forwarded_allow_ips is not None,

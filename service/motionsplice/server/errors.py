@@ -27,6 +27,7 @@ CLOSE_UNSUPPORTED = 1003
 CLOSE_POLICY = 1008
 CLOSE_TOO_BIG = 1009
 CLOSE_INTERNAL = 1011
+CLOSE_RESTART = 1012  # sent by uvicorn when the server shuts down
 CLOSE_TRY_AGAIN = 1013
 
 # Library error class -> (HTTP status, close code); the most specific class listed wins.

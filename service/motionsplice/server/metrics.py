@@ -5,6 +5,7 @@ Each app gets its own registry: several apps in one process (tests) never collid
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, multiprocess
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
@@ -23,6 +24,25 @@ def multiprocess_dir() -> str | None:
     scrape of any worker aggregates all of them.
     """
     return os.environ.get("PROMETHEUS_MULTIPROC_DIR") or None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    return True
+
+
+def forget_dead_workers(folder: Path) -> None:
+    """Drop the live gauges of worker processes that died (a killed worker never decrements its
+    open streams): uvicorn's supervisor restarts workers but does not tell prometheus-client."""
+    for file in folder.glob("gauge_live*_*.db"):
+        pid = file.stem.rsplit("_", 1)[-1]
+        if pid.isdigit() and not _alive(int(pid)):
+            multiprocess.mark_process_dead(int(pid), str(folder))
 
 
 class Metrics:
@@ -79,7 +99,8 @@ class Metrics:
         )
 
     def render(self) -> bytes:
-        if multiprocess_dir():
+        if folder := multiprocess_dir():
+            forget_dead_workers(Path(folder))
             # Aggregate across worker processes: a fresh registry reading every worker's files.
             registry = CollectorRegistry()
             multiprocess.MultiProcessCollector(registry)

@@ -19,6 +19,7 @@ Websocket connections pass through untouched: the stream checks its own key, rat
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import re
 import time
@@ -93,6 +94,10 @@ class AccessLogMiddleware:
 
         try:
             await self.app(scope, receive, send_noting_status)
+        except asyncio.CancelledError:
+            # Still running when the shutdown grace ended: uvicorn drops the connection. Ending the
+            # task here keeps a traceback per request out of the log.
+            status = 499  # nginx's "closed before the answer"
         finally:
             elapsed = time.perf_counter() - started
             # the route template (/v1/splices/{splice_id}), never the path: bounded label values

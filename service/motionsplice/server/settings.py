@@ -118,6 +118,12 @@ class Settings(BaseSettings):
     exit_on_load_error: bool = Field(
         default=True, description="Shut the process down (`serve`: exit code 3) when the database fails to load."
     )
+    shutdown_grace_s: float = Field(
+        default=5.0,
+        ge=0,
+        description="On SIGTERM, how long requests may finish (streams are closed 1012 at once); work still "
+        "running then is cancelled. Keep it below the pod's terminationGracePeriodSeconds.",
+    )
     log_level: str = Field(default="INFO")
     log_json: bool = Field(default=True, description="JSON log lines (false: plain text).")
 

@@ -37,6 +37,7 @@ from .errors import (
     CLOSE_INTERNAL,
     CLOSE_NORMAL,
     CLOSE_POLICY,
+    CLOSE_RESTART,
     CLOSE_TOO_BIG,
     CLOSE_TRY_AGAIN,
     CLOSE_UNSUPPORTED,
@@ -68,7 +69,21 @@ def stream_error(close_code: int, code: str, message: str, details: Any = None) 
 
 
 class ClientGone(Exception):
-    pass
+    """The connection is gone; `code` is the close code when known (1012: the server is shutting down)."""
+
+    def __init__(self, code: int | None = None):
+        super().__init__(code)
+        self.code = code
+
+
+async def departed_close_code(ws: WebSocket) -> int:
+    """Why a connection whose send failed is gone: the disconnect uvicorn queued for us (1012 when
+    the server shuts down, the client's code when it closed), else 1006. Only with no reader running."""
+    with contextlib.suppress(Exception):
+        message = await asyncio.wait_for(ws.receive(), 0.1)
+        if message["type"] == "websocket.disconnect":
+            return int(message.get("code") or CLOSE_ABNORMAL)
+    return CLOSE_ABNORMAL
 
 
 @dataclass
@@ -138,7 +153,7 @@ async def receive_json(ws: WebSocket, settings: Settings) -> dict:
     """The next client message as a JSON object with a string type, or the stream's end."""
     message = await ws.receive()
     if message["type"] == "websocket.disconnect":
-        raise ClientGone()
+        raise ClientGone(message.get("code"))
     if message.get("bytes") is not None:
         raise stream_error(CLOSE_UNSUPPORTED, "binary_not_supported", "client messages must be text JSON")
     text = message.get("text") or ""
@@ -244,13 +259,18 @@ class StreamSession:
         self.installed = asyncio.Event()
         self.pending_from: int | None = None  # frame a computing update starts at; producer waits
         self.sending_since: float | None = None
+        self.peer_close_code: int | None = None
         self.update_requests: asyncio.Queue[UpdateMessage] = asyncio.Queue(maxsize=8)
         self.update_bucket = TokenBucket(settings.max_updates_per_s, 2 * settings.max_updates_per_s)
 
     # -- reading ------------------------------------------------------------------------------
     async def read_loop(self) -> None:
         while True:
-            data = await receive_json(self.ws, self.settings)
+            try:
+                data = await receive_json(self.ws, self.settings)
+            except ClientGone as e:
+                self.peer_close_code = e.code  # the sender may notice first, without the code
+                raise
             kind = data["type"]
             if kind == "stop":
                 self.stop_event.set()
@@ -502,8 +522,12 @@ async def serve_stream(ws: WebSocket, state: ServiceState) -> None:
         try:
             session = StreamSession(ws, state, stream_id, await open_stream(ws, state))
             close_code = await session.run()
-        except ClientGone:
-            close_code = CLOSE_ABNORMAL
+        except ClientGone as e:
+            close_code = e.code or (session and session.peer_close_code) or await departed_close_code(ws)
+        except asyncio.CancelledError:
+            # uvicorn cancels what still runs when the shutdown grace ends; it has sent the client 1012.
+            # The task ends here: re-raising would only log a traceback per stream.
+            close_code = CLOSE_RESTART
         except ServiceError as e:
             close_code = await fail(ws, state, e)
         except Exception as e:
