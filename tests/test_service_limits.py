@@ -170,19 +170,74 @@ def test_rate_limit_per_client(rate_limited_server):
     assert [e["code"] for e in rec.errors] == ["rate_limited"] and rec.close_code == 1008
 
 
-def test_update_flood_is_rate_limited(live_server):
+DRAG_REQUEST = {
+    "locomotion": "walk",
+    "duration_s": 3.0,
+    "left": {"action": "reach", "target": [0.45, 1.1, 0.8]},
+    "on_unreachable": "clamp",  # reachability is not the point here
+}
+
+
+def _drag_targets(n: int) -> list[list[float]]:
+    return [[0.45, round(1.1 + 0.002 * i, 4), 0.8] for i in range(n)]
+
+
+def test_a_burst_of_updates_coalesces_latest_wins(live_server):
+    targets = _drag_targets(100)
+
+    async def burst(ws, record):
+        if record.frames[-1]["seq"] == 2:
+            for target in targets:
+                await ws.send(json.dumps({"type": "update", "hand": "left", "target": target}))
+
+    rec = asyncio.run(run_stream(live_server.ws_url, start_message(DRAG_REQUEST), on_frame=burst))
+    assert rec.errors == [] and rec.close_code == 1000 and rec.end["reason"] == "complete"
+    # Every update is answered, in the order sent; those overtaken before their turn say so.
+    assert [a["target"] for a in rec.acks] == targets
+    applied = [a for a in rec.acks if a["applied"]]
+    assert applied and applied[-1]["target"] == targets[-1]
+    assert {a["error"]["code"] for a in rec.acks if not a["applied"]} == {"superseded"}
+    assert len(applied) <= 3 and rec.end["updates_applied"] == len(applied)
+
+
+def test_dragging_faster_than_resplicing_disconnects_no_one(live_server):
+    # Two viewers dragging at 40 updates/s each (the server re-splices what it can; the rest coalesce).
+    async def drag(ws_url: str) -> tuple[list[dict], int]:
+        targets = _drag_targets(80)
+        async with websockets.connect(ws_url) as ws:
+            await ws.send(json.dumps(start_message(DRAG_REQUEST, encoding="binary")))
+            assert json.loads(await ws.recv())["type"] == "header"
+            controls = []
+
+            async def read():
+                with contextlib.suppress(websockets.ConnectionClosed):
+                    async for message in ws:
+                        if isinstance(message, str):
+                            controls.append(json.loads(message))
+
+            reader = asyncio.create_task(read())
+            for target in targets:
+                await ws.send(json.dumps({"type": "update", "hand": "left", "target": target}))
+                await asyncio.sleep(1 / 40)
+            await reader
+            return controls, ws.close_code
+
+    async def both():
+        return await asyncio.gather(drag(live_server.ws_url), drag(live_server.ws_url))
+
+    for controls, close_code in asyncio.run(both()):
+        assert close_code == 1000 and not [c for c in controls if c["type"] == "error"], controls[-3:]
+        acks = [c for c in controls if c["type"] == "ack"]
+        assert len(acks) >= 60 and any(a["applied"] for a in acks)
+
+
+def test_a_message_flood_is_rate_limited(live_server):
     async def flood(ws, record):
         if record.frames[-1]["seq"] == 2:
-            for _ in range(100):
+            for _ in range(2000):  # no drag sends this many at once: a flood, closed
                 await ws.send(json.dumps({"type": "update", "hand": "left", "target": [0.45, 1.1, 0.8]}))
 
-    request = {
-        "locomotion": "walk",
-        "duration_s": 3.0,
-        "left": {"action": "reach", "target": [0.45, 1.1, 0.8]},
-        "on_unreachable": "clamp",  # reachability is not the point here
-    }
-    rec = asyncio.run(run_stream(live_server.ws_url, start_message(request), on_frame=flood))
+    rec = asyncio.run(run_stream(live_server.ws_url, start_message(DRAG_REQUEST), on_frame=flood))
     assert [e["code"] for e in rec.errors] == ["rate_limited"] and rec.close_code == 1008
 
 

@@ -79,7 +79,7 @@ class Settings(BaseSettings):
     )
     rate_limit_burst: int = Field(default=40, ge=1, description="Token bucket size for rate_limit_per_s.")
     max_updates_per_s: float = Field(
-        default=30.0, gt=0, description="Mid-stream updates per stream (bucket of 2x); 1008 above."
+        default=30.0, gt=0, description="Re-splices per second per stream (bucket of 2x); faster updates coalesce."
     )
     splice_cache_size: int = Field(default=256, ge=0, description="Splices kept for GET /v1/splices/{id}.")
 

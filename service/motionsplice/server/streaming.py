@@ -6,7 +6,9 @@ resume's updates), and build the frames; any error there closes with a reason. T
   producer  decides which frame goes out when (realtime: at its time; asap: as fast as taken)
   sender    the only writer to the socket; takes messages from a bounded outbound queue
   reader    client messages: update / stop; anything malformed ends the stream with a reason
-  updater   re-splices for updates on the compute threads, one at a time, and swaps frames in
+  updater   re-splices for updates on the compute threads, one at a time, and swaps frames in;
+            updates wait one per hand (a newer one replaces it: latest wins, acked `superseded`),
+            so a drag at any rate is served at the rate the server can re-splice
   watchdog  closes with 1013 a client that has not accepted a message for max_lag_s
 A client that stops reading only ever blocks its own sender: realtime drops the oldest queued
 frame (latest wins, counted), asap waits on its bounded queue, and the watchdog ends both.
@@ -61,6 +63,8 @@ START_TIMEOUT_S = 10.0
 REALTIME_QUEUE_FRAMES = 2
 CONTROL_SEND_TIMEOUT_S = 1.0
 CLOSE_ABNORMAL = 1006  # never sent: what a stream counts as when the client vanished
+# Client messages per second per stream (bucket of 2x): updates coalesce, so only a flood passes this.
+CLIENT_MESSAGES_PER_S = 200.0
 
 
 def stream_error(close_code: int, code: str, message: str, details: Any = None) -> ServiceError:
@@ -260,8 +264,13 @@ class StreamSession:
         self.pending_from: int | None = None  # frame a computing update starts at; producer waits
         self.sending_since: float | None = None
         self.peer_close_code: int | None = None
-        self.update_requests: asyncio.Queue[UpdateMessage] = asyncio.Queue(maxsize=8)
-        self.update_bucket = TokenBucket(settings.max_updates_per_s, 2 * settings.max_updates_per_s)
+        # The newest update waiting per hand (insertion order: the hand that waited longest first).
+        self.waiting_updates: dict[str, UpdateMessage] = {}
+        self.resplicing_hand: str | None = None
+        self.held_acks: list[tuple[dict, dict]] = []  # superseded while an earlier one computes
+        self.update_waiting = asyncio.Event()
+        self.resplice_bucket = TokenBucket(settings.max_updates_per_s, 2 * settings.max_updates_per_s)
+        self.message_bucket = TokenBucket(CLIENT_MESSAGES_PER_S, 2 * CLIENT_MESSAGES_PER_S)
 
     # -- reading ------------------------------------------------------------------------------
     async def read_loop(self) -> None:
@@ -271,6 +280,10 @@ class StreamSession:
             except ClientGone as e:
                 self.peer_close_code = e.code  # the sender may notice first, without the code
                 raise
+            if self.message_bucket.take() > 0:
+                raise stream_error(
+                    CLOSE_POLICY, "rate_limited", f"over {CLIENT_MESSAGES_PER_S:.0f} messages per second"
+                )
             kind = data["type"]
             if kind == "stop":
                 self.stop_event.set()
@@ -280,19 +293,41 @@ class StreamSession:
                 except ValidationError as e:
                     details = validation_details(e.errors())
                     raise stream_error(CLOSE_POLICY, "validation_error", "update failed validation", details) from None
-                if self.update_bucket.take() > 0 or self.update_requests.full():
-                    raise stream_error(CLOSE_POLICY, "rate_limited", "too many updates")
-                self.update_requests.put_nowait(update)
+                self.wait_for_turn(update)
             elif kind == "start":
                 raise stream_error(CLOSE_POLICY, "unexpected_start", "the stream has already started")
             else:
                 raise stream_error(CLOSE_POLICY, "unknown_type", f"unknown message type {kind!r}")
 
     # -- updating -------------------------------------------------------------------------------
+    def wait_for_turn(self, update: UpdateMessage) -> None:
+        """Keep the update as its hand's next; one it replaces is answered `superseded`."""
+        hand = update.hand.value
+        overtaken = self.waiting_updates.pop(hand, None)
+        if overtaken is not None:
+            ack = {"type": "ack", "seq": self.next_seq, "hand": hand, "target": overtaken.target}
+            error = {"code": "superseded", "message": "a newer update for this hand came first"}
+            if self.resplicing_hand == hand:  # acks go out in the order sent: after the one computing
+                self.held_acks.append((ack, error))
+            else:
+                self._ack(ack, False, None, error)
+        self.waiting_updates[hand] = update
+        self.update_waiting.set()
+
+    async def next_update(self) -> UpdateMessage:
+        """The update whose turn it is, at most max_updates_per_s re-splices a second."""
+        while not self.waiting_updates:
+            self.update_waiting.clear()
+            await self.update_waiting.wait()
+        while (wait_s := self.resplice_bucket.take()) > 0:
+            await asyncio.sleep(wait_s)  # newer updates may replace the waiting ones meanwhile
+        hand = next(iter(self.waiting_updates))
+        return self.waiting_updates.pop(hand)
+
     async def update_loop(self) -> None:
         lead = math.ceil(self.settings.update_lead_s * self.frames.fps)
         while True:
-            update = await self.update_requests.get()
+            update = await self.next_update()
             hand = update.hand.value
             from_frame = self.next_seq + lead
             ack = {"type": "ack", "seq": from_frame, "hand": hand, "target": update.target}
@@ -305,6 +340,7 @@ class StreamSession:
                 continue
             self.pending_from = from_frame
             self.installed.clear()
+            self.resplicing_hand = hand
             try:
                 new = await self.state.compute(
                     "resplice", self.backend.resplice, self.request, self.result, from_frame, hand, update.target
@@ -326,6 +362,10 @@ class StreamSession:
             finally:
                 self.pending_from = None
                 self.installed.set()
+                self.resplicing_hand = None
+                for held, error in self.held_acks:
+                    self._ack(held, False, None, error)
+                self.held_acks.clear()
 
     def _ack(self, ack: dict, applied: bool, reachable: bool | None, error: dict | None = None) -> None:
         message = {**ack, "applied": applied, "reachable": reachable}
