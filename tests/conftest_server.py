@@ -57,9 +57,10 @@ class LiveServer:
         return {"Authorization": f"Bearer {self.api_key}"} if self.api_key else {}
 
 
-def launch_server(**settings: str) -> LiveServer:
-    """Start a server process (not yet ready) with MOTIONSPLICE_<NAME>=value for each keyword."""
-    port = free_port()
+def launch_server(port: int | None = None, **settings: str) -> LiveServer:
+    """Start a server process (not yet ready) with MOTIONSPLICE_<NAME>=value for each keyword,
+    on `port` (default: a free one)."""
+    port = port or free_port()
     env = dict(os.environ)
     env.update(
         {

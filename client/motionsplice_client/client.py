@@ -1,8 +1,9 @@
 """REST clients: ``SpliceClient`` (sync) and ``AsyncSpliceClient`` with the same methods.
 
 Retries: GETs are retried with exponential backoff (and jitter) on connection errors,
-timeouts and 429/502/503/504. ``POST /v1/splices`` is retried only when the server cannot
-have processed it: the connection was never established, or it answered 429/503.
+timeouts and 429/502/503/504, by default for up to 30 s (a server restart; `RetryPolicy`).
+``POST /v1/splices`` is retried only when the server cannot have processed it: the connection
+was never established, or it answered 429/503.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from .errors import (
     api_error_from_response,
 )
 from .models import HANDS, ActionSpace, ClipCatalog, Skeleton, SpliceReport, SpliceRequest, request_json
-from .retry import RetryPolicy
+from .retry import RetryClock, RetryPolicy
 from .stream import AsyncSpliceStream, SpliceStream, StreamOptions
 
 RETRY_STATUSES = frozenset({429, 502, 503, 504})
@@ -57,10 +58,11 @@ def _raise_for_status(response: httpx.Response) -> None:
         raise api_error_from_response(response.status_code, _json_body(response), response.headers.get("retry-after"))
 
 
-def _transport_error(exc: httpx.HTTPError, method: str, url: str) -> SpliceClientError:
+def _transport_error(exc: httpx.HTTPError, method: str, url: str, clock: RetryClock) -> SpliceClientError:
+    tried = f" ({clock.gave_up()})" if clock.tries > 1 else ""
     if isinstance(exc, httpx.TimeoutException):
-        return RequestTimeoutError(f"{method} {url} timed out: {exc!r}", code="timeout")
-    return TransportError(f"{method} {url} failed: {exc!r}", code="transport")
+        return RequestTimeoutError(f"{method} {url} timed out{tried}: {exc!r}", code="timeout")
+    return TransportError(f"{method} {url} failed{tried}: {exc!r}", code="transport")
 
 
 def _may_retry(method: str, exc: Exception | None, response: httpx.Response | None) -> bool:
@@ -124,21 +126,23 @@ class SpliceClient(_Common):
         self._http.close()
 
     def _send(self, method: str, path: str, **kw: Any) -> httpx.Response:
-        for attempt in range(self.retry.attempts):
-            last = attempt == self.retry.attempts - 1
+        clock = self.retry.start(f"{method} {path}")
+        while True:
             try:
                 response = self._http.request(method, path, **kw)
             except httpx.HTTPError as e:
-                if last or not _may_retry(method, e, None):
-                    raise _transport_error(e, method, path) from None
-                time.sleep(self.retry.delay_s(attempt))
+                delay = clock.next_delay_s() if _may_retry(method, e, None) else None
+                if delay is None:
+                    raise _transport_error(e, method, path, clock) from None
+                time.sleep(delay)
                 continue
-            if not last and _may_retry(method, None, response):
-                time.sleep(self.retry.delay_s(attempt, response.headers.get("retry-after")))
-                continue
+            if _may_retry(method, None, response):
+                delay = clock.next_delay_s(response.headers.get("retry-after"))
+                if delay is not None:
+                    time.sleep(delay)
+                    continue
             _raise_for_status(response)
             return response
-        raise AssertionError("unreachable")  # pragma: no cover
 
     def _get_json(self, path: str, **params: Any) -> Any:
         return self._send("GET", path, params=self._params(**params)).json()
@@ -222,21 +226,23 @@ class AsyncSpliceClient(_Common):
         await self._http.aclose()
 
     async def _send(self, method: str, path: str, **kw: Any) -> httpx.Response:
-        for attempt in range(self.retry.attempts):
-            last = attempt == self.retry.attempts - 1
+        clock = self.retry.start(f"{method} {path}")
+        while True:
             try:
                 response = await self._http.request(method, path, **kw)
             except httpx.HTTPError as e:
-                if last or not _may_retry(method, e, None):
-                    raise _transport_error(e, method, path) from None
-                await asyncio.sleep(self.retry.delay_s(attempt))
+                delay = clock.next_delay_s() if _may_retry(method, e, None) else None
+                if delay is None:
+                    raise _transport_error(e, method, path, clock) from None
+                await asyncio.sleep(delay)
                 continue
-            if not last and _may_retry(method, None, response):
-                await asyncio.sleep(self.retry.delay_s(attempt, response.headers.get("retry-after")))
-                continue
+            if _may_retry(method, None, response):
+                delay = clock.next_delay_s(response.headers.get("retry-after"))
+                if delay is not None:
+                    await asyncio.sleep(delay)
+                    continue
             _raise_for_status(response)
             return response
-        raise AssertionError("unreachable")  # pragma: no cover
 
     async def _get_json(self, path: str, **params: Any) -> Any:
         return (await self._send("GET", path, params=self._params(**params))).json()

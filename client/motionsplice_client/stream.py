@@ -38,7 +38,7 @@ from .errors import (
 )
 from .frames import Frame, binary_frame_size, decode_binary_frame, frame_from_json
 from .models import HANDS, Skeleton, SpliceReport, _vec3
-from .retry import RetryPolicy
+from .retry import RetryClock, RetryPolicy
 
 ENCODINGS = ("json", "binary")
 PACES = ("realtime", "asap")
@@ -324,13 +324,15 @@ class _StreamBase:
     def duplicates_skipped(self) -> int:
         return self._core.duplicates_skipped
 
-    def _backoff_s(self, attempt: int) -> float:
-        retry = self._core.options.retry
-        return retry.delay_s(attempt) if retry is not None else min(2.0, 0.1 * 2**attempt)
+    def _retry_clock(self) -> RetryClock:
+        core = self._core
+        return (core.options.retry or RetryPolicy()).start(f"resume at seq {core.last_seq + 1}")
 
-    def _attempts(self) -> int:
-        retry = self._core.options.retry
-        return retry.attempts if retry is not None else 3
+    def _resume_failed(self, clock: RetryClock, last_exc: Exception | None) -> ConnectionLostError:
+        return ConnectionLostError(
+            f"connection lost at seq {self._core.last_seq} and resume failed ({clock.gave_up()}): {last_exc}",
+            code="connection_lost",
+        )
 
 
 class AsyncSpliceStream(_StreamBase):
@@ -385,8 +387,10 @@ class AsyncSpliceStream(_StreamBase):
         core = self._core
         core.resumes += 1
         last_exc: Exception | None = None
-        for attempt in range(self._attempts()):
-            await asyncio.sleep(self._backoff_s(attempt))
+        clock = self._retry_clock()
+        delay: float | None = clock.policy.delay_s(0)
+        while delay is not None:
+            await asyncio.sleep(delay)
             try:
                 await self._connect()
                 return
@@ -394,9 +398,8 @@ class AsyncSpliceStream(_StreamBase):
                 if not _worth_retrying(e):
                     raise
                 last_exc = e
-        raise ConnectionLostError(
-            f"connection lost at seq {core.last_seq} and resume failed: {last_exc}", code="connection_lost"
-        )
+            delay = clock.next_delay_s()
+        raise self._resume_failed(clock, last_exc)
 
     async def _recv_one(self) -> Frame | None:
         """Receive and digest one message; raises on close (after deciding about resume)."""
@@ -528,8 +531,10 @@ class SpliceStream(_StreamBase):
         core = self._core
         core.resumes += 1
         last_exc: Exception | None = None
-        for attempt in range(self._attempts()):
-            time.sleep(self._backoff_s(attempt))
+        clock = self._retry_clock()
+        delay: float | None = clock.policy.delay_s(0)
+        while delay is not None:
+            time.sleep(delay)
             try:
                 self._connect()
                 return
@@ -537,9 +542,8 @@ class SpliceStream(_StreamBase):
                 if not _worth_retrying(e):
                     raise
                 last_exc = e
-        raise ConnectionLostError(
-            f"connection lost at seq {core.last_seq} and resume failed: {last_exc}", code="connection_lost"
-        )
+            delay = clock.next_delay_s()
+        raise self._resume_failed(clock, last_exc)
 
     def _recv_one(self) -> Frame | None:
         core = self._core
