@@ -65,6 +65,10 @@ def launch_server(port: int | None = None, **settings: str) -> LiveServer:
     env.update(
         {
             "MOTIONSPLICE_RATE_LIMIT_PER_S": "0",
+            # Tests share one address: no per-client compute limits unless a test sets them.
+            "MOTIONSPLICE_COMPUTE_JOBS_PER_CLIENT": "1000",
+            "MOTIONSPLICE_COMPUTE_BUDGET_S_PER_MIN": "0",
+            "MOTIONSPLICE_COMPUTE_QUEUE": "1000",
             "MOTIONSPLICE_ID_SECRET": "test-secret",
             "MOTIONSPLICE_LOG_LEVEL": "INFO",
             "PYTHONUNBUFFERED": "1",

@@ -13,12 +13,12 @@ import logging
 import os
 import signal
 from collections.abc import AsyncIterator
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
 from .backend import BackendLoader, load_backend
+from .compute import ComputeGate
 from .errors import install_error_handlers
 from .middleware import install_middleware
 from .openapi import install_openapi
@@ -50,7 +50,10 @@ async def _load_and_report(state: ServiceState) -> None:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     state: ServiceState = app.state.service
     settings = state.settings
-    state.executor = ThreadPoolExecutor(settings.compute_threads, thread_name_prefix="splice")
+    slots = settings.compute_threads or len(os.sched_getaffinity(0))
+    state.gate = ComputeGate(
+        slots, settings.compute_queue, settings.compute_jobs_per_client, settings.compute_budget_s_per_min
+    )
     if settings.api_key is None:
         log.info("no API key: /v1 is open to anyone who reaches the server (set MOTIONSPLICE_API_KEY)")
     if settings.load_in_background:
@@ -65,7 +68,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         yield
     finally:
         loading.cancel()
-        state.executor.shutdown(wait=False, cancel_futures=True)
+        state.gate.shutdown()
 
 
 def create_app(settings: Settings | None = None, loader: BackendLoader | None = None) -> FastAPI:

@@ -107,7 +107,20 @@ class Settings(BaseSettings):
         description="Offer permessage-deflate on websockets. Off by default: deflating every 60 fps frame "
         "cost about a fifth of the event loop's time in profiles, for little gain on float32 frames.",
     )
-    compute_threads: int = Field(default=4, ge=1, description="Threads running splice computations.")
+    compute_threads: int | None = Field(
+        default=None, ge=1, description="Threads running splice computations (unset: one per core)."
+    )
+    compute_queue: int = Field(
+        default=8, ge=0, description="Computations waiting for a thread; past that, 503 busy with Retry-After."
+    )
+    compute_jobs_per_client: int = Field(
+        default=4, ge=1, description="Computations one client (address) may have running or queued; 429 above."
+    )
+    compute_budget_s_per_min: float = Field(
+        default=30.0,
+        ge=0,
+        description="CPU seconds of computation per client (address) per minute (0 = no budget); 429 when spent.",
+    )
 
     # -- process -------------------------------------------------------------------------
     load_in_background: bool = Field(

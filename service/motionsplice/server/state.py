@@ -10,7 +10,6 @@ import asyncio
 import logging
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from typing import Annotated, Any
 
 from fastapi import Depends, Request
@@ -20,9 +19,10 @@ from motionsplice.errors import MotionspliceError
 from motionsplice.method.request import SpliceRequest, request_to_json
 
 from .backend import Backend, BackendLoader
+from .compute import ComputeGate
 from .errors import ServiceError, load_failed, not_ready
 from .metrics import Metrics
-from .security import RateLimiter
+from .security import RateLimiter, client_key
 from .settings import Settings
 from .splice_ids import BoundedCache, encode_id
 
@@ -42,7 +42,7 @@ class ServiceState:
         self.metrics = Metrics()
         self.backend: Backend | None = None
         self.load_error: str | None = None
-        self.executor: ThreadPoolExecutor | None = None
+        self.gate: ComputeGate | None = None  # made in the lifespan (it holds threads and a semaphore)
         self.cache = BoundedCache(settings.splice_cache_size, CACHE_MAX_FRAMES)
         self.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         self.active_streams = 0
@@ -60,11 +60,12 @@ class ServiceState:
             raise self.unavailable()
         return self.backend
 
-    async def compute(self, kind: str, fn: Callable[..., Any], *args: Any) -> Any:
-        """Run a splice computation on the compute threads, never on the event loop."""
+    async def compute(self, kind: str, client: str, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run a splice computation for `client` on the compute threads, never on the event loop
+        (or a ServiceError at once when the pool or the client's budget is full: compute.py)."""
         started = time.perf_counter()
         try:
-            return await asyncio.get_running_loop().run_in_executor(self.executor, fn, *args)
+            return await self.gate.run(client, fn, *args)
         finally:
             self.metrics.splice_compute.labels(kind).observe(time.perf_counter() - started)
 
@@ -72,13 +73,13 @@ class ServiceState:
         payload = {"db": self.require_backend().name, "request": request_to_json(request)}
         return encode_id(payload, self.settings.id_secret)
 
-    async def cached_splice(self, request: SpliceRequest):
+    async def cached_splice(self, request: SpliceRequest, client: str):
         """The splice of a request: from the cache (splices are deterministic), else computed."""
         splice_id = self.splice_id(request)
         result = self.cache.get(splice_id)
         if result is None:
             backend = self.require_backend()
-            result = await self.compute("splice", backend.splice, request)
+            result = await self.compute("splice", client, backend.splice, request)
             self.cache.put(splice_id, result, int(result.clip.num_frames))
         return result
 
@@ -116,5 +117,11 @@ def get_backend(request: Request) -> Backend:
     return get_state(request).require_backend()
 
 
+def get_client(connection: HTTPConnection) -> str:
+    """Who a computation is for (its budget): the client's address."""
+    return client_key(connection.scope)
+
+
 State = Annotated[ServiceState, Depends(get_state)]
+Client = Annotated[str, Depends(get_client)]
 LoadedBackend = Annotated[Backend, Depends(get_backend)]

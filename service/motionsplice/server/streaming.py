@@ -52,7 +52,7 @@ from .errors import (
 from .frames import FrameData, dumps
 from .logging import stream_id_var
 from .models import MAX_UPDATES_PER_STREAM, Encoding, Pace, StartMessage, UpdateMessage
-from .security import TokenBucket, bucket_key, websocket_authorized
+from .security import TokenBucket, bucket_key, client_key, websocket_authorized
 from .settings import Settings
 from .state import ServiceState
 
@@ -189,10 +189,10 @@ async def receive_start(ws: WebSocket, settings: Settings) -> StartMessage:
         raise stream_error(CLOSE_POLICY, "validation_error", "start message failed validation", details) from None
 
 
-async def compute_or_close(state: ServiceState, kind: str, fn: Callable[..., Any], *args: Any) -> Any:
+async def compute_or_close(state: ServiceState, kind: str, client: str, fn: Callable[..., Any], *args: Any) -> Any:
     """A computation whose library error ends the stream with that error's close code."""
     try:
-        return await state.compute(kind, fn, *args)
+        return await state.compute(kind, client, fn, *args)
     except MotionspliceError as e:
         raise service_error(e) from e
 
@@ -213,9 +213,10 @@ class OpenedStream:
 async def open_stream(ws: WebSocket, state: ServiceState) -> OpenedStream:
     start = await receive_start(ws, state.settings)
     backend = state.require_backend()
+    client = client_key(ws.scope)
     request = start.request
     try:
-        result = await state.cached_splice(request)
+        result = await state.cached_splice(request, client)
     except MotionspliceError as e:
         raise service_error(e) from e
     applied = 0
@@ -226,11 +227,11 @@ async def open_stream(ws: WebSocket, state: ServiceState) -> OpenedStream:
                 raise stream_error(CLOSE_POLICY, "invalid_resume", f"update at_seq {update.at_seq} is past the end")
             hand = update.hand.value
             result = await compute_or_close(
-                state, "resplice", backend.resplice, request, result, update.at_seq, hand, update.target
+                state, "resplice", client, backend.resplice, request, result, update.at_seq, hand, update.target
             )
             request = with_target(request, hand, update.target)
             applied += 1
-    frames = await state.compute("format", FrameData, result.clip, start.positions)
+    frames = await state.compute("format", client, FrameData, result.clip, start.positions)
     from_seq = min(start.resume.from_seq, frames.count) if start.resume else 0
     return OpenedStream(start, request, result, frames, from_seq, applied)
 
@@ -247,6 +248,7 @@ class StreamSession:
         self.metrics = state.metrics
         self.backend = state.require_backend()
         self.stream_id = stream_id
+        self.client = client_key(ws.scope)
         self.loop = asyncio.get_running_loop()
         self.start = opened.start
         self.request = opened.request  # the request with every applied update's target
@@ -343,9 +345,18 @@ class StreamSession:
             self.resplicing_hand = hand
             try:
                 new = await self.state.compute(
-                    "resplice", self.backend.resplice, self.request, self.result, from_frame, hand, update.target
+                    "resplice",
+                    self.client,
+                    self.backend.resplice,
+                    self.request,
+                    self.result,
+                    from_frame,
+                    hand,
+                    update.target,
                 )
-                frames = await self.state.compute("format", FrameData, new.clip, self.start.positions)
+                frames = await self.state.compute("format", self.client, FrameData, new.clip, self.start.positions)
+            except ServiceError as e:  # the pool or this client's budget is full: the motion goes on
+                self._ack(ack, False, None, {"code": e.code, "message": e.message})
             except MotionspliceError as e:
                 error = service_error(e)
                 if error.close_code == CLOSE_INTERNAL:

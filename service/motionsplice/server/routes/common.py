@@ -12,8 +12,11 @@ ERRORS = {
     401: {"model": ErrorResponse, "description": "Missing or wrong API key"},
     413: {"model": ErrorResponse, "description": "Request body too large"},
     422: {"model": ErrorResponse, "description": "Invalid request, unknown clip/action, unreachable target"},
-    429: {"model": ErrorResponse, "description": "Rate limit exceeded (see Retry-After)"},
-    503: {"model": ErrorResponse, "description": "Databases still loading"},
+    429: {
+        "model": ErrorResponse,
+        "description": "Rate limit or this client's compute share exceeded (see Retry-After)",
+    },
+    503: {"model": ErrorResponse, "description": "Databases still loading, or the compute queue is full (Retry-After)"},
 }
 NOT_FOUND = {"model": ErrorResponse, "description": "Unknown or tampered id"}
 

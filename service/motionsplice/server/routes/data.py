@@ -10,7 +10,7 @@ from motionsplice.method.request import Character
 
 from ..errors import ServiceError
 from ..models import ActionSpaceResponse, ClipsResponse, ErrorResponse, Hand, SkeletonResponse
-from ..state import LoadedBackend, State
+from ..state import Client, LoadedBackend, State
 from .common import API_DEPENDENCIES, API_PREFIX, ERRORS
 
 router = APIRouter(prefix=API_PREFIX, dependencies=API_DEPENDENCIES, responses=ERRORS, tags=["data"])
@@ -40,6 +40,7 @@ async def get_clips(backend: LoadedBackend) -> dict:
 async def get_action_space(
     hand: Hand,
     state: State,
+    client: Client,
     backend: LoadedBackend,
     height: Height = DEFAULT_HEIGHT_M,
     action: Annotated[str, Query(min_length=1, max_length=64)] = "reach",
@@ -69,7 +70,7 @@ async def get_action_space(
             "invalid_request", "other_action needs a locomotion: it shapes the splice's hull", status=422
         )
     space = await state.compute(
-        "action_space", backend.action_space, hand.value, action, height, locomotion, other_action
+        "action_space", client, backend.action_space, hand.value, action, height, locomotion, other_action
     )
     body = {**space.to_dict(), "action": action, "height_m": height}
     if locomotion is not None:

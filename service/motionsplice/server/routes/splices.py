@@ -14,7 +14,7 @@ from ..errors import ServiceError
 from ..frames import bvh_bytes, jsonable, splice_json_with_frames
 from ..models import SpliceResponse
 from ..splice_ids import InvalidSpliceId, decode_id
-from ..state import LoadedBackend, ServiceState, State
+from ..state import Client, LoadedBackend, ServiceState, State
 from .common import API_DEPENDENCIES, API_PREFIX, ERRORS, NOT_FOUND
 
 router = APIRouter(prefix=API_PREFIX, dependencies=API_DEPENDENCIES, responses=ERRORS, tags=["splices"])
@@ -26,13 +26,15 @@ SPLICE_LINKS = {
 }
 
 
-async def _splice_answer(state: ServiceState, request: SpliceRequest, splice_id: str, frames: bool) -> Response:
-    result = await state.cached_splice(request)
+async def _splice_answer(
+    state: ServiceState, client: str, request: SpliceRequest, splice_id: str, frames: bool
+) -> Response:
+    result = await state.cached_splice(request, client)
     body = {"id": splice_id, "report": result.report}
     if not frames:
         return JSONResponse(jsonable(body))
     # Frames are megabytes of JSON for long clips: build and serialise them off the event loop.
-    content = await state.compute("format", splice_json_with_frames, body, result.clip)
+    content = await state.compute("format", client, splice_json_with_frames, body, result.clip)
     return Response(content, media_type="application/json")
 
 
@@ -52,10 +54,10 @@ def _request_of(state: ServiceState, splice_id: str) -> SpliceRequest:
 
 @router.post("/splices", response_model=SpliceResponse, responses={200: {"links": SPLICE_LINKS}})
 async def create_splice(
-    request: SpliceRequest, state: State, backend: LoadedBackend, include: Include = None
+    request: SpliceRequest, state: State, client: Client, backend: LoadedBackend, include: Include = None
 ) -> Response:
     """Splice once; the answer carries an id that GET /v1/splices/{id} serves again."""
-    return await _splice_answer(state, request, state.splice_id(request), include == "frames")
+    return await _splice_answer(state, client, request, state.splice_id(request), include == "frames")
 
 
 @router.get(
@@ -63,10 +65,10 @@ async def create_splice(
     response_class=Response,
     responses={200: {"content": {"application/octet-stream": {}}, "description": "BVH file"}, 404: NOT_FOUND},
 )
-async def get_splice_bvh(splice_id: str, state: State, backend: LoadedBackend) -> Response:
+async def get_splice_bvh(splice_id: str, state: State, client: Client, backend: LoadedBackend) -> Response:
     """The splice as a BVH file (metres, Y up) to download."""
-    result = await state.cached_splice(_request_of(state, splice_id))
-    data = await state.compute("format", bvh_bytes, result.clip)
+    result = await state.cached_splice(_request_of(state, splice_id), client)
+    data = await state.compute("format", client, bvh_bytes, result.clip)
     return Response(
         data,
         media_type="application/octet-stream",
@@ -75,6 +77,8 @@ async def get_splice_bvh(splice_id: str, state: State, backend: LoadedBackend) -
 
 
 @router.get("/splices/{splice_id}", response_model=SpliceResponse, responses={404: NOT_FOUND})
-async def get_splice(splice_id: str, state: State, backend: LoadedBackend, include: Include = None) -> Response:
+async def get_splice(
+    splice_id: str, state: State, client: Client, backend: LoadedBackend, include: Include = None
+) -> Response:
     """A splice again by id: from the cache, else recomputed (splices are deterministic)."""
-    return await _splice_answer(state, _request_of(state, splice_id), splice_id, include == "frames")
+    return await _splice_answer(state, client, _request_of(state, splice_id), splice_id, include == "frames")
