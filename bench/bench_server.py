@@ -28,7 +28,12 @@ class Server:
         """settings: MOTIONSPLICE_<NAME> values by lower-case name (max_streams=2000, ...)."""
         self.port = free_port()
         # Benchmarks load from one address: no per-client limits unless asked (bench/abuse.py does).
-        unlimited = {"compute_jobs_per_client": 100_000, "compute_budget_s_per_min": 0, "compute_queue": 100_000}
+        unlimited = {
+            "compute_jobs_per_client": 100_000,
+            "compute_budget_s_per_min": 0,
+            "compute_queue": 100_000,
+            "max_streams_per_client": 100_000,
+        }
         settings = {"rate_limit_per_s": 0, "log_level": "warning", **unlimited, **settings}
         env = dict(os.environ, **{f"MOTIONSPLICE_{k.upper()}": str(v) for k, v in settings.items()})
         exe = Path(sys.executable).with_name("motionsplice")

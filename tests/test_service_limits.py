@@ -35,8 +35,14 @@ def _servers():
     }
     rate = {"rate_limit_per_s": "0.2", "rate_limit_burst": "3"}
     raised = {"max_duration_s": "120", "max_height_m": "2.6"}
-    with launched_together(limited=limited, rate=rate, raised=raised) as servers:
+    slots = {"max_streams": "3", "max_streams_per_client": "2", "max_connections": "24"}
+    with launched_together(limited=limited, rate=rate, raised=raised, slots=slots) as servers:
         yield servers
+
+
+@pytest.fixture(scope="module")
+def slots_server(_servers):
+    return wait_ready(_servers["slots"])
 
 
 @pytest.fixture(scope="module")
@@ -153,6 +159,70 @@ def test_server_full_closes_1013_and_recovers(limited_server):
     assert [e["code"] for e in refused.errors] == ["server_full"], refused.controls
     assert refused.close_code == 1013
     assert accepted.close_code == 1000 and accepted.end is not None
+
+
+# -- stream slots: taken at start, at most a share per address ---------------------------------
+async def _hold_stream(url: str, address: str, held: asyncio.Event, release: asyncio.Event) -> str:
+    """A realtime stream from `address`, read until released; returns 'header' or the error code."""
+    async with websockets.connect(url, local_addr=(address, 0)) as ws:
+        request = dict(REQUEST, duration_s=20.0)
+        await ws.send(json.dumps(start_message(request, pace="realtime", encoding="binary")))
+        first = json.loads(await ws.recv())
+        held.set()
+        if first["type"] != "header":
+            return first["code"]
+        while not release.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(ws.recv(), 0.1)
+        return "header"
+
+
+def test_idle_websockets_take_no_stream_slot(slots_server):
+    async def scenario() -> list[str]:
+        idle = [await websockets.connect(slots_server.ws_url, local_addr=("127.0.0.61", 0)) for _ in range(5)]
+        release = asyncio.Event()
+        held = [asyncio.Event() for _ in range(2)]
+        streams = [
+            asyncio.create_task(_hold_stream(slots_server.ws_url, f"127.0.0.{62 + i}", h, release))
+            for i, h in enumerate(held)
+        ]
+        await asyncio.wait_for(asyncio.gather(*(h.wait() for h in held)), 60)
+        release.set()
+        outcomes = await asyncio.gather(*streams)
+        for ws in idle:
+            await ws.close()
+        return outcomes
+
+    assert asyncio.run(scenario()) == ["header", "header"]  # 5 idle connections held none of the 3 slots
+
+
+def test_one_address_gets_at_most_its_share_of_streams(slots_server):
+    async def scenario() -> list[str]:
+        release = asyncio.Event()
+        addresses = ["127.0.0.65"] * 3 + ["127.0.0.66"]
+        held = [asyncio.Event() for _ in addresses]
+        streams = []
+        for address, h in zip(addresses, held, strict=True):
+            streams.append(asyncio.create_task(_hold_stream(slots_server.ws_url, address, h, release)))
+            await h.wait()  # in order: the third from .65 is the one over its share
+        release.set()
+        return await asyncio.gather(*streams)
+
+    assert asyncio.run(scenario()) == ["header", "header", "client_full", "header"]
+
+
+def test_connections_past_the_limit_are_answered_503_not_left_to_exhaust_file_handles(slots_server):
+    host, port = slots_server.base_url.split("//")[1].split(":")
+    silent = [socket.create_connection((host, int(port))) for _ in range(24)]  # connect, send nothing
+    try:
+        time.sleep(0.3)
+        r = httpx.get(slots_server.base_url + "/healthz", timeout=10)
+        assert r.status_code == 503, r.text
+    finally:
+        for s in silent:
+            s.close()
+    time.sleep(0.3)
+    assert httpx.get(slots_server.base_url + "/healthz", timeout=10).status_code == 200
 
 
 # -- rate limit ---------------------------------------------------------------------------------

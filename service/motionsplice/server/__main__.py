@@ -104,6 +104,9 @@ def serve(
         # client could pick its own rate-limit bucket with a made-up header).
         "proxy_headers": settings.forwarded_allow_ips is not None,
         "forwarded_allow_ips": settings.forwarded_allow_ips,
+        # Past this many open connections uvicorn answers 503 at once: silent connections cannot
+        # use up the process's file handles (each also needs one per splice file, log, socket).
+        "limit_concurrency": settings.max_connections,
     }
     try:
         if workers > 1:

@@ -73,7 +73,18 @@ class Settings(BaseSettings):
     max_ws_message_bytes: int = Field(
         default=256 * 1024, ge=1024, description="Client websocket messages; close 1009 above."
     )
-    max_streams: int = Field(default=64, ge=1, description="Concurrent websocket streams; 1013 above.")
+    max_streams: int = Field(
+        default=64, ge=1, description="Concurrent websocket streams (a slot is taken at `start`); 1013 above."
+    )
+    max_connections: int = Field(
+        default=900,
+        ge=1,
+        description="Open connections (HTTP and websocket) per process; past it, new requests get 503 at once. "
+        "Keep it under the file-handle limit (ulimit -n, often 1024).",
+    )
+    max_streams_per_client: int = Field(
+        default=16, ge=1, description="Concurrent streams from one address; 1013 client_full above."
+    )
     rate_limit_per_s: float = Field(
         default=20.0, ge=0, description="Sustained /v1 requests (and stream starts) per client; 0 = off."
     )

@@ -46,6 +46,7 @@ class ServiceState:
         self.cache = BoundedCache(settings.splice_cache_size, CACHE_MAX_FRAMES)
         self.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         self.active_streams = 0
+        self.streams_by_client: dict[str, int] = {}  # open streams per address
         # Called once when the load fails (`motionsplice serve` stops uvicorn with it).
         self.on_load_failed: Callable[[], None] | None = None
 

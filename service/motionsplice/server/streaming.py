@@ -210,8 +210,7 @@ class OpenedStream:
     updates_applied: int
 
 
-async def open_stream(ws: WebSocket, state: ServiceState) -> OpenedStream:
-    start = await receive_start(ws, state.settings)
+async def open_stream(ws: WebSocket, state: ServiceState, start: StartMessage) -> OpenedStream:
     backend = state.require_backend()
     client = client_key(ws.scope)
     request = start.request
@@ -540,7 +539,8 @@ async def fail(ws: WebSocket, state: ServiceState, error: ServiceError) -> int:
 
 
 def admission_error(ws: WebSocket, state: ServiceState) -> ServiceError | None:
-    """Why this connection may not stream (key, rate, readiness, capacity), or None."""
+    """Why this connection may not stream (key, rate, readiness), or None. Slots are taken at
+    the start message (`slot_error`): a connection that never starts holds none."""
     settings = state.settings
     if not websocket_authorized(settings.api_key, ws.headers, ws.query_params.get("token")):
         return unauthorized("missing or wrong API key")
@@ -550,8 +550,17 @@ def admission_error(ws: WebSocket, state: ServiceState) -> ServiceError | None:
     unavailable = state.unavailable()
     if unavailable is not None:
         return unavailable
+    return None
+
+
+def slot_error(state: ServiceState, client: str) -> ServiceError | None:
+    """Why a started stream gets no slot (the server's streams, or this address's share), or None."""
+    settings = state.settings
     if state.active_streams >= settings.max_streams:
         return stream_error(CLOSE_TRY_AGAIN, "server_full", f"{settings.max_streams} streams already open")
+    if state.streams_by_client.get(client, 0) >= settings.max_streams_per_client:
+        limit = settings.max_streams_per_client
+        return stream_error(CLOSE_TRY_AGAIN, "client_full", f"{limit} streams already open from this address")
     return None
 
 
@@ -568,10 +577,24 @@ async def serve_stream(ws: WebSocket, state: ServiceState) -> None:
         if refusal is not None:
             close_code = await fail(ws, state, refusal)
             return
+        try:
+            start = await receive_start(ws, state.settings)
+        except ClientGone as e:
+            close_code = e.code or CLOSE_ABNORMAL
+            return
+        except ServiceError as e:
+            close_code = await fail(ws, state, e)
+            return
+        client = client_key(ws.scope)
+        refusal = slot_error(state, client)
+        if refusal is not None:
+            close_code = await fail(ws, state, refusal)
+            return
         state.active_streams += 1
+        state.streams_by_client[client] = state.streams_by_client.get(client, 0) + 1
         state.metrics.active_streams.inc()
         try:
-            session = StreamSession(ws, state, stream_id, await open_stream(ws, state))
+            session = StreamSession(ws, state, stream_id, await open_stream(ws, state, start))
             close_code = await session.run()
         except ClientGone as e:
             close_code = e.code or (session and session.peer_close_code) or await departed_close_code(ws)
@@ -587,6 +610,8 @@ async def serve_stream(ws: WebSocket, state: ServiceState) -> None:
             close_code = await fail(ws, state, internal)
         finally:
             state.active_streams -= 1
+            if (left := state.streams_by_client.pop(client) - 1) > 0:
+                state.streams_by_client[client] = left
             state.metrics.active_streams.dec()
             log.info(
                 "stream ended",
