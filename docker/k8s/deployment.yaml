@@ -65,10 +65,10 @@ spec:
           resources:
             requests:
               cpu: "500m"
-              memory: "512Mi"
+              memory: "1Gi"
             limits:
               cpu: "2"
-              memory: "1Gi"
+              memory: "2Gi"  # 2 workers at MOTIONSPLICE_MAX_STREAMS=48 each: see configmap.yaml
           securityContext:
             allowPrivilegeEscalation: false
             readOnlyRootFilesystem: true
