@@ -241,9 +241,13 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=8.0)
     args = parser.parse_args()
     # The server's own defaults for the limits bench_server lifts for the other benchmarks.
-    limits = {name: Settings.model_fields[name].default for name in ("rate_limit_per_s", *COMPUTE_LIMITS)}
+    # (Settings without a field: an older server, measured with PYTHONPATH pointing at its code.)
+    fields = Settings.model_fields
+    limits = {name: fields[name].default for name in ("rate_limit_per_s", *COMPUTE_LIMITS) if name in fields}
     server = Server(**limits)
     try:
+        # Warm up: the first splice with two reaches builds per-database work (seconds, once).
+        httpx.post(server.url + "/v1/splices", json=_splice(4.0), timeout=120)
         rows = [measure(server, load, args.seconds) for load in args.loads]
     finally:
         server.stop()
