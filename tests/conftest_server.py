@@ -4,6 +4,7 @@ Registered from tests/conftest.py via ``pytest_plugins``. Fixtures:
 
   live_server     session-wide server, no API key, rate limit off          -> LiveServer
   secured_server  session-wide server with API key ``LiveServer.api_key``  -> LiveServer
+  launched_together(name={settings}, ...)  context manager: several servers launched at once
   start_server(**env)  context manager for a server with other settings (env without prefix,
                        e.g. start_server(max_streams="2")); use sparingly, each start costs
                        the database load.
@@ -56,13 +57,19 @@ class LiveServer:
         return {"Authorization": f"Bearer {self.api_key}"} if self.api_key else {}
 
 
-def launch_server(**settings: str) -> LiveServer:
-    """Start a server process (not yet ready) with MOTIONSPLICE_<NAME>=value for each keyword."""
-    port = free_port()
+def launch_server(port: int | None = None, **settings: str) -> LiveServer:
+    """Start a server process (not yet ready) with MOTIONSPLICE_<NAME>=value for each keyword,
+    on `port` (default: a free one)."""
+    port = port or free_port()
     env = dict(os.environ)
     env.update(
         {
             "MOTIONSPLICE_RATE_LIMIT_PER_S": "0",
+            # Tests share one address: no per-client compute limits unless a test sets them.
+            "MOTIONSPLICE_COMPUTE_JOBS_PER_CLIENT": "1000",
+            "MOTIONSPLICE_COMPUTE_BUDGET_S_PER_MIN": "0",
+            "MOTIONSPLICE_COMPUTE_QUEUE": "1000",
+            "MOTIONSPLICE_MAX_STREAMS_PER_CLIENT": "1000",
             "MOTIONSPLICE_ID_SECRET": "test-secret",
             "MOTIONSPLICE_LOG_LEVEL": "INFO",
             "PYTHONUNBUFFERED": "1",
@@ -116,6 +123,18 @@ def start_server(**settings: str):
         yield wait_ready(server)
     finally:
         stop_server(server)
+
+
+@contextlib.contextmanager
+def launched_together(**servers: dict):
+    """Servers named by keyword, each with its settings, launched at once (their database loads
+    overlap) and stopped on exit; yields name -> LiveServer (not yet ready: see `wait_ready`)."""
+    launched = {name: launch_server(**settings) for name, settings in servers.items()}
+    try:
+        yield launched
+    finally:
+        for server in launched.values():
+            stop_server(server)
 
 
 @contextlib.contextmanager

@@ -17,7 +17,7 @@ import httpx
 import numpy as np
 import pytest
 import websockets
-from conftest_server import launch_server, stop_server, wait_ready
+from conftest_server import launched_together, wait_ready
 from service_ws_helpers import run_stream, start_message
 
 REQUEST = {"locomotion": "walk", "duration_s": 1.0}
@@ -25,24 +25,24 @@ REQUEST = {"locomotion": "walk", "duration_s": 1.0}
 
 @pytest.fixture(scope="module")
 def _servers():
-    # Launched together so their database loads overlap.
-    servers = {
-        "limited": launch_server(
-            max_streams="3",
-            max_lag_s="1.0",
-            max_body_bytes="2048",
-            max_ws_message_bytes="2048",
-            max_duration_s="12",
-            socket_send_buffer_bytes="32768",
-        ),
-        "rate": launch_server(rate_limit_per_s="0.2", rate_limit_burst="3"),
-        "raised": launch_server(max_duration_s="120", max_height_m="2.6"),
+    limited = {
+        "max_streams": "3",
+        "max_lag_s": "1.0",
+        "max_body_bytes": "2048",
+        "max_ws_message_bytes": "2048",
+        "max_duration_s": "12",
+        "socket_send_buffer_bytes": "32768",
     }
-    try:
+    rate = {"rate_limit_per_s": "0.2", "rate_limit_burst": "3"}
+    raised = {"max_duration_s": "120", "max_height_m": "2.6"}
+    slots = {"max_streams": "3", "max_streams_per_client": "2", "max_connections": "24"}
+    with launched_together(limited=limited, rate=rate, raised=raised, slots=slots) as servers:
         yield servers
-    finally:
-        for server in servers.values():
-            stop_server(server)
+
+
+@pytest.fixture(scope="module")
+def slots_server(_servers):
+    return wait_ready(_servers["slots"])
 
 
 @pytest.fixture(scope="module")
@@ -161,6 +161,70 @@ def test_server_full_closes_1013_and_recovers(limited_server):
     assert accepted.close_code == 1000 and accepted.end is not None
 
 
+# -- stream slots: taken at start, at most a share per address ---------------------------------
+async def _hold_stream(url: str, address: str, held: asyncio.Event, release: asyncio.Event) -> str:
+    """A realtime stream from `address`, read until released; returns 'header' or the error code."""
+    async with websockets.connect(url, local_addr=(address, 0)) as ws:
+        request = dict(REQUEST, duration_s=20.0)
+        await ws.send(json.dumps(start_message(request, pace="realtime", encoding="binary")))
+        first = json.loads(await ws.recv())
+        held.set()
+        if first["type"] != "header":
+            return first["code"]
+        while not release.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(ws.recv(), 0.1)
+        return "header"
+
+
+def test_idle_websockets_take_no_stream_slot(slots_server):
+    async def scenario() -> list[str]:
+        idle = [await websockets.connect(slots_server.ws_url, local_addr=("127.0.0.61", 0)) for _ in range(5)]
+        release = asyncio.Event()
+        held = [asyncio.Event() for _ in range(2)]
+        streams = [
+            asyncio.create_task(_hold_stream(slots_server.ws_url, f"127.0.0.{62 + i}", h, release))
+            for i, h in enumerate(held)
+        ]
+        await asyncio.wait_for(asyncio.gather(*(h.wait() for h in held)), 60)
+        release.set()
+        outcomes = await asyncio.gather(*streams)
+        for ws in idle:
+            await ws.close()
+        return outcomes
+
+    assert asyncio.run(scenario()) == ["header", "header"]  # 5 idle connections held none of the 3 slots
+
+
+def test_one_address_gets_at_most_its_share_of_streams(slots_server):
+    async def scenario() -> list[str]:
+        release = asyncio.Event()
+        addresses = ["127.0.0.65"] * 3 + ["127.0.0.66"]
+        held = [asyncio.Event() for _ in addresses]
+        streams = []
+        for address, h in zip(addresses, held, strict=True):
+            streams.append(asyncio.create_task(_hold_stream(slots_server.ws_url, address, h, release)))
+            await h.wait()  # in order: the third from .65 is the one over its share
+        release.set()
+        return await asyncio.gather(*streams)
+
+    assert asyncio.run(scenario()) == ["header", "header", "client_full", "header"]
+
+
+def test_connections_past_the_limit_are_answered_503_not_left_to_exhaust_file_handles(slots_server):
+    host, port = slots_server.base_url.split("//")[1].split(":")
+    silent = [socket.create_connection((host, int(port))) for _ in range(24)]  # connect, send nothing
+    try:
+        time.sleep(0.3)
+        r = httpx.get(slots_server.base_url + "/healthz", timeout=10)
+        assert r.status_code == 503, r.text
+    finally:
+        for s in silent:
+            s.close()
+    time.sleep(0.3)
+    assert httpx.get(slots_server.base_url + "/healthz", timeout=10).status_code == 200
+
+
 # -- rate limit ---------------------------------------------------------------------------------
 def test_rate_limit_per_client(rate_limited_server):
     url = rate_limited_server.base_url
@@ -176,19 +240,74 @@ def test_rate_limit_per_client(rate_limited_server):
     assert [e["code"] for e in rec.errors] == ["rate_limited"] and rec.close_code == 1008
 
 
-def test_update_flood_is_rate_limited(live_server):
+DRAG_REQUEST = {
+    "locomotion": "walk",
+    "duration_s": 3.0,
+    "left": {"action": "reach", "target": [0.45, 1.1, 0.8]},
+    "on_unreachable": "clamp",  # reachability is not the point here
+}
+
+
+def _drag_targets(n: int) -> list[list[float]]:
+    return [[0.45, round(1.1 + 0.002 * i, 4), 0.8] for i in range(n)]
+
+
+def test_a_burst_of_updates_coalesces_latest_wins(live_server):
+    targets = _drag_targets(100)
+
+    async def burst(ws, record):
+        if record.frames[-1]["seq"] == 2:
+            for target in targets:
+                await ws.send(json.dumps({"type": "update", "hand": "left", "target": target}))
+
+    rec = asyncio.run(run_stream(live_server.ws_url, start_message(DRAG_REQUEST), on_frame=burst))
+    assert rec.errors == [] and rec.close_code == 1000 and rec.end["reason"] == "complete"
+    # Every update is answered, in the order sent; those overtaken before their turn say so.
+    assert [a["target"] for a in rec.acks] == targets
+    applied = [a for a in rec.acks if a["applied"]]
+    assert applied and applied[-1]["target"] == targets[-1]
+    assert {a["error"]["code"] for a in rec.acks if not a["applied"]} == {"superseded"}
+    assert len(applied) <= 3 and rec.end["updates_applied"] == len(applied)
+
+
+def test_dragging_faster_than_resplicing_disconnects_no_one(live_server):
+    # Two viewers dragging at 40 updates/s each (the server re-splices what it can; the rest coalesce).
+    async def drag(ws_url: str) -> tuple[list[dict], int]:
+        targets = _drag_targets(80)
+        async with websockets.connect(ws_url) as ws:
+            await ws.send(json.dumps(start_message(DRAG_REQUEST, encoding="binary")))
+            assert json.loads(await ws.recv())["type"] == "header"
+            controls = []
+
+            async def read():
+                with contextlib.suppress(websockets.ConnectionClosed):
+                    async for message in ws:
+                        if isinstance(message, str):
+                            controls.append(json.loads(message))
+
+            reader = asyncio.create_task(read())
+            for target in targets:
+                await ws.send(json.dumps({"type": "update", "hand": "left", "target": target}))
+                await asyncio.sleep(1 / 40)
+            await reader
+            return controls, ws.close_code
+
+    async def both():
+        return await asyncio.gather(drag(live_server.ws_url), drag(live_server.ws_url))
+
+    for controls, close_code in asyncio.run(both()):
+        assert close_code == 1000 and not [c for c in controls if c["type"] == "error"], controls[-3:]
+        acks = [c for c in controls if c["type"] == "ack"]
+        assert len(acks) >= 60 and any(a["applied"] for a in acks)
+
+
+def test_a_message_flood_is_rate_limited(live_server):
     async def flood(ws, record):
         if record.frames[-1]["seq"] == 2:
-            for _ in range(100):
+            for _ in range(2000):  # no drag sends this many at once: a flood, closed
                 await ws.send(json.dumps({"type": "update", "hand": "left", "target": [0.45, 1.1, 0.8]}))
 
-    request = {
-        "locomotion": "walk",
-        "duration_s": 3.0,
-        "left": {"action": "reach", "target": [0.45, 1.1, 0.8]},
-        "on_unreachable": "clamp",  # reachability is not the point here
-    }
-    rec = asyncio.run(run_stream(live_server.ws_url, start_message(request), on_frame=flood))
+    rec = asyncio.run(run_stream(live_server.ws_url, start_message(DRAG_REQUEST), on_frame=flood))
     assert [e["code"] for e in rec.errors] == ["rate_limited"] and rec.close_code == 1008
 
 

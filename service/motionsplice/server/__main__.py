@@ -88,7 +88,7 @@ def serve(
     blas = pin_blas_threads(settings.blas_threads)
     host = settings.host if host is None else host
     port = settings.port if port is None else port
-    configure_logging(settings.log_level, settings.log_json)
+    configure_logging(settings.log_level, settings.log_json, secrets=(settings.api_key,))
     sock = bind_listener(host, port)
     if settings.socket_send_buffer_bytes:
         # Accepted connections inherit the listener's buffer size (Linux, BSD, macOS).
@@ -102,7 +102,14 @@ def serve(
         # Above the app's own limit, so the app can answer oversize messages with a reason first.
         "ws_max_size": 4 * settings.max_ws_message_bytes,
         "ws_per_message_deflate": settings.ws_compression,
-        "timeout_graceful_shutdown": 5,
+        "timeout_graceful_shutdown": settings.shutdown_grace_s,
+        # X-Forwarded-For only from the proxies named (uvicorn trusts 127.0.0.1 by default: any local
+        # client could pick its own rate-limit bucket with a made-up header).
+        "proxy_headers": settings.forwarded_allow_ips is not None,
+        "forwarded_allow_ips": settings.forwarded_allow_ips,
+        # Past this many open connections uvicorn answers 503 at once: silent connections cannot
+        # use up the process's file handles (each also needs one per splice file, log, socket).
+        "limit_concurrency": settings.max_connections,
     }
     try:
         if workers > 1:

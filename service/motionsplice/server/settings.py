@@ -45,6 +45,11 @@ class Settings(BaseSettings):
         description="If set, /v1/* needs 'Authorization: Bearer <key>' (websocket: or ?token=<key>). "
         "/healthz, /readyz and /metrics stay open.",
     )
+    forwarded_allow_ips: str | None = Field(
+        default=None,
+        description="Proxies whose X-Forwarded-For names the client (comma-separated addresses, '*' for any), "
+        "e.g. the compose nginx. Unset: the peer's own address, so a client cannot pick its rate-limit bucket.",
+    )
     id_secret: str = Field(
         default_factory=lambda: secrets.token_hex(32),
         description="HMAC key that signs splice ids. Set the same value on every replica so any "
@@ -68,13 +73,24 @@ class Settings(BaseSettings):
     max_ws_message_bytes: int = Field(
         default=256 * 1024, ge=1024, description="Client websocket messages; close 1009 above."
     )
-    max_streams: int = Field(default=64, ge=1, description="Concurrent websocket streams; 1013 above.")
+    max_streams: int = Field(
+        default=64, ge=1, description="Concurrent websocket streams (a slot is taken at `start`); 1013 above."
+    )
+    max_connections: int = Field(
+        default=900,
+        ge=1,
+        description="Open connections (HTTP and websocket) per process; past it, new requests get 503 at once. "
+        "Keep it under the file-handle limit (ulimit -n, often 1024).",
+    )
+    max_streams_per_client: int = Field(
+        default=16, ge=1, description="Concurrent streams from one address; 1013 client_full above."
+    )
     rate_limit_per_s: float = Field(
         default=20.0, ge=0, description="Sustained /v1 requests (and stream starts) per client; 0 = off."
     )
     rate_limit_burst: int = Field(default=40, ge=1, description="Token bucket size for rate_limit_per_s.")
     max_updates_per_s: float = Field(
-        default=30.0, gt=0, description="Mid-stream updates per stream (bucket of 2x); 1008 above."
+        default=30.0, gt=0, description="Re-splices per second per stream (bucket of 2x); faster updates coalesce."
     )
     splice_cache_size: int = Field(default=256, ge=0, description="Splices kept for GET /v1/splices/{id}.")
 
@@ -102,7 +118,20 @@ class Settings(BaseSettings):
         description="Offer permessage-deflate on websockets. Off by default: deflating every 60 fps frame "
         "cost about a fifth of the event loop's time in profiles, for little gain on float32 frames.",
     )
-    compute_threads: int = Field(default=4, ge=1, description="Threads running splice computations.")
+    compute_threads: int | None = Field(
+        default=None, ge=1, description="Threads running splice computations (unset: one per core)."
+    )
+    compute_queue: int = Field(
+        default=8, ge=0, description="Computations waiting for a thread; past that, 503 busy with Retry-After."
+    )
+    compute_jobs_per_client: int = Field(
+        default=4, ge=1, description="Computations one client (address) may have running or queued; 429 above."
+    )
+    compute_budget_s_per_min: float = Field(
+        default=30.0,
+        ge=0,
+        description="CPU seconds of computation per client (address) per minute (0 = no budget); 429 when spent.",
+    )
     blas_threads: int = Field(
         default=1, ge=0, description="BLAS/OpenMP threads per server process (0: numpy's default, one per core)."
     )
@@ -115,6 +144,12 @@ class Settings(BaseSettings):
     )
     exit_on_load_error: bool = Field(
         default=True, description="Shut the process down (`serve`: exit code 3) when the database fails to load."
+    )
+    shutdown_grace_s: float = Field(
+        default=5.0,
+        ge=0,
+        description="On SIGTERM, how long requests may finish (streams are closed 1012 at once); work still "
+        "running then is cancelled. Keep it below the pod's terminationGracePeriodSeconds.",
     )
     log_level: str = Field(default="INFO")
     log_json: bool = Field(default=True, description="JSON log lines (false: plain text).")
@@ -133,6 +168,13 @@ class Settings(BaseSettings):
     def _limits_are_consistent(self) -> Self:
         self.limits()  # ValueError (a settings error) when e.g. min_height_m > max_height_m
         return self
+
+    @field_validator("api_key", mode="after")
+    @classmethod
+    def _empty_key_is_no_key(cls, value: str | None) -> str | None:
+        # docker/compose.yaml sets MOTIONSPLICE_API_KEY="" when the host has none: that means no key,
+        # on REST and websockets alike (an empty key matched an empty ?token= on websockets only).
+        return value or None
 
     @field_validator("port", mode="before")
     @classmethod

@@ -6,7 +6,9 @@ resume's updates), and build the frames; any error there closes with a reason. T
   producer  decides which frame goes out when (realtime: at its time; asap: as fast as taken)
   sender    the only writer to the socket; takes messages from a bounded outbound queue
   reader    client messages: update / stop; anything malformed ends the stream with a reason
-  updater   re-splices for updates on the compute threads, one at a time, and swaps frames in
+  updater   re-splices for updates on the compute threads, one at a time, and swaps frames in;
+            updates wait one per hand (a newer one replaces it: latest wins, acked `superseded`),
+            so a drag at any rate is served at the rate the server can re-splice
   watchdog  closes with 1013 a client that has not accepted a message for max_lag_s
 A client that stops reading only ever blocks its own sender: realtime drops the oldest queued
 frame (latest wins, counted), asap waits on its bounded queue, and the watchdog ends both.
@@ -37,6 +39,7 @@ from .errors import (
     CLOSE_INTERNAL,
     CLOSE_NORMAL,
     CLOSE_POLICY,
+    CLOSE_RESTART,
     CLOSE_TOO_BIG,
     CLOSE_TRY_AGAIN,
     CLOSE_UNSUPPORTED,
@@ -49,7 +52,7 @@ from .errors import (
 from .frames import FrameData, dumps
 from .logging import stream_id_var
 from .models import MAX_UPDATES_PER_STREAM, Encoding, Pace, StartMessage, UpdateMessage
-from .security import TokenBucket, client_key, websocket_authorized
+from .security import TokenBucket, bucket_key, client_key, websocket_authorized
 from .settings import Settings
 from .state import ServiceState
 
@@ -60,6 +63,8 @@ START_TIMEOUT_S = 10.0
 REALTIME_QUEUE_FRAMES = 2
 CONTROL_SEND_TIMEOUT_S = 1.0
 CLOSE_ABNORMAL = 1006  # never sent: what a stream counts as when the client vanished
+# Client messages per second per stream (bucket of 2x): updates coalesce, so only a flood passes this.
+CLIENT_MESSAGES_PER_S = 200.0
 
 
 def stream_error(close_code: int, code: str, message: str, details: Any = None) -> ServiceError:
@@ -68,7 +73,21 @@ def stream_error(close_code: int, code: str, message: str, details: Any = None) 
 
 
 class ClientGone(Exception):
-    pass
+    """The connection is gone; `code` is the close code when known (1012: the server is shutting down)."""
+
+    def __init__(self, code: int | None = None):
+        super().__init__(code)
+        self.code = code
+
+
+async def departed_close_code(ws: WebSocket) -> int:
+    """Why a connection whose send failed is gone: the disconnect uvicorn queued for us (1012 when
+    the server shuts down, the client's code when it closed), else 1006. Only with no reader running."""
+    with contextlib.suppress(Exception):
+        message = await asyncio.wait_for(ws.receive(), 0.1)
+        if message["type"] == "websocket.disconnect":
+            return int(message.get("code") or CLOSE_ABNORMAL)
+    return CLOSE_ABNORMAL
 
 
 @dataclass
@@ -138,7 +157,7 @@ async def receive_json(ws: WebSocket, settings: Settings) -> dict:
     """The next client message as a JSON object with a string type, or the stream's end."""
     message = await ws.receive()
     if message["type"] == "websocket.disconnect":
-        raise ClientGone()
+        raise ClientGone(message.get("code"))
     if message.get("bytes") is not None:
         raise stream_error(CLOSE_UNSUPPORTED, "binary_not_supported", "client messages must be text JSON")
     text = message.get("text") or ""
@@ -149,6 +168,8 @@ async def receive_json(ws: WebSocket, settings: Settings) -> dict:
         data = json.loads(text)
     except ValueError:
         raise stream_error(CLOSE_UNSUPPORTED, "invalid_json", "message is not valid JSON") from None
+    except RecursionError:  # valid JSON, but nested deeper than the parser's stack
+        raise stream_error(CLOSE_POLICY, "invalid_message", "message nests too deeply") from None
     if not isinstance(data, dict) or not isinstance(data.get("type"), str):
         raise stream_error(CLOSE_POLICY, "invalid_message", "a message is a JSON object with a string 'type'")
     return data
@@ -168,10 +189,10 @@ async def receive_start(ws: WebSocket, settings: Settings) -> StartMessage:
         raise stream_error(CLOSE_POLICY, "validation_error", "start message failed validation", details) from None
 
 
-async def compute_or_close(state: ServiceState, kind: str, fn: Callable[..., Any], *args: Any) -> Any:
+async def compute_or_close(state: ServiceState, kind: str, client: str, fn: Callable[..., Any], *args: Any) -> Any:
     """A computation whose library error ends the stream with that error's close code."""
     try:
-        return await state.compute(kind, fn, *args)
+        return await state.compute(kind, client, fn, *args)
     except MotionspliceError as e:
         raise service_error(e) from e
 
@@ -189,12 +210,12 @@ class OpenedStream:
     updates_applied: int
 
 
-async def open_stream(ws: WebSocket, state: ServiceState) -> OpenedStream:
-    start = await receive_start(ws, state.settings)
+async def open_stream(ws: WebSocket, state: ServiceState, start: StartMessage) -> OpenedStream:
     backend = state.require_backend()
+    client = client_key(ws.scope)
     request = start.request
     try:
-        result = await state.cached_splice(request)
+        result = await state.cached_splice(request, client)
     except MotionspliceError as e:
         raise service_error(e) from e
     applied = 0
@@ -205,11 +226,11 @@ async def open_stream(ws: WebSocket, state: ServiceState) -> OpenedStream:
                 raise stream_error(CLOSE_POLICY, "invalid_resume", f"update at_seq {update.at_seq} is past the end")
             hand = update.hand.value
             result = await compute_or_close(
-                state, "resplice", backend.resplice, request, result, update.at_seq, hand, update.target
+                state, "resplice", client, backend.resplice, request, result, update.at_seq, hand, update.target
             )
             request = with_target(request, hand, update.target)
             applied += 1
-    frames = await state.compute("format", FrameData, result.clip, start.positions)
+    frames = await state.compute("format", client, FrameData, result.clip, start.positions)
     from_seq = min(start.resume.from_seq, frames.count) if start.resume else 0
     return OpenedStream(start, request, result, frames, from_seq, applied)
 
@@ -226,6 +247,7 @@ class StreamSession:
         self.metrics = state.metrics
         self.backend = state.require_backend()
         self.stream_id = stream_id
+        self.client = client_key(ws.scope)
         self.loop = asyncio.get_running_loop()
         self.start = opened.start
         self.request = opened.request  # the request with every applied update's target
@@ -242,13 +264,27 @@ class StreamSession:
         self.installed = asyncio.Event()
         self.pending_from: int | None = None  # frame a computing update starts at; producer waits
         self.sending_since: float | None = None
-        self.update_requests: asyncio.Queue[UpdateMessage] = asyncio.Queue(maxsize=8)
-        self.update_bucket = TokenBucket(settings.max_updates_per_s, 2 * settings.max_updates_per_s)
+        self.peer_close_code: int | None = None
+        # The newest update waiting per hand (insertion order: the hand that waited longest first).
+        self.waiting_updates: dict[str, UpdateMessage] = {}
+        self.resplicing_hand: str | None = None
+        self.held_acks: list[tuple[dict, dict]] = []  # superseded while an earlier one computes
+        self.update_waiting = asyncio.Event()
+        self.resplice_bucket = TokenBucket(settings.max_updates_per_s, 2 * settings.max_updates_per_s)
+        self.message_bucket = TokenBucket(CLIENT_MESSAGES_PER_S, 2 * CLIENT_MESSAGES_PER_S)
 
     # -- reading ------------------------------------------------------------------------------
     async def read_loop(self) -> None:
         while True:
-            data = await receive_json(self.ws, self.settings)
+            try:
+                data = await receive_json(self.ws, self.settings)
+            except ClientGone as e:
+                self.peer_close_code = e.code  # the sender may notice first, without the code
+                raise
+            if self.message_bucket.take() > 0:
+                raise stream_error(
+                    CLOSE_POLICY, "rate_limited", f"over {CLIENT_MESSAGES_PER_S:.0f} messages per second"
+                )
             kind = data["type"]
             if kind == "stop":
                 self.stop_event.set()
@@ -258,19 +294,41 @@ class StreamSession:
                 except ValidationError as e:
                     details = validation_details(e.errors())
                     raise stream_error(CLOSE_POLICY, "validation_error", "update failed validation", details) from None
-                if self.update_bucket.take() > 0 or self.update_requests.full():
-                    raise stream_error(CLOSE_POLICY, "rate_limited", "too many updates")
-                self.update_requests.put_nowait(update)
+                self.wait_for_turn(update)
             elif kind == "start":
                 raise stream_error(CLOSE_POLICY, "unexpected_start", "the stream has already started")
             else:
                 raise stream_error(CLOSE_POLICY, "unknown_type", f"unknown message type {kind!r}")
 
     # -- updating -------------------------------------------------------------------------------
+    def wait_for_turn(self, update: UpdateMessage) -> None:
+        """Keep the update as its hand's next; one it replaces is answered `superseded`."""
+        hand = update.hand.value
+        overtaken = self.waiting_updates.pop(hand, None)
+        if overtaken is not None:
+            ack = {"type": "ack", "seq": self.next_seq, "hand": hand, "target": overtaken.target}
+            error = {"code": "superseded", "message": "a newer update for this hand came first"}
+            if self.resplicing_hand == hand:  # acks go out in the order sent: after the one computing
+                self.held_acks.append((ack, error))
+            else:
+                self._ack(ack, False, None, error)
+        self.waiting_updates[hand] = update
+        self.update_waiting.set()
+
+    async def next_update(self) -> UpdateMessage:
+        """The update whose turn it is, at most max_updates_per_s re-splices a second."""
+        while not self.waiting_updates:
+            self.update_waiting.clear()
+            await self.update_waiting.wait()
+        while (wait_s := self.resplice_bucket.take()) > 0:
+            await asyncio.sleep(wait_s)  # newer updates may replace the waiting ones meanwhile
+        hand = next(iter(self.waiting_updates))
+        return self.waiting_updates.pop(hand)
+
     async def update_loop(self) -> None:
         lead = math.ceil(self.settings.update_lead_s * self.frames.fps)
         while True:
-            update = await self.update_requests.get()
+            update = await self.next_update()
             hand = update.hand.value
             from_frame = self.next_seq + lead
             ack = {"type": "ack", "seq": from_frame, "hand": hand, "target": update.target}
@@ -283,11 +341,21 @@ class StreamSession:
                 continue
             self.pending_from = from_frame
             self.installed.clear()
+            self.resplicing_hand = hand
             try:
                 new = await self.state.compute(
-                    "resplice", self.backend.resplice, self.request, self.result, from_frame, hand, update.target
+                    "resplice",
+                    self.client,
+                    self.backend.resplice,
+                    self.request,
+                    self.result,
+                    from_frame,
+                    hand,
+                    update.target,
                 )
-                frames = await self.state.compute("format", FrameData, new.clip, self.start.positions)
+                frames = await self.state.compute("format", self.client, FrameData, new.clip, self.start.positions)
+            except ServiceError as e:  # the pool or this client's budget is full: the motion goes on
+                self._ack(ack, False, None, {"code": e.code, "message": e.message})
             except MotionspliceError as e:
                 error = service_error(e)
                 if error.close_code == CLOSE_INTERNAL:
@@ -304,6 +372,10 @@ class StreamSession:
             finally:
                 self.pending_from = None
                 self.installed.set()
+                self.resplicing_hand = None
+                for held, error in self.held_acks:
+                    self._ack(held, False, None, error)
+                self.held_acks.clear()
 
     def _ack(self, ack: dict, applied: bool, reachable: bool | None, error: dict | None = None) -> None:
         message = {**ack, "applied": applied, "reachable": reachable}
@@ -467,18 +539,28 @@ async def fail(ws: WebSocket, state: ServiceState, error: ServiceError) -> int:
 
 
 def admission_error(ws: WebSocket, state: ServiceState) -> ServiceError | None:
-    """Why this connection may not stream (key, rate, readiness, capacity), or None."""
+    """Why this connection may not stream (key, rate, readiness), or None. Slots are taken at
+    the start message (`slot_error`): a connection that never starts holds none."""
     settings = state.settings
     if not websocket_authorized(settings.api_key, ws.headers, ws.query_params.get("token")):
         return unauthorized("missing or wrong API key")
-    wait_s = state.rate.allow(client_key(ws.scope))
+    wait_s = state.rate.allow(bucket_key(ws.scope, authenticated=True))
     if wait_s > 0:
         return rate_limited(wait_s)
     unavailable = state.unavailable()
     if unavailable is not None:
         return unavailable
+    return None
+
+
+def slot_error(state: ServiceState, client: str) -> ServiceError | None:
+    """Why a started stream gets no slot (the server's streams, or this address's share), or None."""
+    settings = state.settings
     if state.active_streams >= settings.max_streams:
         return stream_error(CLOSE_TRY_AGAIN, "server_full", f"{settings.max_streams} streams already open")
+    if state.streams_by_client.get(client, 0) >= settings.max_streams_per_client:
+        limit = settings.max_streams_per_client
+        return stream_error(CLOSE_TRY_AGAIN, "client_full", f"{limit} streams already open from this address")
     return None
 
 
@@ -495,13 +577,31 @@ async def serve_stream(ws: WebSocket, state: ServiceState) -> None:
         if refusal is not None:
             close_code = await fail(ws, state, refusal)
             return
+        try:
+            start = await receive_start(ws, state.settings)
+        except ClientGone as e:
+            close_code = e.code or CLOSE_ABNORMAL
+            return
+        except ServiceError as e:
+            close_code = await fail(ws, state, e)
+            return
+        client = client_key(ws.scope)
+        refusal = slot_error(state, client)
+        if refusal is not None:
+            close_code = await fail(ws, state, refusal)
+            return
         state.active_streams += 1
+        state.streams_by_client[client] = state.streams_by_client.get(client, 0) + 1
         state.metrics.active_streams.inc()
         try:
-            session = StreamSession(ws, state, stream_id, await open_stream(ws, state))
+            session = StreamSession(ws, state, stream_id, await open_stream(ws, state, start))
             close_code = await session.run()
-        except ClientGone:
-            close_code = CLOSE_ABNORMAL
+        except ClientGone as e:
+            close_code = e.code or (session and session.peer_close_code) or await departed_close_code(ws)
+        except asyncio.CancelledError:
+            # uvicorn cancels what still runs when the shutdown grace ends; it has sent the client 1012.
+            # The task ends here: re-raising would only log a traceback per stream.
+            close_code = CLOSE_RESTART
         except ServiceError as e:
             close_code = await fail(ws, state, e)
         except Exception as e:
@@ -510,6 +610,8 @@ async def serve_stream(ws: WebSocket, state: ServiceState) -> None:
             close_code = await fail(ws, state, internal)
         finally:
             state.active_streams -= 1
+            if (left := state.streams_by_client.pop(client) - 1) > 0:
+                state.streams_by_client[client] = left
             state.metrics.active_streams.dec()
             log.info(
                 "stream ended",
