@@ -17,7 +17,7 @@ from conftest_server import launched_together, wait_ready
 @pytest.fixture(scope="module")
 def _servers():
     tight_pool = {"compute_threads": "1", "compute_queue": "1"}
-    per_client = {"compute_jobs_per_client": "2", "compute_budget_s_per_min": "1.5", "compute_queue": "64"}
+    per_client = {"compute_jobs_per_client": "2", "compute_budget_s_per_min": "0.5", "compute_queue": "64"}
     with launched_together(tight_pool=tight_pool, per_client=per_client) as servers:
         yield servers
 
@@ -82,8 +82,8 @@ def test_a_spent_compute_budget_is_429_for_that_client_only(per_client):
     async def scenario() -> tuple[list[httpx.Response], httpx.Response]:
         answers = []
         async with client_at(per_client.base_url, "127.0.0.53") as c:
-            for k in range(40):  # 1.5 CPU s a minute: long splices spend it in a few requests
-                r = await c.post("/v1/splices", json=fresh_splice(200 + k, 50.0))
+            for k in range(200):  # 0.5 CPU s a minute: a 50 s splice costs some 10-40 ms of it
+                r = await c.post("/v1/splices", json=fresh_splice(1000 + k, 50.0))
                 answers.append(r)
                 if r.status_code != 200:
                     break
@@ -102,8 +102,8 @@ def test_a_spent_compute_budget_is_429_for_that_client_only(per_client):
 def test_a_stream_update_over_the_budget_is_refused_and_the_stream_goes_on(per_client):
     async def spend_budget(address: str) -> None:
         async with client_at(per_client.base_url, address) as c:
-            for k in range(40):
-                if (await c.post("/v1/splices", json=fresh_splice(400 + k, 50.0))).status_code == 429:
+            for k in range(200):
+                if (await c.post("/v1/splices", json=fresh_splice(2000 + k, 50.0))).status_code == 429:
                     return
         raise AssertionError("the budget was never spent")
 
