@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from motionsplice.core import quat
-from motionsplice.core.bvh import CMU_UNIT_M, channel_table, load_bvh, save_bvh, snap_fps
+from motionsplice.core.bvh import CMU_UNIT_M, _parse_motion_fast, channel_table, load_bvh, save_bvh, snap_fps
 from motionsplice.errors import BVHError, MotionspliceError
 from scipy.spatial.transform import Rotation
 
@@ -583,3 +583,62 @@ def test_100mb_of_garbage_is_rejected_quickly_with_bounded_memory(tmp_path, with
         tracemalloc.stop()
     assert peak < 8 << 20, f"peak {peak / 2**20:.1f} MiB"  # the header limit is 1 MiB
     assert elapsed < 2.0, f"{elapsed:.2f} s"
+
+
+# -- the fast motion parser ----------------------------------------------------------------
+def _loadtxt(body: bytes) -> np.ndarray:
+    return np.loadtxt(io.BytesIO(body), comments=None, ndmin=2)
+
+
+def test_fast_motion_parser_is_bit_identical_to_loadtxt_on_the_cmu_clips(cmu_dir, cmu_clips):
+    for name in cmu_clips:
+        data = (cmu_dir / f"{name}.bvh").read_bytes()
+        body = data[data.index(b"\n", data.index(b"Frame Time")) + 1 :]
+        want = _loadtxt(body)
+        got = _parse_motion_fast(body, *want.shape)
+        assert got is not None, name
+        assert got.tobytes() == want.tobytes(), name  # bit for bit, signs of zero included
+
+
+@pytest.mark.parametrize("fmt", ["%.0f", "%.1f", "%.4f", "%.6f", "%+.3f", "%.10f", "%.12f", "%g", "%.17g"])
+def test_fast_motion_parser_is_bit_identical_to_loadtxt_or_declines(fmt):
+    rng = np.random.default_rng(3)
+    for spread in (1e-3, 1.0, 1e2, 1e5):
+        x = rng.normal(0.0, spread, (40, 7))
+        x[0, :3] = [0.0, -0.0, 5e-7]
+        lines = [" ".join(fmt % v for v in row) for row in x]
+        body = ("\r\n".join(lines[:20]) + "\n\n  \n" + "\n".join(lines[20:]) + "\n").encode()
+        got = _parse_motion_fast(body, 40, 7)
+        if got is not None:  # it may decline (an exponent, too many digits): loadtxt reads those
+            assert got.tobytes() == _loadtxt(body).tobytes()
+    # what every writer of plain decimals gives is read by the fast path
+    plain = "\n".join(" ".join(f"{v:.6f}" for v in row) for row in x).encode()
+    assert _parse_motion_fast(plain, 40, 7) is not None
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        b"1 2\n3 4 5\n",  # a short and a long line with the right total
+        b"1 2 3\n4\n",
+        b"1 2\r3 4\n",  # a lone carriage return (loadtxt refuses it)
+        b"1..2 3\n4 5\n",
+        b"1-2 3\n4 5\n",  # a sign inside a token
+        b"- 3\n4 5\n",  # no digit
+        b". 3\n4 5\n",
+        b"1e3 3\n4 5\n",  # exponents, nan, underscores, form feeds: loadtxt's business
+        b"nan 3\n4 5\n",
+        b"1_0 3\n4 5\n",
+        b"1\x0c3\n4 5\n",
+        b"1234567890123456 3\n4 5\n",  # more digits than an exact double holds
+        b"1 2\n3 4\n5 6\n",  # more frames than declared
+        b"",
+    ],
+)
+def test_fast_motion_parser_declines_what_it_does_not_read_exactly(body):
+    assert _parse_motion_fast(body, 2, 2) is None
+
+
+def test_fast_motion_parser_reads_signs_points_and_blank_lines():
+    got = _parse_motion_fast(b"\n-0.0 .5\r\n\n 5. +3\t\r\n-.25 007\n", 3, 2)
+    assert got.tobytes() == np.array([[-0.0, 0.5], [5.0, 3.0], [-0.25, 7.0]]).tobytes()

@@ -274,8 +274,83 @@ def _diagnose_body(
     return BVHError(f"unreadable motion data: {parser_error}", first_line, path)
 
 
+# The fast motion parser reads plain decimals ("-12.3456", "0", "+.5", "7.") separated by
+# blanks and line breaks; any other byte (an exponent, "nan", a form feed, garbage) sends the
+# body to numpy.loadtxt, which reads or rejects it as before.
+_BLANKS = b" \t\r\n"
+_DECIMAL_BYTES = b"0123456789.-+" + _BLANKS
+_FAST_MAX_PLACES = 15  # digits and point of one token: its digits as an integer stay < 2**53
+# _PLACE[place, byte]: for a digit, digit * 10**place (real part, exact); for the point,
+# 1 + 64 * place (imaginary part), so a token's sum tells how many points it has and where;
+# a sign is 0 (one more row than places: a signed token of 15 places has its sign at 15)
+_PLACE = np.zeros((_FAST_MAX_PLACES + 1, 256), dtype=complex)
+_PLACE[:, 48:58] = np.arange(10) * 10.0 ** np.arange(_FAST_MAX_PLACES + 1)[:, None]
+_PLACE[:, 46] = 1j * (1 + 64 * np.arange(_FAST_MAX_PLACES + 1))
+_PLACE_FLAT = _PLACE.ravel()
+_POW10 = 10 ** np.arange(_FAST_MAX_PLACES + 1, dtype=np.int64)
+
+
+def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | None:
+    """The motion table of a body of plain decimals, or None to say "ask numpy.loadtxt"
+    (anything else, or any doubt about the layout; the careful path then names the line).
+
+    Vectorised over the bytes: each token's digits are summed as one exact integer M (at
+    most 15 digits) that is divided by 10**q (q digits after the point). Both are exact
+    doubles and IEEE division rounds correctly, so the value is the correctly rounded
+    decimal: bit for bit what strtod (and loadtxt) give. The layout must be what loadtxt
+    accepts here: `frames` lines of `width` tokens, blank lines anywhere, "\r" only in "\r\n".
+    """
+    n = frames * width
+    if n == 0 or len(body) >= 1 << 31 or body.translate(None, _DECIMAL_BYTES):
+        return None
+    if b"\r" in body and body.count(b"\r") != body.count(b"\r\n"):
+        return None  # loadtxt refuses a lone carriage return
+    b = np.frombuffer(body, dtype=np.uint8)
+    edges = np.flatnonzero(np.diff(b > 32, prepend=False, append=False))
+    if len(edges) != 2 * n:
+        return None
+    starts, ends = edges[0::2], edges[1::2]
+    # each frame's tokens on one line, each frame on a later line than the one before
+    breaks = np.flatnonzero(b == 10)
+    row_first = np.searchsorted(breaks, starts[0::width])
+    row_last = np.searchsorted(breaks, starts[width - 1 :: width])
+    if not (np.array_equal(row_first, row_last) and bool(np.all(row_first[1:] > row_last[:-1]))):
+        return None
+    lengths = (ends - starts).astype(np.int32)
+    c = np.frombuffer(body.translate(None, _BLANKS), dtype=np.uint8)  # the tokens back to back
+    first = np.cumsum(lengths) - lengths
+    signs = c[first]
+    negative = signs == 45
+    has_sign = negative | (signs == 43)
+    if int(np.count_nonzero(has_sign)) != body.count(b"-") + body.count(b"+"):
+        return None  # a sign inside a token
+    if int((lengths - has_sign).max()) > _FAST_MAX_PLACES:
+        return None
+    # each byte's row in _PLACE (its place counted from its token's end) as a running sum
+    # of steps: -1 per byte, jumping to length - 1 at each token's first byte
+    index = np.full(len(c), -256, dtype=np.int32)
+    index[first] = (lengths - 1) * 256
+    np.cumsum(index, out=index)
+    index += c
+    sums = np.add.reduceat(_PLACE_FLAT[index], first)
+    full = sums.real.astype(np.int64)  # the digits, the point counted as a zero digit
+    point = sums.imag.astype(np.int64)
+    has_dot = point > 0
+    if not bool(np.all((point & 63) == has_dot)) or int((lengths - has_sign - has_dot).min()) < 1:
+        return None  # two points in a token, or no digit
+    q = point >> 6
+    # drop the point's zero column: full = high * 10**(q+1) + low, M = high * 10**q + low
+    mantissa = np.where(has_dot, full // _POW10[q + 1] * _POW10[q] + full % _POW10[q], full)
+    out = mantissa / _POW10[q]
+    np.negative(out, out=out, where=negative)
+    return out.reshape(frames, width)
+
+
 def _read_motion(f, body_bytes: int, first_line: int, frames: int, width: int, path: str) -> np.ndarray:
     body = f.read(body_bytes)
+    values = _parse_motion_fast(body, frames, width)
+    if values is not None:
+        return values
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data" is handled below
