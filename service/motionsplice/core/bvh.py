@@ -279,15 +279,17 @@ def _diagnose_body(
 # body to numpy.loadtxt, which reads or rejects it as before.
 _BLANKS = b" \t\r\n"
 _DECIMAL_BYTES = b"0123456789.-+" + _BLANKS
-_FAST_MAX_PLACES = 15  # digits and point of one token: its digits as an integer stay < 2**53
-# _PLACE[place, byte]: for a digit, digit * 10**place (real part, exact); for the point,
-# 1 + 64 * place (imaginary part), so a token's sum tells how many points it has and where;
-# a sign is 0 (one more row than places: a signed token of 15 places has its sign at 15)
-_PLACE = np.zeros((_FAST_MAX_PLACES + 1, 256), dtype=complex)
-_PLACE[:, 48:58] = np.arange(10) * 10.0 ** np.arange(_FAST_MAX_PLACES + 1)[:, None]
-_PLACE[:, 46] = 1j * (1 + 64 * np.arange(_FAST_MAX_PLACES + 1))
+_FAST_MAX_PLACES = 15  # digits and point of one token: its digits as an integer stay < 2**50
+# _PLACE[place, byte], place counted from the token's end: for a digit, digit * 10**place
+# (< 2**50); for the point, (1 + 64 * place) << 50, so the top bits of a token's sum say how
+# many points it has and where; a sign is 0 (one more row than places: a signed token of 15
+# places has its sign at place 15). Sums are taken modulo 2**64 (a wrapping running sum).
+_PLACE = np.zeros((_FAST_MAX_PLACES + 1, 256), dtype=np.uint64)
+_PLACE[:, 48:58] = np.arange(10, dtype=np.uint64) * 10 ** np.arange(_FAST_MAX_PLACES + 1, dtype=np.uint64)[:, None]
+_PLACE[:, 46] = (1 + 64 * np.arange(_FAST_MAX_PLACES + 1, dtype=np.uint64)) << np.uint64(50)
 _PLACE_FLAT = _PLACE.ravel()
-_POW10 = 10 ** np.arange(_FAST_MAX_PLACES + 1, dtype=np.int64)
+_LOW50 = np.uint64((1 << 50) - 1)
+_POW10 = 10.0 ** np.arange(_FAST_MAX_PLACES + 2)  # exact doubles
 
 
 def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | None:
@@ -332,16 +334,21 @@ def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | Non
     index[first] = (lengths - 1) * 256
     np.cumsum(index, out=index)
     index += c
-    sums = np.add.reduceat(_PLACE_FLAT[index], first)
-    full = sums.real.astype(np.int64)  # the digits, the point counted as a zero digit
-    point = sums.imag.astype(np.int64)
+    # each token's sum: differences of the running sum at token ends (exact modulo 2**64)
+    sums = np.diff(np.cumsum(_PLACE_FLAT.take(index))[first + (lengths - 1)], prepend=np.uint64(0))
+    point = (sums >> np.uint64(50)).astype(np.int64)
     has_dot = point > 0
     if not bool(np.all((point & 63) == has_dot)) or int((lengths - has_sign - has_dot).min()) < 1:
         return None  # two points in a token, or no digit
     q = point >> 6
-    # drop the point's zero column: full = high * 10**(q+1) + low, M = high * 10**q + low
-    mantissa = np.where(has_dot, full // _POW10[q + 1] * _POW10[q] + full % _POW10[q], full)
-    out = mantissa / _POW10[q]
+    # the digits, the point counted as a zero digit (< 2**50, exact as a double); a token
+    # without a point is taken as ending in one, so full = high * 10**(q+1) + 0 + low
+    full = (sums & _LOW50).astype(float)
+    np.multiply(full, 10.0, out=full, where=~has_dot)
+    below, above = _POW10[q], _POW10[q + 1]
+    high = np.floor(full / above)  # exact: the quotient's fraction is below 0.1
+    # M = high * 10**q + low (exact integers below 2**50), value = M / 10**q
+    out = (high * below + (full - high * above)) / below
     np.negative(out, out=out, where=negative)
     return out.reshape(frames, width)
 
