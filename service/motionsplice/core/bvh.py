@@ -15,9 +15,11 @@ line and what was expected.
 from __future__ import annotations
 
 import io
+import itertools
 import math
 import os
 import re
+import threading
 import warnings
 from collections.abc import Callable
 
@@ -290,6 +292,17 @@ _PLACE[:, 46] = (1 + 64 * np.arange(_FAST_MAX_PLACES + 1, dtype=np.uint64)) << n
 _PLACE_FLAT = _PLACE.ravel()
 _LOW50 = np.uint64((1 << 50) - 1)
 _POW10 = 10.0 ** np.arange(_FAST_MAX_PLACES + 2)  # exact doubles
+_FAST_CHUNK = 1 << 16  # bytes per step of the per-byte pass (two buffers of 8 bytes a byte)
+_fast_scratch = threading.local()
+
+
+def _fast_buffers() -> tuple[np.ndarray, np.ndarray]:
+    """This thread's two scratch buffers for the per-byte pass of `_parse_motion_fast`."""
+    bufs = getattr(_fast_scratch, "bufs", None)
+    if bufs is None:
+        size = _FAST_CHUNK + 2 * _FAST_MAX_PLACES
+        bufs = _fast_scratch.bufs = (np.empty(size, dtype=np.intp), np.empty(size, dtype=np.uint64))
+    return bufs
 
 
 def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | None:
@@ -328,27 +341,54 @@ def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | Non
         return None  # a sign inside a token
     if int((lengths - has_sign).max()) > _FAST_MAX_PLACES:
         return None
-    # each byte's row in _PLACE (its place counted from its token's end) as a running sum
-    # of steps: -1 per byte, jumping to length - 1 at each token's first byte
-    index = np.full(len(c), -256, dtype=np.int32)
-    index[first] = (lengths - 1) * 256
-    np.cumsum(index, out=index)
-    index += c
-    # each token's sum: differences of the running sum at token ends (exact modulo 2**64)
-    sums = np.diff(np.cumsum(_PLACE_FLAT.take(index))[first + (lengths - 1)], prepend=np.uint64(0))
-    point = (sums >> np.uint64(50)).astype(np.int64)
+    # Per byte, in chunks of about _FAST_CHUNK bytes through two reused buffers (fresh arrays
+    # the size of the body would cost more in page faults than the arithmetic): its row in
+    # _PLACE (its place counted from its token's end) as a running sum of steps, -1 per byte
+    # and length - 1 at each token's first byte; then each token's sum as a difference of
+    # the running sum of its bytes' _PLACE values (exact modulo 2**64).
+    last = first + (lengths - 1)
+    steps = (lengths - 1) * 256
+    sums = np.empty(n, dtype=np.uint64)
+    index_buf, value_buf = _fast_buffers()
+    bounds = [*np.searchsorted(first, np.arange(0, len(c), _FAST_CHUNK)).tolist(), n]
+    for t0, t1 in itertools.pairwise(bounds):
+        if t0 == t1:
+            continue
+        lo = int(first[t0])
+        hi = int(last[t1 - 1]) + 1
+        index = index_buf[: hi - lo]
+        index.fill(-256)
+        index[first[t0:t1] - lo] = steps[t0:t1]
+        np.cumsum(index, out=index)
+        index += c[lo:hi]
+        value = value_buf[: hi - lo]
+        _PLACE_FLAT.take(index, out=value)
+        np.cumsum(value, out=value)
+        at_ends = value[last[t0:t1] - lo]
+        sums[t0] = at_ends[0]
+        np.subtract(at_ends[1:], at_ends[:-1], out=sums[t0 + 1 : t1])
+    point = (sums >> np.uint64(50)).astype(np.int32)
     has_dot = point > 0
     if not bool(np.all((point & 63) == has_dot)) or int((lengths - has_sign - has_dot).min()) < 1:
         return None  # two points in a token, or no digit
-    q = point >> 6
-    # the digits, the point counted as a zero digit (< 2**50, exact as a double); a token
+    # Below, in place where it can be: fresh arrays the size of the table cost page faults.
+    # The digits, the point counted as a zero digit (< 2**50, exact as a double); a token
     # without a point is taken as ending in one, so full = high * 10**(q+1) + 0 + low
-    full = (sums & _LOW50).astype(float)
+    np.bitwise_and(sums, _LOW50, out=sums)
+    full = sums.astype(float)
     np.multiply(full, 10.0, out=full, where=~has_dot)
-    below, above = _POW10[q], _POW10[q + 1]
-    high = np.floor(full / above)  # exact: the quotient's fraction is below 0.1
+    np.right_shift(point, 6, out=point)  # q: digits after the point
+    below = _POW10.take(point)
+    point += 1
+    above = _POW10.take(point)
+    out = np.divide(full, above)
+    np.floor(out, out=out)  # high, exact: the quotient's fraction is below 0.1
+    np.multiply(above, out, out=above)
+    np.subtract(full, above, out=full)  # low
     # M = high * 10**q + low (exact integers below 2**50), value = M / 10**q
-    out = (high * below + (full - high * above)) / below
+    np.multiply(out, below, out=out)
+    np.add(out, full, out=out)
+    np.divide(out, below, out=out)
     np.negative(out, out=out, where=negative)
     return out.reshape(frames, width)
 
