@@ -642,3 +642,20 @@ def test_fast_motion_parser_declines_what_it_does_not_read_exactly(body):
 def test_fast_motion_parser_reads_signs_points_and_blank_lines():
     got = _parse_motion_fast(b"\n-0.0 .5\r\n\n 5. +3\t\r\n-.25 007\n", 3, 2)
     assert got.tobytes() == np.array([[-0.0, 0.5], [5.0, 3.0], [-0.25, 7.0]]).tobytes()
+
+
+def test_fast_motion_parser_reads_block_by_block(monkeypatch):
+    import motionsplice.core.bvh as bvh_module
+
+    rng = np.random.default_rng(4)
+    x = rng.normal(0.0, 50.0, (30, 5))
+    lines = [" ".join(f"{v:.4f}" for v in row) for row in x]
+    lines[3:3] = ["", "   "]  # blank lines, some at block edges
+    body = ("\n".join(lines) + "\n\n").encode()
+    want = _loadtxt(body)
+    for block in (1, 16, 64, 200, 1 << 16):
+        monkeypatch.setattr(bvh_module, "_FAST_BLOCK", block)
+        got = _parse_motion_fast(body, 30, 5)
+        assert got is not None and got.tobytes() == want.tobytes(), block
+        assert _parse_motion_fast(body, 29, 5) is None  # more frames than declared
+        assert _parse_motion_fast(body, 31, 5) is None  # fewer
