@@ -644,18 +644,18 @@ def test_fast_motion_parser_reads_signs_points_and_blank_lines():
     assert got.tobytes() == np.array([[-0.0, 0.5], [5.0, 3.0], [-0.25, 7.0]]).tobytes()
 
 
-def test_fast_motion_parser_reads_block_by_block(monkeypatch):
+def test_fast_motion_parser_reads_chunk_by_chunk(monkeypatch):
     import motionsplice.core.bvh as bvh_module
 
     rng = np.random.default_rng(4)
     x = rng.normal(0.0, 50.0, (30, 5))
     lines = [" ".join(f"{v:.4f}" for v in row) for row in x]
-    lines[3:3] = ["", "   "]  # blank lines, some at block edges
+    lines[3:3] = ["", "   "]  # blank lines
     body = ("\n".join(lines) + "\n\n").encode()
     want = _loadtxt(body)
-    for block in (1, 16, 64, 200, 1 << 16):
-        monkeypatch.setattr(bvh_module, "_FAST_BLOCK", block)
+    for chunk in (1, 7, 64, 200, 1 << 16):  # never above the size the scratch buffers were made for
+        monkeypatch.setattr(bvh_module, "_FAST_CHUNK", chunk)
         got = _parse_motion_fast(body, 30, 5)
-        assert got is not None and got.tobytes() == want.tobytes(), block
+        assert got is not None and got.tobytes() == want.tobytes(), chunk
         assert _parse_motion_fast(body, 29, 5) is None  # more frames than declared
         assert _parse_motion_fast(body, 31, 5) is None  # fewer

@@ -19,6 +19,7 @@ import itertools
 import math
 import os
 import re
+import threading
 import warnings
 from collections.abc import Callable
 
@@ -291,7 +292,17 @@ _PLACE[:, 46] = (1 + 64 * np.arange(_FAST_MAX_PLACES + 1, dtype=np.uint64)) << n
 _PLACE_FLAT = _PLACE.ravel()
 _LOW50 = np.uint64((1 << 50) - 1)
 _POW10 = 10.0 ** np.arange(_FAST_MAX_PLACES + 2)  # exact doubles
-_FAST_BLOCK = 1 << 16  # bytes of motion read per step (whole lines): arrays that stay in cache
+_FAST_CHUNK = 1 << 16  # bytes per step of the per-byte pass (two buffers of 8 bytes a byte)
+_fast_scratch = threading.local()
+
+
+def _fast_buffers() -> tuple[np.ndarray, np.ndarray]:
+    """This thread's two scratch buffers for the per-byte pass of `_parse_motion_fast`."""
+    bufs = getattr(_fast_scratch, "bufs", None)
+    if bufs is None:
+        size = _FAST_CHUNK + 2 * _FAST_MAX_PLACES
+        bufs = _fast_scratch.bufs = (np.empty(size, dtype=np.intp), np.empty(size, dtype=np.uint64))
+    return bufs
 
 
 def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | None:
@@ -303,45 +314,24 @@ def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | Non
     doubles and IEEE division rounds correctly, so the value is the correctly rounded
     decimal: bit for bit what strtod (and loadtxt) give. The layout must be what loadtxt
     accepts here: `frames` lines of `width` tokens, blank lines anywhere, "\r" only in "\r\n".
-    The body is read in blocks of whole lines of about _FAST_BLOCK bytes: arrays the size of
-    the whole body would cost more in page faults than the arithmetic, and stay out of cache.
     """
-    if frames * width == 0 or len(body) >= 1 << 31 or body.translate(None, _DECIMAL_BYTES):
+    n = frames * width
+    if n == 0 or len(body) >= 1 << 31 or body.translate(None, _DECIMAL_BYTES):
         return None
     if b"\r" in body and body.count(b"\r") != body.count(b"\r\n"):
         return None  # loadtxt refuses a lone carriage return
-    breaks = np.flatnonzero(np.frombuffer(body, dtype=np.uint8) == 10)
-    # cut after the first line break at or past every _FAST_BLOCK bytes
-    cuts = breaks[np.unique(np.searchsorted(breaks, np.arange(_FAST_BLOCK, len(body), _FAST_BLOCK)))[:-1]] + 1
-    out = np.empty((frames, width))
-    row = 0
-    for lo, hi in itertools.pairwise([0, *cuts.tolist(), len(body)]):
-        block = _parse_block(body[lo:hi], width)
-        if block is None or row + len(block) > frames:
-            return None
-        out[row : row + len(block)] = block
-        row += len(block)
-    return out if row == frames else None
-
-
-def _parse_block(body: bytes, width: int) -> np.ndarray | None:
-    """`_parse_motion_fast` of whole lines (rows, width), or None."""
     b = np.frombuffer(body, dtype=np.uint8)
     edges = np.flatnonzero(np.diff(b > 32, prepend=False, append=False))
-    starts, ends = edges[0::2], edges[1::2]
-    n = len(starts)
-    if n % width:
+    if len(edges) != 2 * n:
         return None
-    rows = n // width
-    if rows == 0:
-        return np.empty((0, width))
-    # each row's tokens on one line, each row on a later line than the one before
+    starts, ends = edges[0::2], edges[1::2]
+    # each frame's tokens on one line, each frame on a later line than the one before
     breaks = np.flatnonzero(b == 10)
     row_first = np.searchsorted(breaks, starts[0::width])
     row_last = np.searchsorted(breaks, starts[width - 1 :: width])
     if not (np.array_equal(row_first, row_last) and bool(np.all(row_first[1:] > row_last[:-1]))):
         return None
-    lengths = ends - starts
+    lengths = (ends - starts).astype(np.int32)
     c = np.frombuffer(body.translate(None, _BLANKS), dtype=np.uint8)  # the tokens back to back
     first = np.cumsum(lengths) - lengths
     signs = c[first]
@@ -351,21 +341,38 @@ def _parse_block(body: bytes, width: int) -> np.ndarray | None:
         return None  # a sign inside a token
     if int((lengths - has_sign).max()) > _FAST_MAX_PLACES:
         return None
-    # each byte's row in _PLACE (its place counted from its token's end) as a running sum of
-    # steps, -1 per byte and length - 1 at each token's first byte; then each token's sum as
-    # a difference of the running sum of its bytes' _PLACE values (exact modulo 2**64)
-    index = np.full(len(c), -256, dtype=np.intp)
-    index[first] = (lengths - 1) * 256
-    np.cumsum(index, out=index)
-    index += c
-    running = _PLACE_FLAT.take(index)
-    np.cumsum(running, out=running)
-    sums = np.diff(running[first + (lengths - 1)], prepend=np.uint64(0))
-    point = (sums >> np.uint64(50)).astype(np.intp)
+    # Per byte, in chunks of about _FAST_CHUNK bytes through two reused buffers (fresh arrays
+    # the size of the body would cost more in page faults than the arithmetic): its row in
+    # _PLACE (its place counted from its token's end) as a running sum of steps, -1 per byte
+    # and length - 1 at each token's first byte; then each token's sum as a difference of
+    # the running sum of its bytes' _PLACE values (exact modulo 2**64).
+    last = first + (lengths - 1)
+    steps = (lengths - 1) * 256
+    sums = np.empty(n, dtype=np.uint64)
+    index_buf, value_buf = _fast_buffers()
+    bounds = [*np.searchsorted(first, np.arange(0, len(c), _FAST_CHUNK)).tolist(), n]
+    for t0, t1 in itertools.pairwise(bounds):
+        if t0 == t1:
+            continue
+        lo = int(first[t0])
+        hi = int(last[t1 - 1]) + 1
+        index = index_buf[: hi - lo]
+        index.fill(-256)
+        index[first[t0:t1] - lo] = steps[t0:t1]
+        np.cumsum(index, out=index)
+        index += c[lo:hi]
+        value = value_buf[: hi - lo]
+        _PLACE_FLAT.take(index, out=value)
+        np.cumsum(value, out=value)
+        at_ends = value[last[t0:t1] - lo]
+        sums[t0] = at_ends[0]
+        np.subtract(at_ends[1:], at_ends[:-1], out=sums[t0 + 1 : t1])
+    point = (sums >> np.uint64(50)).astype(np.int32)
     has_dot = point > 0
     if not bool(np.all((point & 63) == has_dot)) or int((lengths - has_sign - has_dot).min()) < 1:
         return None  # two points in a token, or no digit
-    # the digits, the point counted as a zero digit (< 2**50, exact as a double); a token
+    # Below, in place where it can be: fresh arrays the size of the table cost page faults.
+    # The digits, the point counted as a zero digit (< 2**50, exact as a double); a token
     # without a point is taken as ending in one, so full = high * 10**(q+1) + 0 + low
     np.bitwise_and(sums, _LOW50, out=sums)
     full = sums.astype(float)
@@ -383,7 +390,7 @@ def _parse_block(body: bytes, width: int) -> np.ndarray | None:
     np.add(out, full, out=out)
     np.divide(out, below, out=out)
     np.negative(out, out=out, where=negative)
-    return out.reshape(rows, width)
+    return out.reshape(frames, width)
 
 
 def _read_motion(f, body_bytes: int, first_line: int, frames: int, width: int, path: str) -> np.ndarray:
