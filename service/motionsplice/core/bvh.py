@@ -15,9 +15,11 @@ line and what was expected.
 from __future__ import annotations
 
 import io
+import itertools
 import math
 import os
 import re
+import threading
 import warnings
 from collections.abc import Callable
 
@@ -274,8 +276,128 @@ def _diagnose_body(
     return BVHError(f"unreadable motion data: {parser_error}", first_line, path)
 
 
+# The fast motion parser reads plain decimals ("-12.3456", "0", "+.5", "7.") separated by
+# blanks and line breaks; any other byte (an exponent, "nan", a form feed, garbage) sends the
+# body to numpy.loadtxt, which reads or rejects it as before.
+_BLANKS = b" \t\r\n"
+_DECIMAL_BYTES = b"0123456789.-+" + _BLANKS
+_FAST_MAX_PLACES = 15  # digits and point of one token: its digits as an integer stay < 2**50
+# _PLACE[place, byte], place counted from the token's end: for a digit, digit * 10**place
+# (< 2**50); for the point, (1 + 64 * place) << 50, so the top bits of a token's sum say how
+# many points it has and where; a sign is 0 (one more row than places: a signed token of 15
+# places has its sign at place 15). Sums are taken modulo 2**64 (a wrapping running sum).
+_PLACE = np.zeros((_FAST_MAX_PLACES + 1, 256), dtype=np.uint64)
+_PLACE[:, 48:58] = np.arange(10, dtype=np.uint64) * 10 ** np.arange(_FAST_MAX_PLACES + 1, dtype=np.uint64)[:, None]
+_PLACE[:, 46] = (1 + 64 * np.arange(_FAST_MAX_PLACES + 1, dtype=np.uint64)) << np.uint64(50)
+_PLACE_FLAT = _PLACE.ravel()
+_LOW50 = np.uint64((1 << 50) - 1)
+_POW10 = 10.0 ** np.arange(_FAST_MAX_PLACES + 2)  # exact doubles
+_FAST_CHUNK = 1 << 16  # bytes per step of the per-byte pass (two buffers of 8 bytes a byte)
+_fast_scratch = threading.local()
+
+
+def _fast_buffers() -> tuple[np.ndarray, np.ndarray]:
+    """This thread's two scratch buffers for the per-byte pass of `_parse_motion_fast`."""
+    bufs = getattr(_fast_scratch, "bufs", None)
+    if bufs is None:
+        size = _FAST_CHUNK + 2 * _FAST_MAX_PLACES
+        bufs = _fast_scratch.bufs = (np.empty(size, dtype=np.intp), np.empty(size, dtype=np.uint64))
+    return bufs
+
+
+def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | None:
+    """The motion table of a body of plain decimals, or None to say "ask numpy.loadtxt"
+    (anything else, or any doubt about the layout; the careful path then names the line).
+
+    Vectorised over the bytes: each token's digits are summed as one exact integer M (at
+    most 15 digits) that is divided by 10**q (q digits after the point). Both are exact
+    doubles and IEEE division rounds correctly, so the value is the correctly rounded
+    decimal: bit for bit what strtod (and loadtxt) give. The layout must be what loadtxt
+    accepts here: `frames` lines of `width` tokens, blank lines anywhere, "\r" only in "\r\n".
+    """
+    n = frames * width
+    if n == 0 or len(body) >= 1 << 31 or body.translate(None, _DECIMAL_BYTES):
+        return None
+    if b"\r" in body and body.count(b"\r") != body.count(b"\r\n"):
+        return None  # loadtxt refuses a lone carriage return
+    b = np.frombuffer(body, dtype=np.uint8)
+    edges = np.flatnonzero(np.diff(b > 32, prepend=False, append=False))
+    if len(edges) != 2 * n:
+        return None
+    starts, ends = edges[0::2], edges[1::2]
+    # each frame's tokens on one line, each frame on a later line than the one before
+    breaks = np.flatnonzero(b == 10)
+    row_first = np.searchsorted(breaks, starts[0::width])
+    row_last = np.searchsorted(breaks, starts[width - 1 :: width])
+    if not (np.array_equal(row_first, row_last) and bool(np.all(row_first[1:] > row_last[:-1]))):
+        return None
+    lengths = (ends - starts).astype(np.int32)
+    c = np.frombuffer(body.translate(None, _BLANKS), dtype=np.uint8)  # the tokens back to back
+    first = np.cumsum(lengths) - lengths
+    signs = c[first]
+    negative = signs == 45
+    has_sign = negative | (signs == 43)
+    if int(np.count_nonzero(has_sign)) != body.count(b"-") + body.count(b"+"):
+        return None  # a sign inside a token
+    if int((lengths - has_sign).max()) > _FAST_MAX_PLACES:
+        return None
+    # Per byte, in chunks of about _FAST_CHUNK bytes through two reused buffers (fresh arrays
+    # the size of the body would cost more in page faults than the arithmetic): its row in
+    # _PLACE (its place counted from its token's end) as a running sum of steps, -1 per byte
+    # and length - 1 at each token's first byte; then each token's sum as a difference of
+    # the running sum of its bytes' _PLACE values (exact modulo 2**64).
+    last = first + (lengths - 1)
+    steps = (lengths - 1) * 256
+    sums = np.empty(n, dtype=np.uint64)
+    index_buf, value_buf = _fast_buffers()
+    bounds = [*np.searchsorted(first, np.arange(0, len(c), _FAST_CHUNK)).tolist(), n]
+    for t0, t1 in itertools.pairwise(bounds):
+        if t0 == t1:
+            continue
+        lo = int(first[t0])
+        hi = int(last[t1 - 1]) + 1
+        index = index_buf[: hi - lo]
+        index.fill(-256)
+        index[first[t0:t1] - lo] = steps[t0:t1]
+        np.cumsum(index, out=index)
+        index += c[lo:hi]
+        value = value_buf[: hi - lo]
+        _PLACE_FLAT.take(index, out=value)
+        np.cumsum(value, out=value)
+        at_ends = value[last[t0:t1] - lo]
+        sums[t0] = at_ends[0]
+        np.subtract(at_ends[1:], at_ends[:-1], out=sums[t0 + 1 : t1])
+    point = (sums >> np.uint64(50)).astype(np.int32)
+    has_dot = point > 0
+    if not bool(np.all((point & 63) == has_dot)) or int((lengths - has_sign - has_dot).min()) < 1:
+        return None  # two points in a token, or no digit
+    # Below, in place where it can be: fresh arrays the size of the table cost page faults.
+    # The digits, the point counted as a zero digit (< 2**50, exact as a double); a token
+    # without a point is taken as ending in one, so full = high * 10**(q+1) + 0 + low
+    np.bitwise_and(sums, _LOW50, out=sums)
+    full = sums.astype(float)
+    np.multiply(full, 10.0, out=full, where=~has_dot)
+    np.right_shift(point, 6, out=point)  # q: digits after the point
+    below = _POW10.take(point)
+    point += 1
+    above = _POW10.take(point)
+    out = np.divide(full, above)
+    np.floor(out, out=out)  # high, exact: the quotient's fraction is below 0.1
+    np.multiply(above, out, out=above)
+    np.subtract(full, above, out=full)  # low
+    # M = high * 10**q + low (exact integers below 2**50), value = M / 10**q
+    np.multiply(out, below, out=out)
+    np.add(out, full, out=out)
+    np.divide(out, below, out=out)
+    np.negative(out, out=out, where=negative)
+    return out.reshape(frames, width)
+
+
 def _read_motion(f, body_bytes: int, first_line: int, frames: int, width: int, path: str) -> np.ndarray:
     body = f.read(body_bytes)
+    values = _parse_motion_fast(body, frames, width)
+    if values is not None:
+        return values
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data" is handled below
