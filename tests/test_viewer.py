@@ -92,7 +92,10 @@ def test_viewer_streams_draws_and_follows_a_dragged_target(live_server, page, tm
     frames = page.evaluate("window.__viewer.state.framesReceived")
     start = page.evaluate("window.__viewer.markerScreenPosition('left')")
     page.wait_for_function(f"window.__viewer.state.framesReceived > {frames + 5}", timeout=10_000)
-    assert page.evaluate("window.__viewer.markerScreenPosition('left')") == start
+    still = page.evaluate("window.__viewer.markerScreenPosition('left')")
+    # still to a fraction of a pixel (the camera's matrices are recomposed each frame); a
+    # following camera moves it tens of pixels in those frames
+    assert abs(still["x"] - start["x"]) < 0.5 and abs(still["y"] - start["y"]) < 0.5, (start, still)
     before = page.evaluate("window.__viewer.markerPosition('left')")
     page.mouse.move(start["x"], start["y"])
     page.mouse.down()
