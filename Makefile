@@ -60,6 +60,7 @@ bench: setup browser
 	$(BIN)/python bench/naturalness.py
 	$(BIN)/python bench/service.py
 	$(BIN)/python bench/load.py
+	$(BIN)/python bench/abuse.py --seconds 8
 	$(BIN)/python bench/viewer_picture.py
 
 soak: setup
