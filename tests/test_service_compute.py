@@ -32,8 +32,9 @@ def per_client(_servers):
     return wait_ready(_servers["per_client"])
 
 
-def fresh_splice(k: int, duration_s: float = 20.0) -> dict:
-    """A splice no cache holds (a distinct duration): it must be computed."""
+def fresh_splice(k: int, duration_s: float = 59.0) -> dict:
+    """A splice no cache holds (a distinct duration): it must be computed. Long by default, so
+    the first ones are still running when the last of a burst arrives."""
     return {"locomotion": "walk", "duration_s": duration_s + k / 1000}
 
 
@@ -69,8 +70,8 @@ def test_a_full_compute_queue_answers_503_with_retry_after_before_any_splice_fin
 
 
 def test_one_client_holds_at_most_its_jobs_while_another_is_served(per_client):
-    greedy = [("127.0.0.51", fresh_splice(i, 15.0)) for i in range(6)]
-    other = [("127.0.0.52", fresh_splice(100, 15.0))]
+    greedy = [("127.0.0.51", fresh_splice(i)) for i in range(6)]
+    other = [("127.0.0.52", fresh_splice(100))]
     answers = asyncio.run(_post_all(per_client.base_url, greedy + other))
     statuses = [r.status_code for _, r in answers]
     assert sorted(statuses[:6]) == [200, 200, 429, 429, 429, 429] and statuses[6] == 200, statuses
