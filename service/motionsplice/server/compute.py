@@ -19,6 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from .errors import CLOSE_TRY_AGAIN, ServiceError
+from .security import TokenBucket
 
 
 def _refusal(code: str, message: str, status: int, wait_s: float = 1.0, details: Any = None) -> ServiceError:
@@ -41,35 +42,6 @@ def budget_spent(wait_s: float, budget_s: float) -> ServiceError:
     return _refusal("compute_budget", message, 429, wait_s, {"retry_after_s": round(wait_s, 3)})
 
 
-class ComputeBudget:
-    """CPU seconds a client may spend: `per_minute` refilled evenly, at most that much saved up.
-
-    A job is admitted while the balance is positive and charged its CPU time when done (the
-    balance may go negative: the client then waits until it has refilled)."""
-
-    def __init__(self, per_minute_s: float, now: float):
-        self.capacity = per_minute_s
-        self.rate = per_minute_s / 60.0
-        self.balance = per_minute_s
-        self.last = now
-
-    def _refill(self, now: float) -> None:
-        self.balance = min(self.capacity, self.balance + (now - self.last) * self.rate)
-        self.last = now
-
-    def wait_s(self, now: float) -> float:
-        """0 if a job may start now, else the seconds until the balance is positive again."""
-        self._refill(now)
-        return 0.0 if self.balance > 0 else (-self.balance + 1e-3) / self.rate
-
-    def charge(self, cpu_s: float, now: float) -> None:
-        self._refill(now)
-        self.balance -= cpu_s
-
-    def full(self, now: float) -> bool:
-        return self.balance + (now - self.last) * self.rate >= self.capacity
-
-
 def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
     started = time.thread_time()  # this thread's CPU time: GIL waits are not the client's cost
     result = fn(*args)
@@ -90,7 +62,8 @@ class ComputeGate:
         self._free = asyncio.Semaphore(slots)
         self.admitted = 0  # queued or running
         self._jobs: dict[str, int] = {}
-        self._budgets: dict[str, ComputeBudget] = {}
+        # CPU seconds per client: a minute's worth at most saved up, refilled evenly
+        self._budgets: dict[str, TokenBucket] = {}
 
     def _admit(self, client: str) -> None:
         jobs = self._jobs.get(client, 0)
@@ -100,11 +73,11 @@ class ComputeGate:
         if self.budget_s > 0:
             budget = self._budgets.get(client)
             if budget is None:
-                budget = self._budgets[client] = ComputeBudget(self.budget_s, now)
+                budget = self._budgets[client] = TokenBucket(self.budget_s / 60.0, self.budget_s, now)
                 if len(self._budgets) > self.PRUNE_ABOVE:
                     for key in [k for k, b in self._budgets.items() if b.full(now) and not self._jobs.get(k)]:
                         del self._budgets[key]
-            wait_s = budget.wait_s(now)
+            wait_s = budget.wait_until_positive(now)
             if wait_s > 0:
                 raise budget_spent(wait_s, self.budget_s)
         if self.admitted >= self.slots + self.queue:

@@ -1,7 +1,8 @@
 """Who may call: the API key (REST and websocket) and rate limits (one token bucket).
 
 `TokenBucket` is the only bucket: `RateLimiter` keeps one per client for REST requests and
-stream starts, and each stream keeps one for its mid-stream updates.
+stream starts, each stream keeps one for its mid-stream updates, and the compute gate keeps one
+of CPU seconds per client (`charge` after the fact, `wait_until_positive` before a job).
 """
 
 from __future__ import annotations
@@ -37,6 +38,16 @@ class TokenBucket:
             self.tokens -= 1.0
             return 0.0
         return (1.0 - self.tokens) / self.rate
+
+    def charge(self, amount: float, now: float) -> None:
+        """Take `amount` after the fact (a job's CPU time): the balance may go negative."""
+        self._refill(now)
+        self.tokens -= amount
+
+    def wait_until_positive(self, now: float) -> float:
+        """0 while the balance is positive, else the seconds until it is again."""
+        self._refill(now)
+        return 0.0 if self.tokens > 0 else (-self.tokens + 1e-3) / self.rate
 
     def full(self, now: float) -> bool:
         return self.tokens + (now - self.last) * self.rate >= self.burst
