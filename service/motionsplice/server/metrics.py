@@ -33,7 +33,13 @@ def _alive(pid: int) -> bool:
         return False
     except PermissionError:  # someone else's process: alive
         return True
-    return True
+    # A killed worker stays a zombie (signalable) until the supervisor reaps it, which may take
+    # a while on a busy machine; on Linux its state says it is dead already.
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(")", 1)[-1].split()[0] != "Z"
 
 
 def forget_dead_workers(folder: Path) -> None:
