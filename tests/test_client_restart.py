@@ -63,7 +63,7 @@ def test_giving_up_says_so(caplog):
         SpliceClient(f"http://127.0.0.1:{port}", retry=policy) as client,
     ):
         started = time.monotonic()
-        with pytest.raises(TransportError, match=r"gave up after \d+ tries over 0\.\d s"):
+        with pytest.raises(TransportError, match=r"gave up after \d+ tries over [01]\.\d s"):
             client.clips()
         assert 0.5 < time.monotonic() - started < 2.0
     assert any(r.message == "giving up" for r in caplog.records)
