@@ -14,7 +14,7 @@ and counts the abuser's answers by status. Loads (bounded: a fixed number of req
   resume     6 streams resuming with 128 updates each
   storm      32 clients posting fresh 4 s splices back to back (issue 15)
 
-    .venv/bin/python bench/abuse.py                    # every load, 8 s each
+    .venv/bin/python bench/abuse.py                    # every load, 8 s each, processes then threads
     .venv/bin/python bench/abuse.py --loads none storm --seconds 5
 Prints the table; writes bench/out/abuse.json.
 """
@@ -223,12 +223,13 @@ def measure(server: Server, load: str, seconds: float) -> dict:
 
 def print_table(rows: list[dict]) -> None:
     print(
-        f"{'load':8} | {'stream lateness p99 / max ms':>28} | {'/healthz p99 ms':>15} | "
+        f"{'compute':9} | {'load':8} | {'stream lateness p99 / max ms':>28} | {'/healthz p99 ms':>15} | "
         f"{'other 4 s splice p50 / max ms':>29} | {'RSS MB':>11} | {'CPU 2 s after':>13} | abuser answers"
     )
     for r in rows:
         print(
-            f"{r['load']:8} | {r['stream_lateness_p99_ms']:13.1f} / {r['stream_lateness_max_ms']:12.1f} | "
+            f"{r['compute']:9} | {r['load']:8} | "
+            f"{r['stream_lateness_p99_ms']:13.1f} / {r['stream_lateness_max_ms']:12.1f} | "
             f"{r['healthz_p99_ms']:15.1f} | {r['other_splice_p50_ms']:14.0f} / {r['other_splice_max_ms']:12.0f} | "
             f"{r['rss_mb_before']:4.0f}->{r['rss_mb_after']:4.0f} | {r['cpu_s_in_2s_after']:13.2f} | "
             f"{r.get('abuser_statuses', '-')} (other user: {r['other_splice_statuses']})"
@@ -239,18 +240,27 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--loads", nargs="+", choices=LOADS, default=list(LOADS))
     parser.add_argument("--seconds", type=float, default=8.0)
+    parser.add_argument(
+        "--compute",
+        nargs="+",
+        choices=("processes", "threads"),
+        default=["processes", "threads"],
+        help="where the server computes (MOTIONSPLICE_COMPUTE_PROCESSES): each is measured in turn",
+    )
     args = parser.parse_args()
     # The server's own defaults for the limits bench_server lifts for the other benchmarks.
     # (Settings without a field: an older server, measured with PYTHONPATH pointing at its code.)
     fields = Settings.model_fields
     limits = {name: fields[name].default for name in ("rate_limit_per_s", *COMPUTE_LIMITS) if name in fields}
-    server = Server(**limits)
-    try:
-        # Warm up: the first splice with two reaches builds per-database work (seconds, once).
-        httpx.post(server.url + "/v1/splices", json=_splice(4.0), timeout=120)
-        rows = [measure(server, load, args.seconds) for load in args.loads]
-    finally:
-        server.stop()
+    rows = []
+    for compute in args.compute:
+        server = Server(**limits, compute_processes=compute == "processes")
+        try:
+            # Warm up: the first splice with two reaches builds per-database work (seconds, once).
+            httpx.post(server.url + "/v1/splices", json=_splice(4.0), timeout=120)
+            rows += [{"compute": compute, **measure(server, load, args.seconds)} for load in args.loads]
+        finally:
+            server.stop()
     print_table(rows)
     OUT.mkdir(exist_ok=True)
     (OUT / "abuse.json").write_text(json.dumps({"seconds": args.seconds, "rows": rows}, indent=2) + "\n")

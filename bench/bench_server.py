@@ -80,11 +80,13 @@ class Server:
         return total
 
     def rss_mb(self) -> float:
+        """Memory of the process tree: each process's proportional set size (PSS), so pages the
+        forked compute workers share with the server count once, not once per process."""
         total = 0
         for pid in self._tree():
             try:
-                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-                    if line.startswith("VmRSS:"):
+                for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+                    if line.startswith("Pss:"):
                         total += int(line.split()[1])
             except OSError:
                 pass

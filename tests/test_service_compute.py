@@ -16,7 +16,7 @@ from conftest_server import launched_together, wait_ready
 
 @pytest.fixture(scope="module")
 def _servers():
-    tight_pool = {"compute_threads": "1", "compute_queue": "1"}
+    tight_pool = {"compute_workers": "1", "compute_queue": "1"}
     per_client = {"compute_jobs_per_client": "2", "compute_budget_s_per_min": "0.5", "compute_queue": "64"}
     with launched_together(tight_pool=tight_pool, per_client=per_client) as servers:
         yield servers

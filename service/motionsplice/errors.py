@@ -8,6 +8,18 @@ class MotionspliceError(Exception):
 
     code = "motionsplice_error"
 
+    def __reduce__(self):
+        # Errors cross process boundaries (the service computes in worker processes); subclasses'
+        # own __init__ signatures would not survive pickle's default of calling cls(*args).
+        return _rebuilt, (type(self), self.args, self.__dict__)
+
+
+def _rebuilt(cls: type[MotionspliceError], args: tuple, state: dict) -> MotionspliceError:
+    error = cls.__new__(cls)
+    error.args = args
+    error.__dict__.update(state)
+    return error
+
 
 class MotionDataError(MotionspliceError, ValueError):
     """Arrays that do not make a valid skeleton or clip (shapes, hierarchy order, fps)."""

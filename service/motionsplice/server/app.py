@@ -51,9 +51,13 @@ async def _load_and_report(state: ServiceState) -> None:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     state: ServiceState = app.state.service
     settings = state.settings
-    slots = settings.compute_threads or len(os.sched_getaffinity(0))
+    slots = settings.compute_workers or len(os.sched_getaffinity(0))
     state.gate = ComputeGate(
-        slots, settings.compute_queue, settings.compute_jobs_per_client, settings.compute_budget_s_per_min
+        slots,
+        settings.compute_queue,
+        settings.compute_jobs_per_client,
+        settings.compute_budget_s_per_min,
+        processes=settings.compute_processes,
     )
     if settings.api_key is None:
         log.info("no API key: /v1 is open to anyone who reaches the server (set MOTIONSPLICE_API_KEY)")

@@ -7,7 +7,6 @@ Binary frames: uint32 seq | float32 t | float32[3] root | float32[4J] rot | floa
 from __future__ import annotations
 
 import json
-import struct
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -21,54 +20,92 @@ JSON_DECIMALS = 6
 
 
 class FrameData:
-    """A spliced clip as per-frame arrays ready to send (float32 for binary, rounded for JSON)."""
+    """A spliced clip's frames encoded once for the wire (binary or JSON): sending a frame is
+    taking its slice, with no per-frame encoding on the event loop.
 
-    def __init__(self, clip: Clip, positions: bool):
+    Frames before `first` are not encoded (a stream re-spliced at a frame sends the earlier ones
+    from the frames it had: `before`).
+    """
+
+    before: FrameData | None = None
+
+    def __init__(self, clip: Clip, positions: bool, binary: bool = False, first: int = 0):
         self.fps = float(clip.fps)
         self.count = int(clip.num_frames)
         self.num_joints = int(clip.skeleton.num_joints)
         self.skeleton = clip.skeleton
-        self.root = np.asarray(clip.root_pos, dtype=float)
-        self.rot = np.asarray(clip.local_rot, dtype=float)
-        self.pos = np.asarray(clip.global_positions(), dtype=float) if positions else None
-        parts = [self.root, self.rot.reshape(self.count, -1)]
-        if self.pos is not None:
-            parts.append(self.pos.reshape(self.count, -1))
-        self._packed = np.ascontiguousarray(np.concatenate(parts, axis=1), dtype="<f4")
+        self.positions = positions
+        self.first = first = min(max(0, int(first)), self.count)
+        root = np.asarray(clip.root_pos[first:], dtype=float)
+        rot = np.asarray(clip.local_rot[first:], dtype=float)
+        # FK of the frames sent only (positions are the rig's joints in world space)
+        pos = np.asarray(clip.slice(first).global_positions(), dtype=float) if positions else None
+        seqs = np.arange(first, self.count)
+        if binary:
+            self._binary = _binary_frames(seqs, seqs / self.fps, root, rot, pos)
+            self._json: list[str] | None = None
+        else:
+            self._binary = None
+            self._json = _json_frames(seqs, seqs / self.fps, root, rot, pos, "frame")
+        self.frame_bytes = self.binary_layout()["frame_bytes"]
 
     def time_s(self, seq: int) -> float:
         return seq / self.fps
 
-    def binary(self, seq: int) -> bytes:
-        return struct.pack("<If", seq, self.time_s(seq)) + self._packed[seq].tobytes()
-
-    def frame_dict(self, seq: int) -> dict:
-        frame = {
-            "seq": seq,
-            "t": round(self.time_s(seq), JSON_DECIMALS),
-            "root": np.round(self.root[seq], JSON_DECIMALS).tolist(),
-            "rot": np.round(self.rot[seq], JSON_DECIMALS).tolist(),
-        }
-        if self.pos is not None:
-            frame["pos"] = np.round(self.pos[seq], JSON_DECIMALS).tolist()
-        return frame
-
-    def json_text(self, seq: int) -> str:
-        return json.dumps({"type": "frame", **self.frame_dict(seq)}, separators=(",", ":"))
+    def encoded(self, seq: int) -> str | bytes:
+        """Frame `seq` as sent: binary bytes or a JSON text message."""
+        if seq < self.first:
+            if self.before is None:
+                raise IndexError(f"frame {seq} precedes the first encoded frame {self.first}")
+            return self.before.encoded(seq)
+        i = seq - self.first
+        if self._json is not None:
+            return self._json[i]
+        return self._binary[i * self.frame_bytes : (i + 1) * self.frame_bytes]
 
     def binary_layout(self) -> dict:
-        floats = 3 + 4 * self.num_joints + (3 * self.num_joints if self.pos is not None else 0)
+        floats = 3 + 4 * self.num_joints + (3 * self.num_joints if self.positions else 0)
         fields = [
             {"name": "seq", "type": "uint32", "count": 1, "offset": 0},
             {"name": "t", "type": "float32", "count": 1, "offset": 4},
             {"name": "root", "type": "float32", "count": 3, "offset": 8},
             {"name": "rot", "type": "float32", "count": 4 * self.num_joints, "offset": 20},
         ]
-        if self.pos is not None:
+        if self.positions:
             fields.append(
                 {"name": "pos", "type": "float32", "count": 3 * self.num_joints, "offset": 20 + 16 * self.num_joints}
             )
         return {"byte_order": "little", "frame_bytes": 8 + 4 * floats, "fields": fields}
+
+
+def _binary_frames(seqs: np.ndarray, times_s: np.ndarray, root, rot, pos) -> bytes:
+    """All frames as one little-endian buffer, frame after frame (the layout above)."""
+    parts = [root, rot.reshape(len(seqs), -1)] + ([pos.reshape(len(seqs), -1)] if pos is not None else [])
+    values = np.concatenate(parts, axis=1)
+    record = np.dtype([("seq", "<u4"), ("t", "<f4"), ("values", "<f4", (values.shape[1],))])
+    frames = np.empty(len(seqs), dtype=record)
+    frames["seq"], frames["t"], frames["values"] = seqs, times_s, values
+    return frames.tobytes()
+
+
+def _json_frames(seqs: np.ndarray, times_s: np.ndarray, root, rot, pos, kind: str | None) -> list[str]:
+    """Each frame's JSON text (rounded to JSON_DECIMALS); with a `type` field when kind is given."""
+    # One rounding and list conversion for all frames; only the text is made per frame.
+    columns = {
+        "root": np.round(root, JSON_DECIMALS).tolist(),
+        "rot": np.round(rot, JSON_DECIMALS).tolist(),
+    }
+    if pos is not None:
+        columns["pos"] = np.round(pos, JSON_DECIMALS).tolist()
+    head = {"type": kind} if kind else {}
+    times = [round(t, JSON_DECIMALS) for t in np.asarray(times_s, dtype=float).tolist()]
+    return [
+        json.dumps(
+            {**head, "seq": seq, "t": t, **{name: values[i] for name, values in columns.items()}},
+            separators=(",", ":"),
+        )
+        for i, (seq, t) in enumerate(zip(seqs.tolist(), times, strict=True))
+    ]
 
 
 def jsonable(value: Any) -> Any:
@@ -94,11 +131,18 @@ def dumps(payload: dict) -> str:
     return json.dumps(jsonable(payload), separators=(",", ":"), allow_nan=False)
 
 
-def splice_json_with_frames(body: dict, clip: Clip) -> bytes:
-    """A REST splice body with every frame (always with positions) as JSON bytes."""
-    frames = FrameData(clip, positions=True)
-    payload = {**body, "frames": [frames.frame_dict(i) for i in range(frames.count)]}
-    return dumps(payload).encode()
+def splice_json_with_frames(body: dict, clip: Clip, frames_per_chunk: int = 256) -> list[bytes]:
+    """A REST splice body with every frame (always with positions) as JSON, in chunks to send
+    one after another (their concatenation is the body)."""
+    seqs = np.arange(clip.num_frames)
+    frames = _json_frames(seqs, seqs / float(clip.fps), clip.root_pos, clip.local_rot, clip.global_positions(), None)
+    head = dumps(body)[:-1] + ',"frames":['
+    chunks = [head.encode()]
+    for start in range(0, len(frames), frames_per_chunk):
+        comma = "," if start else ""
+        chunks.append((comma + ",".join(frames[start : start + frames_per_chunk])).encode())
+    chunks.append(b"]}")
+    return chunks
 
 
 def bvh_bytes(clip: Clip) -> bytes:

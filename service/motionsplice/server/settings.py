@@ -118,8 +118,13 @@ class Settings(BaseSettings):
         description="Offer permessage-deflate on websockets. Off by default: deflating every 60 fps frame "
         "cost about a fifth of the event loop's time in profiles, for little gain on float32 frames.",
     )
-    compute_threads: int | None = Field(
-        default=None, ge=1, description="Threads running splice computations (unset: one per core)."
+    compute_workers: int | None = Field(
+        default=None, ge=1, description="Computations running at once, one per worker process (unset: one per core)."
+    )
+    compute_processes: bool = Field(
+        default=True,
+        description="Compute in forked worker processes at a lower CPU priority (false: threads of the server "
+        "process, whose long numpy and JSON calls hold the GIL and delay streams and /healthz).",
     )
     compute_queue: int = Field(
         default=8, ge=0, description="Computations waiting for a thread; past that, 503 busy with Retry-After."

@@ -42,7 +42,7 @@ class ServiceState:
         self.metrics = Metrics()
         self.backend: Backend | None = None
         self.load_error: str | None = None
-        self.gate: ComputeGate | None = None  # made in the lifespan (it holds threads and a semaphore)
+        self.gate: ComputeGate | None = None  # made in the lifespan (it holds workers and a semaphore)
         self.cache = BoundedCache(settings.splice_cache_size, CACHE_MAX_FRAMES)
         self.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         self.active_streams = 0
@@ -62,7 +62,7 @@ class ServiceState:
         return self.backend
 
     async def compute(self, kind: str, client: str, fn: Callable[..., Any], *args: Any) -> Any:
-        """Run a splice computation for `client` on the compute threads, never on the event loop
+        """Run a splice computation for `client` in a compute worker, never on the event loop
         (or a ServiceError at once when the pool or the client's budget is full: compute.py)."""
         started = time.perf_counter()
         try:
@@ -97,6 +97,7 @@ class ServiceState:
             trace = None if isinstance(e, MotionspliceError) else e
             log.critical("database load failed", extra={"error": self.load_error}, exc_info=trace)
             return
+        self.gate.attach(backend)
         self.backend = backend
         log.info(
             "ready",

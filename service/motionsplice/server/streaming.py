@@ -230,8 +230,9 @@ async def open_stream(ws: WebSocket, state: ServiceState, start: StartMessage) -
             )
             request = with_target(request, hand, update.target)
             applied += 1
-    frames = await state.compute("format", client, FrameData, result.clip, start.positions)
-    from_seq = min(start.resume.from_seq, frames.count) if start.resume else 0
+    from_seq = min(start.resume.from_seq, result.clip.num_frames) if start.resume else 0
+    binary = start.encoding == Encoding.binary
+    frames = await state.compute("format", client, FrameData, result.clip, start.positions, binary, from_seq)
     return OpenedStream(start, request, result, frames, from_seq, applied)
 
 
@@ -353,7 +354,10 @@ class StreamSession:
                     hand,
                     update.target,
                 )
-                frames = await self.state.compute("format", self.client, FrameData, new.clip, self.start.positions)
+                binary = self.start.encoding == Encoding.binary
+                frames = await self.state.compute(
+                    "format", self.client, FrameData, new.clip, self.start.positions, binary, from_frame
+                )
             except ServiceError as e:  # the pool or this client's budget is full: the motion goes on
                 self._ack(ack, False, None, {"code": e.code, "message": e.message})
             except MotionspliceError as e:
@@ -364,6 +368,7 @@ class StreamSession:
                 reachable = False if error.code == "target_unreachable" else None
                 self._ack(ack, False, reachable, {"code": error.code, "message": error.message})
             else:
+                frames.before = self.frames  # until the producer reaches from_frame
                 self.result, self.frames = new, frames
                 self.request = with_target(self.request, hand, update.target)
                 self.updates_applied += 1
@@ -384,11 +389,6 @@ class StreamSession:
         self.out.put_control(Outgoing("control", dumps(message)))
 
     # -- sending --------------------------------------------------------------------------------
-    def encode(self, seq: int) -> str | bytes:
-        if self.start.encoding == Encoding.binary:
-            return self.frames.binary(seq)
-        return self.frames.json_text(seq)
-
     async def produce(self) -> None:
         realtime = self.start.pace == Pace.realtime
         seq = self.from_seq
@@ -403,7 +403,10 @@ class StreamSession:
                 await self.installed.wait()
             if self.stop_event.is_set():
                 break
-            item = Outgoing("frame", self.encode(seq), seq, due if realtime else self.loop.time())
+            frames = self.frames
+            if frames.before is not None and seq >= frames.first:
+                frames.before = None  # the frames a re-splice replaced are all sent
+            item = Outgoing("frame", frames.encoded(seq), seq, due if realtime else self.loop.time())
             if realtime:
                 dropped = self.out.put_frame_dropping_oldest(item)
                 if dropped:

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import APIRouter, Query
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import ValidationError
 
 from motionsplice.method.request import SpliceRequest, request_from_json
@@ -33,9 +34,16 @@ async def _splice_answer(
     body = {"id": splice_id, "report": result.report}
     if not frames:
         return JSONResponse(jsonable(body))
-    # Frames are megabytes of JSON for long clips: build and serialise them off the event loop.
-    content = await state.compute("format", client, splice_json_with_frames, body, result.clip)
-    return Response(content, media_type="application/json")
+    # Frames are megabytes of JSON for long clips: encoded in a compute worker, sent in chunks
+    # (each released once written, so a slow reader does not hold the whole body twice).
+    chunks = await state.compute("format", client, splice_json_with_frames, jsonable(body), result.clip)
+    return StreamingResponse(_released_as_sent(chunks), media_type="application/json")
+
+
+async def _released_as_sent(chunks: list[bytes]) -> AsyncIterator[bytes]:
+    chunks.reverse()
+    while chunks:
+        yield chunks.pop()
 
 
 def _request_of(state: ServiceState, splice_id: str) -> SpliceRequest:

@@ -1,0 +1,213 @@
+"""The compute gate's worker processes (server/compute.py), in this process: jobs run forked with
+the backend inherited, long GIL-holding calls leave the event loop free, library errors arrive
+whole, a dead worker costs one 503, and workers hold no sockets and end with the server."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import pickle
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import motionsplice.core.body_partition
+import motionsplice.method.action_space
+import motionsplice.method.pseudo_blending  # noqa: F401  (registers their error classes)
+import numpy as np
+import pytest
+from motionsplice.errors import MotionspliceError, RequestError, UnreachableTargetError
+from motionsplice.server.compute import ComputeGate
+from motionsplice.server.errors import ServiceError
+
+
+class FakeBackend:
+    """Something a pickle cannot carry (a lock), so only an inherited copy can answer."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.values = np.arange(1000.0)
+
+    def total(self, scale: float) -> tuple[int, float]:
+        return os.getpid(), float(self.values.sum() * scale)
+
+    def refuse(self, hand: str) -> None:
+        raise UnreachableTargetError(hand, [0, 9, 9], [0.1, 1.2, 0.5], 8.1)
+
+
+def hold_the_gil(n: int) -> int:
+    return sum(range(n))  # one C call: a thread running it keeps the GIL throughout
+
+
+def gate(processes: bool = True, slots: int = 1) -> ComputeGate:
+    return ComputeGate(slots, queue=4, jobs_per_client=4, budget_s_per_minute=0, processes=processes)
+
+
+async def _max_loop_lag_s(job: asyncio.Future) -> float:
+    lag = 0.0
+    while not job.done():
+        before = time.perf_counter()
+        await asyncio.sleep(0.005)
+        lag = max(lag, time.perf_counter() - before - 0.005)
+    await job
+    return lag
+
+
+def _lag_while_holding_the_gil(processes: bool) -> tuple[float, float]:
+    async def main():
+        g = gate(processes)
+        g.attach(FakeBackend())
+        try:
+            started = time.perf_counter()
+            lag = await _max_loop_lag_s(asyncio.ensure_future(g.run("a", hold_the_gil, 60_000_000)))
+            return lag, time.perf_counter() - started
+        finally:
+            g.shutdown()
+
+    return asyncio.run(main())
+
+
+def test_a_job_runs_in_a_forked_worker_on_the_inherited_backend():
+    async def main():
+        g = gate()
+        backend = FakeBackend()
+        g.attach(backend)
+        try:
+            pid, total = await g.run("a", backend.total, 2.0)
+            pid_again, total_again = await g.run("a", FakeBackend.total, backend, 3.0)  # backend as an argument
+            return g.worker_pids(), pid, total, pid_again, total_again
+        finally:
+            g.shutdown()
+
+    workers, pid, total, pid_again, total_again = asyncio.run(main())
+    assert pid != os.getpid() and pid in workers and pid_again == pid
+    assert total == 2.0 * 499500 and total_again == 3.0 * 499500
+
+
+def test_a_long_gil_holding_job_leaves_the_event_loop_free():
+    lag_s, took_s = _lag_while_holding_the_gil(processes=True)
+    assert took_s > 0.3, "the job must be long enough to show a stall"
+    assert lag_s < 0.1, f"the event loop stalled {lag_s * 1e3:.0f} ms during a {took_s:.2f} s job"
+
+
+def test_on_threads_the_same_job_stalls_the_event_loop():
+    # What the processes are for: the guard above fails when computing on threads.
+    lag_s, took_s = _lag_while_holding_the_gil(processes=False)
+    assert lag_s > 0.5 * took_s > 0.15, (lag_s, took_s)
+
+
+def every_library_error_class() -> list[type[MotionspliceError]]:
+    found, todo = [], [MotionspliceError]
+    while todo:
+        cls = todo.pop()
+        found.append(cls)
+        todo.extend(cls.__subclasses__())
+    return found
+
+
+@pytest.mark.parametrize("cls", every_library_error_class(), ids=lambda c: c.__name__)
+def test_library_errors_survive_pickling(cls):
+    if cls is UnreachableTargetError:
+        error = cls("left", [0, 9, 9], [0.1, 1.2, 0.5], 8.1)
+    elif issubclass(cls, RequestError):
+        error = cls("no such walk", code="unknown_locomotion", details={"known": ["walk"]})
+    else:
+        error = cls.__new__(cls)
+        Exception.__init__(error, "what went wrong")
+    again = pickle.loads(pickle.dumps(error))
+    assert type(again) is cls and str(again) == str(error) and again.code == error.code
+    assert getattr(again, "details", None) == getattr(error, "details", None)
+
+
+def test_a_library_error_in_a_worker_arrives_whole():
+    async def main():
+        g = gate()
+        backend = FakeBackend()
+        g.attach(backend)
+        try:
+            await g.run("a", backend.refuse, "left")
+        finally:
+            g.shutdown()
+
+    with pytest.raises(UnreachableTargetError) as caught:
+        asyncio.run(main())
+    assert caught.value.code == "target_unreachable" and caught.value.details["distance_m"] == 8.1
+
+
+def test_a_killed_worker_costs_its_job_a_503_and_the_next_job_runs():
+    async def main():
+        g = gate()
+        backend = FakeBackend()
+        g.attach(backend)
+        try:
+            running = asyncio.ensure_future(g.run("a", time.sleep, 5))
+            await asyncio.sleep(0.3)
+            (victim,) = g.worker_pids()
+            os.kill(victim, 9)
+            with pytest.raises(ServiceError) as lost:
+                await running
+            pid, _ = await g.run("a", backend.total, 1.0)
+            return lost.value, victim, pid, g.admitted
+        finally:
+            g.shutdown()
+
+    lost, victim, pid, admitted = asyncio.run(main())
+    assert lost.status == 503 and lost.code == "busy" and lost.headers["Retry-After"] == "1"
+    assert pid != victim and admitted == 0
+
+
+def test_workers_hold_none_of_the_servers_sockets():
+    listener = socket.create_server(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+
+    async def main():
+        g = gate()
+        g.attach(FakeBackend())
+        try:
+            listener.close()
+            # With a worker still holding a copy, the kernel would accept this connection.
+            with pytest.raises(ConnectionRefusedError):
+                socket.create_connection(("127.0.0.1", port), timeout=2).close()
+            await g.run("a", os.getpid)
+        finally:
+            g.shutdown()
+
+    asyncio.run(main())
+
+
+WORKER_PARENT = """
+import asyncio, os, sys, time
+from motionsplice.server.compute import ComputeGate
+async def main():
+    gate = ComputeGate(2, 4, 4, 0, processes=True)
+    gate.attach(object())
+    await gate.run("a", os.getpid)
+    print(*gate.worker_pids(), flush=True)
+    time.sleep(60)
+asyncio.run(main())
+"""
+
+
+def test_workers_end_when_the_server_is_killed():
+    parent = subprocess.Popen([sys.executable, "-c", WORKER_PARENT], stdout=subprocess.PIPE, text=True)
+    try:
+        workers = [int(p) for p in parent.stdout.readline().split()]
+        assert len(workers) == 2 and all(os.path.exists(f"/proc/{pid}") for pid in workers)
+        parent.kill()
+        parent.wait(10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(_alive(pid) for pid in workers):
+            time.sleep(0.05)
+        assert not any(_alive(pid) for pid in workers)
+    finally:
+        parent.kill()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
