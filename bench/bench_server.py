@@ -79,11 +79,11 @@ class Server:
                 pass
         return total
 
-    def rss_mb(self) -> float:
+    def rss_mb(self, children: bool = True) -> float:
         """Memory of the process tree: each process's proportional set size (PSS), so pages the
         forked compute workers share with the server count once, not once per process."""
         total = 0
-        for pid in self._tree():
+        for pid in self._tree() if children else [self.proc.pid]:
             try:
                 for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
                     if line.startswith("Pss:"):

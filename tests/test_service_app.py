@@ -8,6 +8,7 @@ import asyncio
 import json
 import threading
 import time
+from types import SimpleNamespace
 
 import httpx
 import pytest
@@ -15,6 +16,7 @@ import websockets
 from conftest_server import serve_app
 from motionsplice.errors import ManifestError
 from motionsplice.method.request import Limits
+from motionsplice.method.splicer import SpliceResult
 from motionsplice.server.app import create_app
 from motionsplice.server.settings import Settings
 from pydantic import ValidationError
@@ -123,3 +125,38 @@ def test_serve_loads_a_manifest_given_by_data(cmu_dir):
         assert clips["database"] != "builtin" and "walk_veer" in {c["id"] for c in clips["locomotion"]}
         r = httpx.post(server.base_url + "/v1/splices", json={"locomotion": "walk_veer", "duration_s": 1.0}, timeout=60)
         assert r.status_code == 200 and r.json()["report"]["frame_count"] >= 60
+
+
+def test_a_splice_whose_client_left_while_it_waited_is_never_computed():
+    computed = []
+
+    class SlowBackend:
+        name = "slow"
+
+        def splice(self, request):
+            computed.append(request.duration_s)
+            time.sleep(1.0)
+            return SpliceResult(clip=SimpleNamespace(num_frames=1), report={"duration_s": request.duration_s})
+
+    settings = _settings(compute_workers=1, compute_processes=False, compute_jobs_per_client=10)
+    with serve_app(create_app(settings, loader=lambda s: SlowBackend())) as url:
+        deadline = time.monotonic() + 5
+        while httpx.get(url + "/readyz").status_code != 200 and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+        async def main() -> httpx.Response:
+            async with httpx.AsyncClient(base_url=url, timeout=10) as c:
+                first = asyncio.create_task(c.post("/v1/splices", json={"locomotion": "walk", "duration_s": 4}))
+                await asyncio.sleep(0.3)  # the first splice holds the only worker
+                async with httpx.AsyncClient(base_url=url, timeout=0.3) as leaving:
+                    with pytest.raises(httpx.ReadTimeout):  # gives up and closes while queued
+                        await leaving.post("/v1/splices", json={"locomotion": "walk", "duration_s": 5})
+                answer = await first
+            await asyncio.sleep(1.5)  # longer than a splice: the abandoned one would have run by now
+            return answer
+
+        answer = asyncio.run(main())
+        metrics = httpx.get(url + "/metrics").text
+    assert answer.status_code == 200 and answer.json()["report"] == {"duration_s": 4.0}
+    assert computed == [4.0]
+    assert "motionsplice_compute_abandoned_total 1.0" in metrics

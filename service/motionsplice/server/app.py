@@ -59,6 +59,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         settings.compute_budget_s_per_min,
         processes=settings.compute_processes,
     )
+    state.gate.on_abandoned = state.metrics.compute_abandoned.inc
     if settings.api_key is None:
         log.info("no API key: /v1 is open to anyone who reaches the server (set MOTIONSPLICE_API_KEY)")
     if settings.load_in_background:

@@ -21,6 +21,7 @@ dies (killed, out of memory) fails its job with 503 and the pool is forked again
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import ctypes
 import logging
 import multiprocessing
@@ -70,6 +71,7 @@ def worker_lost() -> ServiceError:
 
 # -- in the worker process -----------------------------------------------------------------------
 _inherited_backend: Any = None  # the parent's backend, as it was when the workers were forked
+_malloc_trim: Callable[[int], int] | None = None  # set in a worker process
 
 
 class _Backend:
@@ -87,7 +89,10 @@ class _OnBackend:
 
 
 def _worker_started(parent_pid: int) -> None:
+    global _malloc_trim
     _end_with_parent(parent_pid)
+    with contextlib.suppress(OSError, AttributeError):
+        _malloc_trim = ctypes.CDLL(None).malloc_trim  # glibc
     # The parent handles signals and shutdown; a Ctrl-C reaches the whole process group.
     signal.set_wakeup_fd(-1)  # the inherited fd is the parent's event loop's
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -131,7 +136,12 @@ def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
     started = time.thread_time()  # this thread's CPU time: waits are not the client's cost
     args = tuple(_inherited_backend if isinstance(a, _Backend) else a for a in args)
     result = fn(*args)
-    return result, time.thread_time() - started
+    cpu_s = time.thread_time() - started
+    if _malloc_trim is not None:
+        # Hand the job's freed temporaries back to the OS: a worker's heap would otherwise stay
+        # at its largest job's working set (about 75 MB each, bench/stream_memory.py).
+        _malloc_trim(0)
+    return result, cpu_s
 
 
 class ComputeGate:
@@ -152,6 +162,7 @@ class ComputeGate:
         self.executor: Executor = ThreadPoolExecutor(slots, thread_name_prefix="splice")
         self._free = asyncio.Semaphore(slots)
         self.admitted = 0  # queued or running
+        self.on_abandoned: Callable[[], Any] = lambda: None  # a job cancelled while queued (never run)
         self._jobs: dict[str, int] = {}
         # CPU seconds per client: a minute's worth at most saved up, refilled evenly
         self._budgets: dict[str, TokenBucket] = {}
@@ -215,7 +226,11 @@ class ComputeGate:
         self._jobs[client] = self._jobs.get(client, 0) + 1
         done_here = True  # False once the executor owns the job's end (slot, counts, charge)
         try:
-            await self._free.acquire()  # a cancelled waiter never starts its job
+            try:
+                await self._free.acquire()
+            except asyncio.CancelledError:  # its client left: the job never starts
+                self.on_abandoned()
+                raise
             fn, args = self._job(fn, args)
             try:
                 future = asyncio.get_running_loop().run_in_executor(self.executor, _timed, fn, *args)

@@ -17,6 +17,7 @@ from motionsplice.core.clip import Clip
 
 # Decimals kept in JSON frames: 1e-6 m / 1e-6 of a unit quaternion, far below float32 noise.
 JSON_DECIMALS = 6
+JSON_BLOCK_FRAMES = 256
 
 
 class FrameData:
@@ -90,22 +91,19 @@ def _binary_frames(seqs: np.ndarray, times_s: np.ndarray, root, rot, pos) -> byt
 
 def _json_frames(seqs: np.ndarray, times_s: np.ndarray, root, rot, pos, kind: str | None) -> list[str]:
     """Each frame's JSON text (rounded to JSON_DECIMALS); with a `type` field when kind is given."""
-    # One rounding and list conversion for all frames; only the text is made per frame.
-    columns = {
-        "root": np.round(root, JSON_DECIMALS).tolist(),
-        "rot": np.round(rot, JSON_DECIMALS).tolist(),
-    }
-    if pos is not None:
-        columns["pos"] = np.round(pos, JSON_DECIMALS).tolist()
     head = {"type": kind} if kind else {}
-    times = [round(t, JSON_DECIMALS) for t in np.asarray(times_s, dtype=float).tolist()]
-    return [
-        json.dumps(
-            {**head, "seq": seq, "t": t, **{name: values[i] for name, values in columns.items()}},
-            separators=(",", ":"),
-        )
-        for i, (seq, t) in enumerate(zip(seqs.tolist(), times, strict=True))
-    ]
+    texts: list[str] = []
+    # One rounding and list conversion per block of frames (not per frame, nor all at once:
+    # the lists of floats are many times the size of their text).
+    for start in range(0, len(seqs), JSON_BLOCK_FRAMES):
+        block = slice(start, start + JSON_BLOCK_FRAMES)
+        columns = {"root": root[block], "rot": rot[block]} | ({"pos": pos[block]} if pos is not None else {})
+        columns = {name: np.round(values, JSON_DECIMALS).tolist() for name, values in columns.items()}
+        for i, seq in enumerate(seqs[block].tolist()):
+            frame = {**head, "seq": seq, "t": round(float(times_s[start + i]), JSON_DECIMALS)}
+            frame.update((name, values[i]) for name, values in columns.items())
+            texts.append(json.dumps(frame, separators=(",", ":")))
+    return texts
 
 
 def jsonable(value: Any) -> Any:

@@ -95,9 +95,14 @@ class Metrics:
         )
         self.splice_compute = Histogram(
             "motionsplice_splice_compute_seconds",
-            "Splice computation time (threadpool), by kind",
+            "Computation time (queue and compute worker), by kind",
             ["kind"],
             buckets=LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.compute_abandoned = Counter(
+            "motionsplice_compute_abandoned_total",
+            "Computations cancelled while waiting for a compute worker (their client left): never run",
             registry=r,
         )
         self.ws_errors = Counter(

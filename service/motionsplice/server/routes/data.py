@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 
 from motionsplice.method.request import Character
 
 from ..errors import ServiceError
 from ..models import ActionSpaceResponse, ClipsResponse, ErrorResponse, Hand, SkeletonResponse
 from ..state import Client, LoadedBackend, State
-from .common import API_DEPENDENCIES, API_PREFIX, ERRORS
+from .common import API_DEPENDENCIES, API_PREFIX, ERRORS, unless_client_leaves
 
 router = APIRouter(prefix=API_PREFIX, dependencies=API_DEPENDENCIES, responses=ERRORS, tags=["data"])
 
@@ -39,6 +39,7 @@ async def get_clips(backend: LoadedBackend) -> dict:
 )
 async def get_action_space(
     hand: Hand,
+    http: Request,
     state: State,
     client: Client,
     backend: LoadedBackend,
@@ -69,9 +70,10 @@ async def get_action_space(
         raise ServiceError(
             "invalid_request", "other_action needs a locomotion: it shapes the splice's hull", status=422
         )
-    space = await state.compute(
+    computing = state.compute(
         "action_space", client, backend.action_space, hand.value, action, height, locomotion, other_action
     )
+    space = await unless_client_leaves(http, computing)
     body = {**space.to_dict(), "action": action, "height_m": height}
     if locomotion is not None:
         body["locomotion"] = locomotion

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import ValidationError
 
@@ -16,7 +16,7 @@ from ..frames import bvh_bytes, jsonable, splice_json_with_frames
 from ..models import SpliceResponse
 from ..splice_ids import InvalidSpliceId, decode_id
 from ..state import Client, LoadedBackend, ServiceState, State
-from .common import API_DEPENDENCIES, API_PREFIX, ERRORS, NOT_FOUND
+from .common import API_DEPENDENCIES, API_PREFIX, ERRORS, NOT_FOUND, unless_client_leaves
 
 router = APIRouter(prefix=API_PREFIX, dependencies=API_DEPENDENCIES, responses=ERRORS, tags=["splices"])
 
@@ -28,15 +28,16 @@ SPLICE_LINKS = {
 
 
 async def _splice_answer(
-    state: ServiceState, client: str, request: SpliceRequest, splice_id: str, frames: bool
+    http: Request, state: ServiceState, client: str, request: SpliceRequest, splice_id: str, frames: bool
 ) -> Response:
-    result = await state.cached_splice(request, client)
+    result = await unless_client_leaves(http, state.cached_splice(request, client))
     body = {"id": splice_id, "report": result.report}
     if not frames:
         return JSONResponse(jsonable(body))
     # Frames are megabytes of JSON for long clips: encoded in a compute worker, sent in chunks
     # (each released once written, so a slow reader does not hold the whole body twice).
-    chunks = await state.compute("format", client, splice_json_with_frames, jsonable(body), result.clip)
+    formatting = state.compute("format", client, splice_json_with_frames, jsonable(body), result.clip)
+    chunks = await unless_client_leaves(http, formatting)
     return StreamingResponse(_released_as_sent(chunks), media_type="application/json")
 
 
@@ -62,10 +63,15 @@ def _request_of(state: ServiceState, splice_id: str) -> SpliceRequest:
 
 @router.post("/splices", response_model=SpliceResponse, responses={200: {"links": SPLICE_LINKS}})
 async def create_splice(
-    request: SpliceRequest, state: State, client: Client, backend: LoadedBackend, include: Include = None
+    request: SpliceRequest,
+    http: Request,
+    state: State,
+    client: Client,
+    backend: LoadedBackend,
+    include: Include = None,
 ) -> Response:
     """Splice once; the answer carries an id that GET /v1/splices/{id} serves again."""
-    return await _splice_answer(state, client, request, state.splice_id(request), include == "frames")
+    return await _splice_answer(http, state, client, request, state.splice_id(request), include == "frames")
 
 
 @router.get(
@@ -73,10 +79,12 @@ async def create_splice(
     response_class=Response,
     responses={200: {"content": {"application/octet-stream": {}}, "description": "BVH file"}, 404: NOT_FOUND},
 )
-async def get_splice_bvh(splice_id: str, state: State, client: Client, backend: LoadedBackend) -> Response:
+async def get_splice_bvh(
+    splice_id: str, http: Request, state: State, client: Client, backend: LoadedBackend
+) -> Response:
     """The splice as a BVH file (metres, Y up) to download."""
-    result = await state.cached_splice(_request_of(state, splice_id), client)
-    data = await state.compute("format", client, bvh_bytes, result.clip)
+    result = await unless_client_leaves(http, state.cached_splice(_request_of(state, splice_id), client))
+    data = await unless_client_leaves(http, state.compute("format", client, bvh_bytes, result.clip))
     return Response(
         data,
         media_type="application/octet-stream",
@@ -86,7 +94,8 @@ async def get_splice_bvh(splice_id: str, state: State, client: Client, backend: 
 
 @router.get("/splices/{splice_id}", response_model=SpliceResponse, responses={404: NOT_FOUND})
 async def get_splice(
-    splice_id: str, state: State, client: Client, backend: LoadedBackend, include: Include = None
+    splice_id: str, http: Request, state: State, client: Client, backend: LoadedBackend, include: Include = None
 ) -> Response:
     """A splice again by id: from the cache, else recomputed (splices are deterministic)."""
-    return await _splice_answer(state, client, _request_of(state, splice_id), splice_id, include == "frames")
+    request = _request_of(state, splice_id)
+    return await _splice_answer(http, state, client, request, splice_id, include == "frames")
