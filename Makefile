@@ -61,6 +61,7 @@ bench: setup browser
 	$(BIN)/python bench/service.py
 	$(BIN)/python bench/load.py
 	$(BIN)/python bench/abuse.py --seconds 8
+	$(BIN)/python bench/stream_memory.py --n 48
 	$(BIN)/python bench/viewer_picture.py
 
 soak: setup
