@@ -278,3 +278,31 @@ def test_server_keeps_serving_after_bad_clients(live_server):
     metrics = httpx.get(live_server.base_url + "/metrics").text
     assert 'motionsplice_ws_errors_total{code="invalid_json"}' in metrics
     assert 'motionsplice_ws_frames_sent_total{encoding="binary"}' in metrics
+
+
+def compute_counts(server) -> dict[str, float]:
+    """How many computations of each kind the server has run (its Prometheus histogram)."""
+    counts = {}
+    for line in httpx.get(server.base_url + "/metrics").text.splitlines():
+        if line.startswith("motionsplice_splice_compute_seconds_count"):
+            counts[line.split('kind="', 1)[1].split('"', 1)[0]] = float(line.rsplit(" ", 1)[1])
+    return counts
+
+
+def test_streams_of_one_splice_share_its_computation_and_its_encoded_frames(live_server):
+    request = {**REQUEST, "duration_s": 2.3456}  # in no cache yet
+    before = compute_counts(live_server)
+
+    async def main():
+        starts = [start_message(request, encoding=encoding) for encoding in ["binary"] * 4 + ["json"] * 2]
+        return await asyncio.gather(*(run_stream(live_server.ws_url, start) for start in starts))
+
+    records = asyncio.run(main())
+    after = compute_counts(live_server)
+    assert all(r.close_code == 1000 and len(r.frames) == r.header["frame_count"] for r in records)
+    # Six streams at once: one splice, and its frames encoded once per encoding.
+    assert after["splice"] - before.get("splice", 0) == 1
+    assert after["format"] - before.get("format", 0) == 2
+    for r in records[1:]:
+        for a, b in zip(records[0].frames, r.frames, strict=True):
+            np.testing.assert_allclose(a["rot"], b["rot"], atol=2e-6)

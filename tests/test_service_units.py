@@ -10,6 +10,7 @@ from motionsplice.errors import ManifestError, MotionspliceError, RequestError, 
 from motionsplice.server.errors import service_error
 from motionsplice.server.security import RateLimiter, TokenBucket
 from motionsplice.server.splice_ids import BoundedCache, InvalidSpliceId, decode_id, encode_id
+from motionsplice.server.state import SingleFlight
 from motionsplice.server.streaming import OutboundQueue, Outgoing
 
 PAYLOAD = {"db": "builtin", "request": {"locomotion": "walk", "duration_s": 4.0, "left": None}}
@@ -112,3 +113,47 @@ def test_library_errors_map_to_one_status_and_close_code(error, status, close_co
     mapped = service_error(error)
     assert (mapped.status, mapped.close_code, mapped.code, mapped.message) == (status, close_code, code, str(error))
     assert mapped.details == getattr(error, "details", None)
+
+
+def test_single_flight_runs_once_for_everyone_asking_at_the_same_time():
+    calls = []
+
+    async def main():
+        flights = SingleFlight()
+
+        async def compute():
+            calls.append(1)
+            await asyncio.sleep(0.05)
+            return "spliced"
+
+        answers = await asyncio.gather(*(flights.run("k", compute) for _ in range(5)))
+        again = await flights.run("k", compute)  # after it ended: a new computation
+        return answers, again
+
+    answers, again = asyncio.run(main())
+    assert answers == ["spliced"] * 5 and again == "spliced" and len(calls) == 2
+
+
+def test_single_flight_is_cancelled_only_when_everyone_waiting_has_left():
+    async def main():
+        flights = SingleFlight()
+        finished = []
+
+        async def compute():
+            await asyncio.sleep(0.1)
+            finished.append(1)
+            return "done"
+
+        staying = asyncio.ensure_future(flights.run("a", compute))
+        leaving = asyncio.ensure_future(flights.run("a", compute))
+        await asyncio.sleep(0.01)
+        leaving.cancel()
+        stayed = await staying  # one left: the computation went on for the other
+        lone = asyncio.ensure_future(flights.run("b", compute))
+        await asyncio.sleep(0.01)
+        lone.cancel()
+        await asyncio.sleep(0.15)  # everyone left "b": it was cancelled, never finished
+        return stayed, leaving.cancelled(), lone.cancelled(), finished
+
+    stayed, left, lone_left, finished = asyncio.run(main())
+    assert stayed == "done" and left and lone_left and finished == [1]

@@ -15,6 +15,7 @@ import hmac
 import json
 import zlib
 from collections import OrderedDict
+from collections.abc import Hashable
 from typing import Any
 
 VERSION = "v1"
@@ -70,22 +71,22 @@ def decode_id(splice_id: str, secret: str) -> dict:
 
 
 class BoundedCache:
-    """LRU of splice results, bounded by entry count and by total frames held."""
+    """LRU of splices (or their encoded frames), bounded by entry count and by total frames held."""
 
     def __init__(self, max_entries: int, max_frames: int):
         self.max_entries = max_entries
         self.max_frames = max_frames
-        self._items: OrderedDict[str, tuple[Any, int]] = OrderedDict()
+        self._items: OrderedDict[Hashable, tuple[Any, int]] = OrderedDict()
         self._frames = 0
 
-    def get(self, key: str):
+    def get(self, key: Hashable):
         item = self._items.get(key)
         if item is None:
             return None
         self._items.move_to_end(key)
         return item[0]
 
-    def put(self, key: str, value, frames: int) -> None:
+    def put(self, key: Hashable, value, frames: int) -> None:
         if self.max_entries <= 0 or frames > self.max_frames:
             return
         if key in self._items:

@@ -9,24 +9,27 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Callable
-from typing import Annotated, Any
+from collections.abc import Awaitable, Callable, Hashable
+from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request
 from fastapi.requests import HTTPConnection
 
 from motionsplice.errors import MotionspliceError
 from motionsplice.method.request import SpliceRequest, request_to_json
+from motionsplice.method.splicer import SpliceResult
 
 from .backend import Backend, BackendLoader
 from .compute import ComputeGate
 from .errors import ServiceError, load_failed, not_ready
+from .frames import FrameData
 from .metrics import Metrics
 from .security import RateLimiter, client_key
 from .settings import Settings
 from .splice_ids import BoundedCache, encode_id
 
 log = logging.getLogger("motionsplice.server")
+T = TypeVar("T")
 
 # Frames held by the splice cache across entries (~60 s of 60 fps motion x 16).
 CACHE_MAX_FRAMES = 60_000
@@ -44,6 +47,8 @@ class ServiceState:
         self.load_error: str | None = None
         self.gate: ComputeGate | None = None  # made in the lifespan (it holds workers and a semaphore)
         self.cache = BoundedCache(settings.splice_cache_size, CACHE_MAX_FRAMES)
+        self.frames_cache = BoundedCache(settings.splice_cache_size, CACHE_MAX_FRAMES)  # encoded for streams
+        self.flights = SingleFlight()
         self.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         self.active_streams = 0
         self.streams_by_client: dict[str, int] = {}  # open streams per address
@@ -74,15 +79,37 @@ class ServiceState:
         payload = {"db": self.require_backend().name, "request": request_to_json(request)}
         return encode_id(payload, self.settings.id_secret)
 
-    async def cached_splice(self, request: SpliceRequest, client: str):
-        """The splice of a request: from the cache (splices are deterministic), else computed."""
+    async def cached_splice(self, request: SpliceRequest, client: str) -> SpliceResult:
+        """The splice of a request: from the cache (splices are deterministic), else computed
+        (once for all who ask at the same time)."""
         splice_id = self.splice_id(request)
         result = self.cache.get(splice_id)
-        if result is None:
-            backend = self.require_backend()
+        if result is not None:
+            return result
+        backend = self.require_backend()
+
+        async def splice() -> SpliceResult:
             result = await self.compute("splice", client, backend.splice, request)
             self.cache.put(splice_id, result, int(result.clip.num_frames))
-        return result
+            return result
+
+        return await self.flights.run(("splice", splice_id), splice)
+
+    async def cached_frames(
+        self, request: SpliceRequest, result: SpliceResult, client: str, positions: bool, binary: bool
+    ) -> FrameData:
+        """A splice's frames encoded for streams (from frame 0), shared by every stream of it."""
+        key = (self.splice_id(request), positions, binary)
+        frames = self.frames_cache.get(key)
+        if frames is not None:
+            return frames
+
+        async def encode() -> FrameData:
+            frames = await self.compute("format", client, FrameData, result.clip, positions, binary)
+            self.frames_cache.put(key, frames, frames.count)
+            return frames
+
+        return await self.flights.run(("frames", *key), encode)
 
     async def load(self) -> None:
         """Load the backend on a thread; a failure is kept in load_error (and logged)."""
@@ -107,6 +134,35 @@ class ServiceState:
                 "load_s": round(time.perf_counter() - started, 3),
             },
         )
+
+
+class SingleFlight:
+    """One computation per key at a time: whoever asks while it runs waits for the same one.
+    It is cancelled only when everyone waiting has left (a queued job then never runs)."""
+
+    def __init__(self) -> None:
+        self._running: dict[Hashable, list] = {}  # key -> [task, how many wait for it]
+
+    async def run(self, key: Hashable, make: Callable[[], Awaitable[T]]) -> T:
+        entry = self._running.get(key)
+        if entry is None:
+            task = asyncio.ensure_future(make())
+            entry = self._running[key] = [task, 0]
+            task.add_done_callback(lambda t: self._ended(key, entry, t))
+        entry[1] += 1
+        try:
+            return await asyncio.shield(entry[0])
+        finally:
+            entry[1] -= 1
+            if entry[1] == 0 and not entry[0].done():
+                self._ended(key, entry, entry[0])
+                entry[0].cancel()
+
+    def _ended(self, key: Hashable, entry: list, task: asyncio.Future) -> None:
+        if self._running.get(key) is entry:
+            del self._running[key]
+        if task.done() and not task.cancelled():
+            task.exception()  # retrieved: its waiters got it (none left is not an unhandled error)
 
 
 # -- dependencies for the routes ------------------------------------------------------------------

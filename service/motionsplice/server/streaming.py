@@ -232,7 +232,10 @@ async def open_stream(ws: WebSocket, state: ServiceState, start: StartMessage) -
             applied += 1
     from_seq = min(start.resume.from_seq, result.clip.num_frames) if start.resume else 0
     binary = start.encoding == Encoding.binary
-    frames = await state.compute("format", client, FrameData, result.clip, start.positions, binary, from_seq)
+    if applied:  # frames no other stream has
+        frames = await state.compute("format", client, FrameData, result.clip, start.positions, binary, from_seq)
+    else:
+        frames = await state.cached_frames(request, result, client, start.positions, binary)
     return OpenedStream(start, request, result, frames, from_seq, applied)
 
 
