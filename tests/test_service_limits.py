@@ -35,7 +35,14 @@ def _servers():
     }
     rate = {"rate_limit_per_s": "0.2", "rate_limit_burst": "3"}
     raised = {"max_duration_s": "120", "max_height_m": "2.6"}
-    slots = {"max_streams": "3", "max_streams_per_client": "2", "max_connections": "24"}
+    slots = {
+        "max_streams": "3",
+        "max_streams_per_client": "2",
+        "max_connections": "24",
+        "max_connections_per_client": "6",
+        "header_timeout_s": "1",
+        "body_timeout_s": "1",
+    }
     with launched_together(limited=limited, rate=rate, raised=raised, slots=slots) as servers:
         yield servers
 
@@ -213,7 +220,10 @@ def test_one_address_gets_at_most_its_share_of_streams(slots_server):
 
 def test_connections_past_the_limit_are_answered_503_not_left_to_exhaust_file_handles(slots_server):
     host, port = slots_server.base_url.split("//")[1].split(":")
-    silent = [socket.create_connection((host, int(port))) for _ in range(24)]  # connect, send nothing
+    # connect, send nothing: 24 from six addresses (each within its own cap of 6)
+    silent = [
+        socket.create_connection((host, int(port)), source_address=(f"127.0.0.{30 + i % 6}", 0)) for i in range(24)
+    ]
     try:
         time.sleep(0.3)
         r = httpx.get(slots_server.base_url + "/healthz", timeout=10)
@@ -223,6 +233,83 @@ def test_connections_past_the_limit_are_answered_503_not_left_to_exhaust_file_ha
             s.close()
     time.sleep(0.3)
     assert httpx.get(slots_server.base_url + "/healthz", timeout=10).status_code == 200
+
+
+def _answer_to(sock: socket.socket, timeout_s: float = 10.0) -> tuple[float, bytes]:
+    """Seconds until the server answered (or closed), and what it sent."""
+    started = time.monotonic()
+    sock.settimeout(timeout_s)
+    data = b""
+    with contextlib.suppress(ConnectionResetError):
+        while chunk := sock.recv(4096):
+            data += chunk
+    return time.monotonic() - started, data
+
+
+def test_a_silent_connection_is_closed_408_at_the_header_deadline(slots_server):
+    host, port = slots_server.base_url.split("//")[1].split(":")
+    with socket.create_connection((host, int(port)), source_address=("127.0.0.41", 0)) as silent:
+        took_s, data = _answer_to(silent)
+    assert data.startswith(b"HTTP/1.1 408") and b"within 1 s" in data and 0.9 < took_s < 5, (took_s, data)
+
+
+def test_headers_trickled_a_byte_at_a_time_are_cut_off_at_the_deadline(slots_server):
+    host, port = slots_server.base_url.split("//")[1].split(":")
+    with socket.create_connection((host, int(port)), source_address=("127.0.0.42", 0)) as slow:
+        started = time.monotonic()
+        with contextlib.suppress(OSError):
+            for byte in b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow: " + b"a" * 100:
+                slow.send(bytes([byte]))  # each byte resets no deadline
+                time.sleep(0.05)
+        _, data = _answer_to(slow)
+    assert data.startswith(b"HTTP/1.1 408") and time.monotonic() - started < 6
+
+
+def test_a_stalled_body_is_answered_408(slots_server):
+    host, port = slots_server.base_url.split("//")[1].split(":")
+    with socket.create_connection((host, int(port)), source_address=("127.0.0.43", 0)) as stalled:
+        head = b"POST /v1/splices HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 200\r\n\r\n"
+        stalled.sendall(head + b'{"locomotion": ')  # and nothing more
+        took_s, data = _answer_to(stalled)
+    # answered at the deadline, and closed: what follows cannot be told from a next request
+    assert data.startswith(b"HTTP/1.1 408") and b'"code":"body_timeout"' in data and took_s < 4, (took_s, data)
+
+
+def test_one_address_holds_at_most_its_connections_and_others_are_served(slots_server):
+    host, port = slots_server.base_url.split("//")[1].split(":")
+
+    def from_address(address: str) -> httpx.Client:
+        return httpx.Client(base_url=slots_server.base_url, transport=httpx.HTTPTransport(local_address=address))
+
+    async def websockets_from(address: str, n: int):
+        return [await websockets.connect(slots_server.ws_url, local_addr=(address, 0)) for _ in range(n)]
+
+    held = [socket.create_connection((host, int(port)), source_address=("127.0.0.44", 0)) for _ in range(6)]
+    try:
+        time.sleep(0.2)
+        with from_address("127.0.0.44") as greedy, from_address("127.0.0.45") as other:
+            refused = greedy.get("/healthz")
+            assert refused.status_code == 503 and "already holds 6 connections" in refused.text
+            assert other.get("/healthz").status_code == 200
+    finally:
+        for s in held:
+            s.close()
+    time.sleep(0.2)
+    with from_address("127.0.0.44") as again:
+        assert again.get("/healthz").status_code == 200  # closed ones are given back
+    # An upgraded websocket still counts for its address while it is open.
+    loop = asyncio.new_event_loop()
+    try:
+        sockets = loop.run_until_complete(websockets_from("127.0.0.46", 6))
+        with from_address("127.0.0.46") as busy:
+            assert busy.get("/healthz").status_code == 503
+        for ws in sockets:
+            loop.run_until_complete(ws.close())
+        time.sleep(0.2)
+        with from_address("127.0.0.46") as freed:
+            assert freed.get("/healthz").status_code == 200
+    finally:
+        loop.close()
 
 
 # -- rate limit ---------------------------------------------------------------------------------

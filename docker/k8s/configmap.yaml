@@ -10,5 +10,8 @@ data:
   # compute workers and each open 60 s stream adds ~11 MB (frames plus its cached splice).
   # 2 workers x (275 + 48 x 11) MB = 1.6 GB: within 85% of the Deployment's 2Gi limit. Raise both together.
   MOTIONSPLICE_MAX_STREAMS: "48"
+  # Behind an Ingress (or a Service that rewrites client addresses) every connection comes from a
+  # few proxy addresses: no per-address connection cap here; cap clients at the Ingress instead.
+  MOTIONSPLICE_MAX_CONNECTIONS_PER_CLIENT: "0"
   MOTIONSPLICE_MAX_DURATION_S: "60"
   MOTIONSPLICE_CORS_ORIGINS: ""

@@ -78,6 +78,8 @@ def serve(
     """
     import uvicorn
 
+    from .connections import CountedWebSocketProtocol, GuardedHttpProtocol
+
     if data:
         # Through the environment, so every worker process reads the same settings.
         os.environ["MOTIONSPLICE_DATA"] = str(data)
@@ -110,6 +112,9 @@ def serve(
         # Past this many open connections uvicorn answers 503 at once: silent connections cannot
         # use up the process's file handles (each also needs one per splice file, log, socket).
         "limit_concurrency": settings.max_connections,
+        # ... and per address, with a deadline for request headers (server/connections.py)
+        "http": GuardedHttpProtocol,
+        "ws": CountedWebSocketProtocol,
     }
     try:
         if workers > 1:

@@ -188,9 +188,14 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         # Starlette's 400 is a body it could not parse (e.g. JSON nested past Python's recursion limit).
-        code = {400: "invalid_json", 404: "not_found", 405: "method_not_allowed", 413: "body_too_large"}.get(
-            exc.status_code, "http_error"
-        )
+        codes = {
+            400: "invalid_json",
+            404: "not_found",
+            405: "method_not_allowed",
+            408: "body_timeout",
+            413: "body_too_large",
+        }
+        code = codes.get(exc.status_code, "http_error")
         return error_response(ServiceError(code, str(exc.detail), status=exc.status_code, headers=exc.headers))
 
     @app.exception_handler(Exception)

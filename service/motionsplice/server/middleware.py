@@ -145,12 +145,23 @@ class BodyTooLarge(StarletteHTTPException):
         super().__init__(413, body_too_large(limit).message)
 
 
-class BodySizeLimitMiddleware:
-    """413 for bodies over the limit: at once by Content-Length, else as soon as the reading passes it."""
+class BodyTimedOut(StarletteHTTPException):
+    """Raised when a body's next part does not arrive in time; the app's handler answers 408."""
 
-    def __init__(self, app: ASGIApp, max_bytes: int):
+    def __init__(self, timeout_s: float):
+        # the rest of the body may still come: it cannot be told from a next request, so close
+        message = f"the request body stalled: nothing received for {timeout_s:g} s"
+        super().__init__(408, message, headers={"Connection": "close"})
+
+
+class BodySizeLimitMiddleware:
+    """413 for bodies over the limit: at once by Content-Length, else as soon as the reading passes
+    it; 408 when the body stalls for `timeout_s` (a client trickling a body holds a connection)."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int, timeout_s: float = 0.0):
         self.app = app
         self.max_bytes = max_bytes
+        self.timeout_s = timeout_s
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -159,11 +170,19 @@ class BodySizeLimitMiddleware:
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
             return await error_response(body_too_large(self.max_bytes))(scope, receive, send)
         seen = 0
+        body_done = False
 
         async def receive_limited() -> Message:
-            nonlocal seen
-            message = await receive()
+            nonlocal seen, body_done
+            if body_done or not self.timeout_s:
+                message = await receive()  # after the body: waiting for the client to leave is not a stall
+            else:
+                try:
+                    message = await asyncio.wait_for(receive(), self.timeout_s)
+                except TimeoutError:
+                    raise BodyTimedOut(self.timeout_s) from None
             if message["type"] == "http.request":
+                body_done = not message.get("more_body", False)
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
                     raise BodyTooLarge(self.max_bytes)
@@ -175,7 +194,7 @@ class BodySizeLimitMiddleware:
 def install_middleware(app: FastAPI, state: ServiceState) -> None:
     """Add ours in the order of the module docstring (add_middleware puts each outside the previous)."""
     settings = state.settings
-    app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes, timeout_s=settings.body_timeout_s)
     app.add_middleware(RateLimitMiddleware, limiter=state.rate, api_key=settings.api_key)
     if settings.cors_origins:
         app.add_middleware(

@@ -107,6 +107,23 @@ class Settings(BaseSettings):
         description="An update re-splices from this far after the next unsent frame (covers the re-splice's "
         "compute time, so realtime frames need not wait for it).",
     )
+    max_connections_per_client: int = Field(
+        default=64,
+        ge=0,
+        description="Open connections (HTTP and websocket) one address may hold; past it, 503 at once (0 = no "
+        "cap). Trusted proxies' addresses (forwarded_allow_ips) are not capped.",
+    )
+    header_timeout_s: float = Field(
+        default=10.0,
+        ge=0,
+        description="A request's headers must arrive within this many seconds of the connection (or the "
+        "request's first byte); else 408 and the connection is closed (0 = no deadline).",
+    )
+    body_timeout_s: float = Field(
+        default=10.0,
+        ge=0,
+        description="Longest wait for the next part of a request body; else 408 (0 = no deadline).",
+    )
     socket_send_buffer_bytes: int = Field(
         default=256 * 1024,
         ge=0,
