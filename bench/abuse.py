@@ -39,7 +39,13 @@ from motionsplice.server.settings import Settings
 
 OUT = Path(__file__).resolve().parent / "out"
 ABUSER, OTHER_USER = "127.0.0.3", "127.0.0.2"
-COMPUTE_LIMITS = ("compute_jobs_per_client", "compute_budget_s_per_min", "compute_queue", "max_streams_per_client")
+COMPUTE_LIMITS = (
+    "compute_jobs_per_client",
+    "compute_budget_s_per_min",
+    "compute_queue",
+    "max_streams_per_client",
+    "max_connections_per_client",
+)
 LOADS = ("none", "frames", "heights", "resume", "storm")
 
 

@@ -33,6 +33,7 @@ class Server:
             "compute_budget_s_per_min": 0,
             "compute_queue": 100_000,
             "max_streams_per_client": 100_000,
+            "max_connections_per_client": 0,
         }
         settings = {"rate_limit_per_s": 0, "log_level": "warning", **unlimited, **settings}
         env = dict(os.environ, **{f"MOTIONSPLICE_{k.upper()}": str(v) for k, v in settings.items()})

@@ -70,6 +70,7 @@ def launch_server(port: int | None = None, **settings: str) -> LiveServer:
             "MOTIONSPLICE_COMPUTE_BUDGET_S_PER_MIN": "0",
             "MOTIONSPLICE_COMPUTE_QUEUE": "1000",
             "MOTIONSPLICE_MAX_STREAMS_PER_CLIENT": "1000",
+            "MOTIONSPLICE_MAX_CONNECTIONS_PER_CLIENT": "0",
             "MOTIONSPLICE_ID_SECRET": "test-secret",
             "MOTIONSPLICE_LOG_LEVEL": "INFO",
             "PYTHONUNBUFFERED": "1",
