@@ -9,6 +9,7 @@ import time
 import httpx
 import numpy as np
 import pytest
+import websockets
 from service_ws_helpers import reachable_targets, run_stream, start_message
 
 FAR_AWAY = [60.0, 1.0, 1.0]
@@ -306,3 +307,22 @@ def test_streams_of_one_splice_share_its_computation_and_its_encoded_frames(live
     for r in records[1:]:
         for a, b in zip(records[0].frames, r.frames, strict=True):
             np.testing.assert_allclose(a["rot"], b["rot"], atol=2e-6)
+
+
+def test_a_resume_whose_client_left_stops_replaying(live_server):
+    # 128 updates to replay (each a re-splice); the client leaves right after asking.
+    targets = [NEW_TARGET, LONG["left"]["target"]]
+    updates = [{"at_seq": 10, "hand": "left", "target": targets[i % 2]} for i in range(128)]
+    start = start_message({**LONG, "duration_s": 3.0123}, resume={"from_seq": 300, "updates": updates})
+    before = compute_counts(live_server).get("resplice", 0)
+
+    async def ask_and_leave():
+        async with websockets.connect(live_server.ws_url) as ws:
+            await ws.send(json.dumps(start))
+            await asyncio.sleep(0.3)
+
+    asyncio.run(ask_and_leave())
+    time.sleep(3.0)  # 128 re-splices take longer than this; the ones started so far are counted
+    replayed = compute_counts(live_server).get("resplice", 0) - before
+    time.sleep(1.0)
+    assert compute_counts(live_server).get("resplice", 0) - before == replayed < 20, replayed

@@ -30,6 +30,7 @@ from typing import Any
 
 from fastapi import WebSocket
 from pydantic import ValidationError
+from starlette.types import Message
 
 from motionsplice.errors import MotionspliceError
 from motionsplice.method.request import HandTask, SpliceRequest
@@ -153,9 +154,11 @@ def with_target(request: SpliceRequest, hand: str, target: Any) -> SpliceRequest
 
 
 # -- receiving ---------------------------------------------------------------------------------
-async def receive_json(ws: WebSocket, settings: Settings) -> dict:
-    """The next client message as a JSON object with a string type, or the stream's end."""
-    message = await ws.receive()
+async def receive_json(ws: WebSocket, settings: Settings, message: Message | None = None) -> dict:
+    """The next client message (or `message`, one received already) as a JSON object with a
+    string type, or the stream's end."""
+    if message is None:
+        message = await ws.receive()
     if message["type"] == "websocket.disconnect":
         raise ClientGone(message.get("code"))
     if message.get("bytes") is not None:
@@ -239,12 +242,36 @@ async def open_stream(ws: WebSocket, state: ServiceState, start: StartMessage) -
     return OpenedStream(start, request, result, frames, from_seq, applied)
 
 
+async def open_unless_client_leaves(
+    ws: WebSocket, state: ServiceState, start: StartMessage
+) -> tuple[OpenedStream, Message | None]:
+    """`open_stream`, cancelled when the client leaves meanwhile (a resume's replay is up to 128
+    re-splices: none is started for a client that has gone). A message the client sends while
+    the stream opens is returned, for the read loop to take first."""
+    opening = asyncio.ensure_future(open_stream(ws, state, start))
+    receiving = asyncio.ensure_future(ws.receive())
+    try:
+        await asyncio.wait({opening, receiving}, return_when=asyncio.FIRST_COMPLETED)
+        if not opening.done():
+            message = receiving.result()
+            if message["type"] == "websocket.disconnect":
+                raise ClientGone(message.get("code"))
+            return await opening, message  # the client spoke first: no more watching
+        return opening.result(), receiving.result() if receiving.done() else None
+    finally:
+        for task in (opening, receiving):
+            task.cancel()
+
+
 # -- the running stream ----------------------------------------------------------------------------
 class StreamSession:
     """One open stream: its five tasks and what they share."""
 
-    def __init__(self, ws: WebSocket, state: ServiceState, stream_id: str, opened: OpenedStream):
+    def __init__(
+        self, ws: WebSocket, state: ServiceState, stream_id: str, opened: OpenedStream, early: Message | None = None
+    ):
         settings = state.settings
+        self.early_message = early  # received while the stream opened
         self.ws = ws
         self.state = state
         self.settings = settings
@@ -280,8 +307,9 @@ class StreamSession:
     # -- reading ------------------------------------------------------------------------------
     async def read_loop(self) -> None:
         while True:
+            early, self.early_message = self.early_message, None
             try:
-                data = await receive_json(self.ws, self.settings)
+                data = await receive_json(self.ws, self.settings, early)
             except ClientGone as e:
                 self.peer_close_code = e.code  # the sender may notice first, without the code
                 raise
@@ -600,7 +628,8 @@ async def serve_stream(ws: WebSocket, state: ServiceState) -> None:
         state.streams_by_client[client] = state.streams_by_client.get(client, 0) + 1
         state.metrics.active_streams.inc()
         try:
-            session = StreamSession(ws, state, stream_id, await open_stream(ws, state, start))
+            opened, early = await open_unless_client_leaves(ws, state, start)
+            session = StreamSession(ws, state, stream_id, opened, early)
             close_code = await session.run()
         except ClientGone as e:
             close_code = e.code or (session and session.peer_close_code) or await departed_close_code(ws)
