@@ -110,7 +110,7 @@ def bearer_token(headers: Mapping[str, str], query_token: str | None = None) -> 
 _bearer = HTTPBearer(auto_error=False, description="MOTIONSPLICE_API_KEY, when the server sets one")
 
 
-def require_api_key(
+async def require_api_key(
     request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> None:
     """REST: 401 unless the server has no key or the request carries it."""

@@ -166,16 +166,18 @@ class SingleFlight:
 
 
 # -- dependencies for the routes ------------------------------------------------------------------
-def get_state(connection: HTTPConnection) -> ServiceState:
+# async, though none awaits: FastAPI runs a plain `def` dependency on a worker thread, and those
+# hops (four a request) were a third of the event loop's time per refused request in a storm.
+async def get_state(connection: HTTPConnection) -> ServiceState:
     return connection.app.state.service
 
 
-def get_backend(request: Request) -> Backend:
+async def get_backend(request: Request) -> Backend:
     """The loaded backend, or 503 while loading / after a failed load."""
-    return get_state(request).require_backend()
+    return request.app.state.service.require_backend()
 
 
-def get_client(connection: HTTPConnection) -> str:
+async def get_client(connection: HTTPConnection) -> str:
     """Who a computation is for (its budget): the client's address."""
     return client_key(connection.scope)
 
