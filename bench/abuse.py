@@ -60,8 +60,9 @@ def _splice(duration_s: float) -> dict:
 
 
 def _fresh(k: int) -> float:
-    """A small, distinct offset per k (under 1): requests that miss the splice cache."""
-    return (k % 99_991) * 1e-5
+    """A small, distinct offset per k (under 1, at the 4 decimals `_splice` keeps): requests
+    that miss the splice cache."""
+    return (k % 9_973) * 1e-4
 
 
 def _client(url: str, address: str, timeout_s: float = 120.0) -> httpx.AsyncClient:

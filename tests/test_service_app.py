@@ -160,3 +160,24 @@ def test_a_splice_whose_client_left_while_it_waited_is_never_computed():
     assert answer.status_code == 200 and answer.json()["report"] == {"duration_s": 4.0}
     assert computed == [4.0]
     assert "motionsplice_compute_abandoned_total 1.0" in metrics
+
+
+def test_the_loaded_database_is_kept_out_of_the_garbage_collectors_sight():
+    # Full collections over a loaded database paused the event loop for tens of milliseconds
+    # (bench/abuse.py storm: stream p99 83 -> 13 ms with the freeze).
+    import gc
+
+    class ManyObjects:
+        name = "many"
+
+        def __init__(self):
+            self.parts = [[i] for i in range(50_000)]
+
+    frozen_before = gc.get_freeze_count()
+    with serve_app(create_app(_settings(compute_processes=False), loader=lambda s: ManyObjects())) as url:
+        deadline = time.monotonic() + 5
+        while httpx.get(url + "/readyz").status_code != 200 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        frozen_after = gc.get_freeze_count()
+    gc.unfreeze()  # this test process's own objects back in sight
+    assert frozen_after - frozen_before >= 50_000

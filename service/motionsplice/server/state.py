@@ -7,6 +7,7 @@ Loading runs in a worker thread while the server already listens: /healthz answe
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import time
 from collections.abc import Awaitable, Callable, Hashable
@@ -124,6 +125,11 @@ class ServiceState:
             trace = None if isinstance(e, MotionspliceError) else e
             log.critical("database load failed", extra={"error": self.load_error}, exc_info=trace)
             return
+        # The loaded database is millions of long-lived objects: out of the garbage collector's
+        # sight (its full collections took tens of milliseconds of the event loop, and touched
+        # every page the forked workers share with this process).
+        gc.collect()
+        gc.freeze()
         self.gate.attach(backend)
         self.backend = backend
         log.info(
