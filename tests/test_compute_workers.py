@@ -19,7 +19,7 @@ import motionsplice.method.pseudo_blending  # noqa: F401  (registers their error
 import numpy as np
 import pytest
 from motionsplice.errors import MotionspliceError, RequestError, UnreachableTargetError
-from motionsplice.server.compute import ComputeGate
+from motionsplice.server.compute import ComputeGate, FairSlots
 from motionsplice.server.errors import ServiceError
 
 
@@ -179,7 +179,7 @@ def test_workers_hold_none_of_the_servers_sockets():
 
 WORKER_PARENT = """
 import asyncio, os, sys, time
-from motionsplice.server.compute import ComputeGate
+from motionsplice.server.compute import ComputeGate, FairSlots
 async def main():
     gate = ComputeGate(2, 4, 4, 0, processes=True)
     gate.attach(object())
@@ -211,3 +211,40 @@ def _alive(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_a_client_with_a_queue_of_jobs_delays_another_clients_job_by_one_turn_at_most():
+    async def main() -> list[str]:
+        slots = FairSlots(1)
+        order = []
+
+        async def job(client: str, name: str) -> None:
+            await slots.acquire(client)
+            order.append(name)
+            await asyncio.sleep(0.01)
+            slots.release(client)
+
+        greedy = [asyncio.ensure_future(job("a", f"a{i}")) for i in range(4)]
+        await asyncio.sleep(0)  # a0 runs, a1-a3 wait
+        other = asyncio.ensure_future(job("b", "b0"))
+        await asyncio.gather(*greedy, other)
+        return order
+
+    assert asyncio.run(main()) == ["a0", "b0", "a1", "a2", "a3"]
+
+
+def test_a_waiting_job_that_is_cancelled_gives_its_turn_on():
+    async def main():
+        slots = FairSlots(1)
+        await slots.acquire("a")
+        leaving = asyncio.ensure_future(slots.acquire("b"))
+        staying = asyncio.ensure_future(slots.acquire("c"))
+        await asyncio.sleep(0)
+        leaving.cancel()
+        await asyncio.sleep(0)
+        slots.release("a")
+        await asyncio.wait_for(staying, 1)
+        slots.release("c")
+        return slots.free, slots.running, slots.waiting
+
+    assert asyncio.run(main()) == (1, {}, {})

@@ -13,9 +13,10 @@ Before a job is queued, three checks answer at once instead of letting latency g
   - the client already has `jobs_per_client` jobs queued or running  -> 429 compute_busy
   - the client spent its compute budget (CPU seconds per minute)      -> 429 compute_budget
   - `slots + queue` jobs are queued or running                         -> 503 busy
-all with Retry-After. A queued job whose caller is cancelled (a client that left) never starts;
-a running one finishes (bounded by the request limits) and still holds its slot. A worker that
-dies (killed, out of memory) fails its job with 503 and the pool is forked again.
+all with Retry-After. Queued jobs take turns between clients (`FairSlots`). A queued job whose
+caller is cancelled (a client that left) never starts; a running one finishes (bounded by the
+request limits) and still holds its slot. A worker that dies (killed, out of memory) fails its
+job with 503 and the pool is forked again.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import os
 import signal
 import stat
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -144,6 +146,65 @@ def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
     return result, cpu_s
 
 
+class FairSlots:
+    """`slots` jobs at once. When one ends, the next goes to the waiting client running the fewest
+    jobs, and among those to the one served least recently: a client with a queue of jobs does
+    not delay another's one job by more than a turn."""
+
+    def __init__(self, slots: int):
+        self.free = slots
+        self.running: dict[str, int] = {}
+        self.waiting: dict[str, deque[asyncio.Future]] = {}
+        self._served: dict[str, int] = {}  # client -> the grant it was last served at
+        self._grants = 0
+
+    async def acquire(self, client: str) -> None:
+        if self.free > 0 and not self.waiting:
+            self._grant(client)
+            return
+        turn = asyncio.get_running_loop().create_future()
+        self.waiting.setdefault(client, deque()).append(turn)
+        try:
+            await turn
+        except asyncio.CancelledError:
+            if turn.done() and not turn.cancelled():
+                self.release(client)  # granted as its waiter left: the next one gets it
+            else:
+                self._stop_waiting(client, turn)
+            raise
+
+    def release(self, client: str) -> None:
+        left = self.running.get(client, 1) - 1
+        if left:
+            self.running[client] = left
+        else:
+            self.running.pop(client, None)
+            if client not in self.waiting:
+                self._served.pop(client, None)  # idle: no longer remembered (bounded)
+        self.free += 1
+        while self.free > 0 and self.waiting:
+            client = min(self.waiting, key=lambda c: (self.running.get(c, 0), self._served.get(c, -1)))
+            queue = self.waiting[client]
+            turn = queue.popleft()
+            if not queue:
+                del self.waiting[client]
+            self._grant(client)
+            turn.set_result(None)
+
+    def _grant(self, client: str) -> None:
+        self.free -= 1
+        self.running[client] = self.running.get(client, 0) + 1
+        self._grants += 1
+        self._served[client] = self._grants
+
+    def _stop_waiting(self, client: str, turn: asyncio.Future) -> None:
+        queue = self.waiting.get(client)
+        if queue is not None and turn in queue:
+            queue.remove(turn)
+            if not queue:
+                del self.waiting[client]
+
+
 class ComputeGate:
     """The compute workers and the admission in front of them (see the module docstring)."""
 
@@ -160,7 +221,7 @@ class ComputeGate:
         self.backend: Any = None
         # Threads until the backend is attached (nothing computes before; tests without one).
         self.executor: Executor = ThreadPoolExecutor(slots, thread_name_prefix="splice")
-        self._free = asyncio.Semaphore(slots)
+        self._slots = FairSlots(slots)
         self.admitted = 0  # queued or running
         self.on_abandoned: Callable[[], Any] = lambda: None  # a job cancelled while queued (never run)
         self._jobs: dict[str, int] = {}
@@ -227,7 +288,7 @@ class ComputeGate:
         done_here = True  # False once the executor owns the job's end (slot, counts, charge)
         try:
             try:
-                await self._free.acquire()
+                await self._slots.acquire(client)
             except asyncio.CancelledError:  # its client left: the job never starts
                 self.on_abandoned()
                 raise
@@ -235,7 +296,7 @@ class ComputeGate:
             try:
                 future = asyncio.get_running_loop().run_in_executor(self.executor, _timed, fn, *args)
             except BrokenProcessPool:
-                self._free.release()
+                self._slots.release(client)
                 raise self._replace_broken_pool() from None
             done_here = False
             future.add_done_callback(lambda f: self._finished(client, f))
@@ -258,7 +319,7 @@ class ComputeGate:
         return worker_lost()
 
     def _finished(self, client: str, future: asyncio.Future) -> None:
-        self._free.release()
+        self._slots.release(client)
         self._release(client)
         if not future.cancelled() and future.exception() is None and self.budget_s > 0:
             budget = self._budgets.get(client)
