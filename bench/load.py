@@ -203,6 +203,9 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
         "frames_dropped": int(dropped),
         "frames_missing": int(missing),
         "server_cpu_percent": 100.0 * cpu / wall,
+        # Streaming's cost: frames delivered per second of server CPU (all its processes), i.e.
+        # the frames per second one core sustains (stream starts included: one splice for all)
+        "frames_per_server_cpu_s": frames / cpu if cpu > 0 else float("nan"),
         "clients_cpu_percent": 100.0 * client_cpu / wall,
         # The server's own view: frame due time -> websocket accepted it (bucket upper bounds).
         "server_send_latency_ms_p50_le": bucket_quantile(hist0, hist1, 0.50),
@@ -314,7 +317,8 @@ def main() -> None:
                 f"(whole run p99={row['lateness_ms_p99']:7.1f} ms)  dropped={row['frames_dropped']} "
                 f"missing={row['frames_missing']} failed={row['streams_failed']}  "
                 f"server cpu={row['server_cpu_percent']:4.0f}% (clients {row['clients_cpu_percent']:4.0f}%) "
-                f"send p99<={row['server_send_latency_ms_p99_le']:g} ms  rss={row['server_rss_mb_max']:.0f} MB",
+                f"send p99<={row['server_send_latency_ms_p99_le']:g} ms  rss={row['server_rss_mb_max']:.0f} MB  "
+                f"frames per server CPU-second={row['frames_per_server_cpu_s']:.0f}",
                 flush=True,
             )
             if row["steady_lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS or row["streams_failed"] > n // 2:
