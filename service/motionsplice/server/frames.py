@@ -50,9 +50,6 @@ class FrameData:
             self._json = _json_frames(seqs, seqs / self.fps, root, rot, pos, "frame")
         self.frame_bytes = self.binary_layout()["frame_bytes"]
 
-    def time_s(self, seq: int) -> float:
-        return seq / self.fps
-
     def encoded(self, seq: int) -> str | bytes:
         """Frame `seq` as sent: binary bytes or a JSON text message."""
         if seq < self.first:
