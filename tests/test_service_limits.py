@@ -275,39 +275,42 @@ def test_a_stalled_body_is_answered_408(slots_server):
     assert data.startswith(b"HTTP/1.1 408") and b'"code":"body_timeout"' in data and took_s < 4, (took_s, data)
 
 
+def _healthz_until(base_url: str, address: str, status: int, timeout_s: float = 10.0) -> httpx.Response:
+    """GET /healthz from `address` (a new connection each time) until it answers `status`: the
+    server counts connections as its event loop gets to them."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with httpx.Client(base_url=base_url, transport=httpx.HTTPTransport(local_address=address)) as c:
+            r = c.get("/healthz")
+        if r.status_code == status or time.monotonic() > deadline:
+            return r
+        time.sleep(0.1)
+
+
 def test_one_address_holds_at_most_its_connections_and_others_are_served(slots_server):
     host, port = slots_server.base_url.split("//")[1].split(":")
-
-    def from_address(address: str) -> httpx.Client:
-        return httpx.Client(base_url=slots_server.base_url, transport=httpx.HTTPTransport(local_address=address))
+    url = slots_server.base_url
 
     async def websockets_from(address: str, n: int):
         return [await websockets.connect(slots_server.ws_url, local_addr=(address, 0)) for _ in range(n)]
 
     held = [socket.create_connection((host, int(port)), source_address=("127.0.0.44", 0)) for _ in range(6)]
     try:
-        time.sleep(0.2)
-        with from_address("127.0.0.44") as greedy, from_address("127.0.0.45") as other:
-            refused = greedy.get("/healthz")
-            assert refused.status_code == 503 and "already holds 6 connections" in refused.text
-            assert other.get("/healthz").status_code == 200
+        refused = _healthz_until(url, "127.0.0.44", 503)
+        assert refused.status_code == 503 and "already holds 6 connections" in refused.text
+        assert _healthz_until(url, "127.0.0.45", 200).status_code == 200
     finally:
         for s in held:
             s.close()
-    time.sleep(0.2)
-    with from_address("127.0.0.44") as again:
-        assert again.get("/healthz").status_code == 200  # closed ones are given back
+    assert _healthz_until(url, "127.0.0.44", 200).status_code == 200  # closed ones are given back
     # An upgraded websocket still counts for its address while it is open.
     loop = asyncio.new_event_loop()
     try:
         sockets = loop.run_until_complete(websockets_from("127.0.0.46", 6))
-        with from_address("127.0.0.46") as busy:
-            assert busy.get("/healthz").status_code == 503
+        assert _healthz_until(url, "127.0.0.46", 503).status_code == 503
         for ws in sockets:
             loop.run_until_complete(ws.close())
-        time.sleep(0.2)
-        with from_address("127.0.0.46") as freed:
-            assert freed.get("/healthz").status_code == 200
+        assert _healthz_until(url, "127.0.0.46", 200).status_code == 200
     finally:
         loop.close()
 
