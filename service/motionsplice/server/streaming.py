@@ -252,12 +252,11 @@ async def open_unless_client_leaves(
     receiving = asyncio.ensure_future(ws.receive())
     try:
         await asyncio.wait({opening, receiving}, return_when=asyncio.FIRST_COMPLETED)
-        if not opening.done():
-            message = receiving.result()
-            if message["type"] == "websocket.disconnect":
-                raise ClientGone(message.get("code"))
-            return await opening, message  # the client spoke first: no more watching
-        return opening.result(), receiving.result() if receiving.done() else None
+        message = receiving.result() if receiving.done() else None
+        if message is not None and message["type"] == "websocket.disconnect":
+            # the close code is known only here (1012: the server shuts down): not for later
+            raise ClientGone(message.get("code"))
+        return await opening, message  # done, or the client spoke first: no more watching
     finally:
         for task in (opening, receiving):
             task.cancel()
