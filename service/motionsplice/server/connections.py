@@ -43,8 +43,12 @@ class ConnectionGuard:
         capped = self.per_address > 0 and "*" not in self.exempt and address not in self.exempt
         if capped and self.open[address] >= self.per_address:
             return False
-        self.open[address] += 1
+        self.count(address)
         return True
+
+    def count(self, address: str) -> None:
+        """Count a connection from `address` without the cap (one admitted already)."""
+        self.open[address] += 1
 
     def release(self, address: str | None) -> None:
         if address is None or address not in self.open:
@@ -138,9 +142,9 @@ class CountedWebSocketProtocol(AutoWebSocketsProtocol):  # type: ignore[misc, va
     def connection_made(self, transport) -> None:  # type: ignore[override]
         remote = get_remote_addr(transport)
         if remote:
-            # Counted without the cap: it was admitted as an HTTP connection a moment ago.
+            # it was admitted as an HTTP connection a moment ago
             self._address = remote[0]
-            guard().open[self._address] += 1
+            guard().count(self._address)
         super().connection_made(transport)
 
     def connection_lost(self, exc: Exception | None) -> None:

@@ -46,7 +46,7 @@ class ServiceState:
         self.metrics = Metrics()
         self.backend: Backend | None = None
         self.load_error: str | None = None
-        self.gate: ComputeGate | None = None  # made in the lifespan (it holds workers and a semaphore)
+        self.gate: ComputeGate | None = None  # made in the lifespan (it holds the compute workers)
         self.cache = BoundedCache(settings.splice_cache_size, CACHE_MAX_FRAMES)
         self.frames_cache = BoundedCache(settings.splice_cache_size, CACHE_MAX_FRAMES)  # encoded for streams
         self.flights = SingleFlight()
@@ -83,34 +83,39 @@ class ServiceState:
     async def cached_splice(self, request: SpliceRequest, client: str) -> SpliceResult:
         """The splice of a request: from the cache (splices are deterministic), else computed
         (once for all who ask at the same time)."""
-        splice_id = self.splice_id(request)
-        result = self.cache.get(splice_id)
-        if result is not None:
-            return result
         backend = self.require_backend()
-
-        async def splice() -> SpliceResult:
-            result = await self.compute("splice", client, backend.splice, request)
-            self.cache.put(splice_id, result, int(result.clip.num_frames))
-            return result
-
-        return await self.flights.run(("splice", splice_id), splice)
+        return await self._cached(
+            self.cache,
+            self.splice_id(request),
+            lambda: self.compute("splice", client, backend.splice, request),
+            lambda result: int(result.clip.num_frames),
+        )
 
     async def cached_frames(
         self, request: SpliceRequest, result: SpliceResult, client: str, positions: bool, binary: bool
     ) -> FrameData:
         """A splice's frames encoded for streams (from frame 0), shared by every stream of it."""
-        key = (self.splice_id(request), positions, binary)
-        frames = self.frames_cache.get(key)
-        if frames is not None:
-            return frames
+        return await self._cached(
+            self.frames_cache,
+            (self.splice_id(request), positions, binary),
+            lambda: self.compute("format", client, FrameData, result.clip, positions, binary),
+            lambda frames: frames.count,
+        )
 
-        async def encode() -> FrameData:
-            frames = await self.compute("format", client, FrameData, result.clip, positions, binary)
-            self.frames_cache.put(key, frames, frames.count)
-            return frames
+    async def _cached(
+        self, cache: BoundedCache, key: Hashable, make: Callable[[], Awaitable[T]], frames_of: Callable[[T], int]
+    ) -> T:
+        """`cache[key]`, else `make()` once for everyone asking meanwhile, kept in the cache."""
+        value = cache.get(key)
+        if value is not None:
+            return value
 
-        return await self.flights.run(("frames", *key), encode)
+        async def make_and_keep() -> T:
+            value = await make()
+            cache.put(key, value, frames_of(value))
+            return value
+
+        return await self.flights.run(key, make_and_keep)
 
     async def load(self) -> None:
         """Load the backend on a thread; a failure is kept in load_error (and logged)."""
@@ -125,7 +130,7 @@ class ServiceState:
             trace = None if isinstance(e, MotionspliceError) else e
             log.critical("database load failed", extra={"error": self.load_error}, exc_info=trace)
             return
-        # The loaded database is millions of long-lived objects: out of the garbage collector's
+        # The loaded database is tens of thousands of long-lived objects: out of the garbage collector's
         # sight (its full collections took tens of milliseconds of the event loop, and touched
         # every page the forked workers share with this process).
         gc.collect()
