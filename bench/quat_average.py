@@ -1,9 +1,10 @@
 """Quaternion averages against the eigen-decomposition one the blends use (issue 15's question).
 
-`quat.weighted_average` (Markley: the principal eigenvector of sum w q q^T, by numpy's eigh) is
-what every blend computes. Cheaper candidates, measured here on the real example stacks (every
-action of the built-in database and the CMU manifest, seeded random tetrahedra of each goal hull
-with Dirichlet weights, every frame and joint):
+Markley's mean (the principal eigenvector of M = sum w q q^T) is what every blend computes. The
+reference is numpy's eigh of M (`quat.weighted_average_eigh`, the previous implementation).
+Cheaper candidates, measured here on the real example stacks (every action of the built-in
+database and the CMU manifest, seeded random tetrahedra of each goal hull with Dirichlet
+weights, every frame and joint):
 
   nlerp     hemisphere-aligned normalised weighted sum (no iteration)
   power k   nlerp refined by k power iterations v <- normalise(sum w (q.v) q), which converge to
@@ -46,6 +47,10 @@ def refined_average(q: np.ndarray, w: np.ndarray, iterations: int) -> np.ndarray
     return quat.canonical(v)
 
 
+def _name(k) -> str:
+    return k if isinstance(k, str) else f"power {k}" if k else "nlerp"
+
+
 def _databases() -> dict:
     out = {"builtin": build_builtin_database()}
     cmu = Path(os.environ.get("MOTIONSPLICE_CMU_DIR", ROOT.parent / "shared" / "mocap" / "cmu"))
@@ -64,7 +69,8 @@ def main() -> None:
     out: dict = {"machine": {"python": platform.python_version(), "load": os.getloadavg()}, "max_deg": {}, "ms": {}}
     sample = None
     for name, db in _databases().items():
-        worst = dict.fromkeys(ITERATIONS, 0.0)
+        worst: dict = dict.fromkeys(ITERATIONS, 0.0)
+        worst["squared"] = 0.0
         for model in Splicer(db)._views[1.0].actions.values():
             stack, space = model.stack, model.space
             if stack.num_examples < 2:
@@ -74,18 +80,20 @@ def main() -> None:
                 corners = np.arange(stack.num_examples) if corners is None else corners
                 w = rng.dirichlet(np.ones(len(corners)))
                 q = stack.local_rot[corners]
-                exact = quat.weighted_average(q, w)
+                exact = quat.weighted_average_eigh(q, w)
                 for k in ITERATIONS:
                     angle = float(np.degrees(quat.angle_between(exact, refined_average(q, w, k))).max())
                     worst[k] = max(worst[k], angle)
+                squared = float(np.degrees(quat.angle_between(exact, quat.weighted_average(q, w))).max())
+                worst["squared"] = max(worst["squared"], squared)
             if sample is None and space is not None:
                 sample = (stack.local_rot[space.tetrahedra[0]][:, :, :14], rng.dirichlet(np.ones(4)))
-        out["max_deg"][name] = {f"power {k}" if k else "nlerp": v for k, v in worst.items()}
+        out["max_deg"][name] = {_name(k): v for k, v in worst.items()}
     q, w = sample
-    out["ms"]["eigh"] = min(timeit.repeat(lambda: quat.weighted_average(q, w), number=10, repeat=5)) / 10 * 1e3
-    for k in ITERATIONS:
-        fn = lambda k=k: refined_average(q, w, k)  # noqa: E731
-        out["ms"][f"power {k}" if k else "nlerp"] = min(timeit.repeat(fn, number=10, repeat=5)) / 10 * 1e3
+    calls = {"eigh": lambda: quat.weighted_average_eigh(q, w), "squared": lambda: quat.weighted_average(q, w)}
+    calls.update({_name(k): (lambda k=k: refined_average(q, w, k)) for k in ITERATIONS})
+    for method, fn in calls.items():
+        out["ms"][method] = min(timeit.repeat(fn, number=10, repeat=5)) / 10 * 1e3
     print(f"{'average':10} " + " ".join(f"{n + ' max deg':>16}" for n in out["max_deg"]) + f" {'ms a call':>10}")
     for method, ms in out["ms"].items():
         cells = " ".join(f"{(0.0 if method == 'eigh' else out['max_deg'][n][method]):16.5f}" for n in out["max_deg"])

@@ -60,3 +60,81 @@ def test_two_bone_ik_reaches_and_respects_pole():
     off = new_elbow - shoulder - np.sum((new_elbow - shoulder) * line, axis=1, keepdims=True) * line
     want = pole - np.sum(pole * line, axis=1, keepdims=True) * line
     assert np.all(np.sum(off * want, axis=1) > 0)  # the elbow swivelled toward the pole
+
+
+def test_few_pose_fk_matches_the_whole_clip_path(cmu_clips):
+    """FK of up to MATRIX_FK_MAX_POSES poses (rotation matrices) = the elementwise path of a clip."""
+    from motionsplice.core.kinematics import MATRIX_FK_MAX_POSES, forward_kinematics
+
+    for clip in cmu_clips.values():
+        sk = clip.skeleton
+        clip = clip.slice(0, 4 * MATRIX_FK_MAX_POSES)
+        pos, rot = forward_kinematics(sk.parents, clip.root_pos, clip.local_rot, sk.offsets)
+        for start, count in ((0, 1), (37, 3), (64, MATRIX_FK_MAX_POSES)):
+            few = slice(start, start + count)
+            got_pos, got_rot = forward_kinematics(sk.parents, clip.root_pos[few], clip.local_rot[few], sk.offsets)
+            np.testing.assert_allclose(got_pos, pos[few], atol=1e-12)
+            np.testing.assert_allclose(got_rot, rot[few], atol=1e-12)
+            # per-frame local translations (F, J, 3) too
+            offsets = np.broadcast_to(sk.offsets, (count, *sk.offsets.shape)) * 1.5
+            _, scaled_rot = forward_kinematics(sk.parents, clip.root_pos[few], clip.local_rot[few], offsets)
+            whole, _ = forward_kinematics(
+                sk.parents, clip.root_pos, clip.local_rot, np.broadcast_to(sk.offsets * 1.5, (*pos.shape[:2], 3))
+            )
+            scaled_pos, _ = forward_kinematics(sk.parents, clip.root_pos[few], clip.local_rot[few], offsets, False)
+            np.testing.assert_allclose(scaled_pos, whole[few], atol=1e-12)
+            np.testing.assert_allclose(scaled_rot, rot[few], atol=1e-12)
+
+
+def test_quaternion_product_small_and_large_forms_agree():
+    rng = np.random.default_rng(3)
+    a = quat.normalize(rng.normal(size=(900, 4)))  # above the matrix form's size: componentwise
+    b = quat.normalize(rng.normal(size=(900, 4)))
+    whole = quat.mul(a, b)
+    x, y, z, w = a.T
+    rows = [  # the Hamilton product written out, the reference for both forms
+        w * b[:, 0] + x * b[:, 3] + y * b[:, 2] - z * b[:, 1],
+        w * b[:, 1] - x * b[:, 2] + y * b[:, 3] + z * b[:, 0],
+        w * b[:, 2] + x * b[:, 1] - y * b[:, 0] + z * b[:, 3],
+        w * b[:, 3] - x * b[:, 0] - y * b[:, 1] - z * b[:, 2],
+    ]
+    np.testing.assert_allclose(whole, np.stack(rows, axis=-1), atol=1e-15)
+    for part in (slice(0, 1), slice(5, 260)):
+        np.testing.assert_allclose(quat.mul(a[part], b[part]), whole[part], atol=1e-15)
+    np.testing.assert_allclose(quat.mul(a[3], b[:7]), quat.mul(np.broadcast_to(a[3], (7, 4)), b[:7]), atol=1e-15)
+
+
+def test_rotation_vectors_match_scipy_at_every_angle():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(4)
+    q = quat.normalize(rng.normal(size=(2000, 4)))
+    q[:5] = quat.normalize(np.concatenate([rng.normal(size=(5, 3)) * 1e-9, np.ones((5, 1))], axis=1))  # tiny
+    q[5], q[6], q[7] = [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, -1.0], [1.0, 0.0, 0.0, 0.0]  # 0, 0, half a turn
+    np.testing.assert_allclose(quat.to_rotvec(q), Rotation.from_quat(q).as_rotvec(), atol=1e-14)
+    v = rng.normal(size=(2000, 3)) * 2.0
+    v[:5] *= 1e-10
+    v[5] = 0.0
+    np.testing.assert_allclose(quat.from_rotvec(v), Rotation.from_quat(Rotation.from_rotvec(v).as_quat()).as_quat())
+    np.testing.assert_allclose(quat.from_rotvec(quat.to_rotvec(q[:3, None])), quat.canonical(q[:3, None]), atol=1e-14)
+
+
+def test_weighted_average_is_markleys_mean_on_real_example_stacks(cmu_clips):
+    """The power-iteration mean equals the eigen-decomposition one to 1e-4 degrees on real capture,
+    where a normalised sum is degrees off (the reason blends do not use one)."""
+    rng = np.random.default_rng(5)
+    clips = list(cmu_clips.values())
+    worst = 0.0
+    for clip in clips:
+        # four poses of one take a second apart: examples as far apart as a hull's corners
+        frames = rng.choice(clip.num_frames, size=4, replace=False)
+        q = clip.local_rot[frames]
+        for _ in range(5):
+            w = rng.dirichlet(np.ones(4))
+            exact = quat.weighted_average_eigh(q, w)
+            worst = max(worst, float(np.degrees(quat.angle_between(quat.weighted_average(q, w), exact)).max()))
+    assert worst < 1e-4, f"{worst:.2e} degrees from the eigh mean"
+    flat = quat.normalize(np.sum(w[:, None, None] * quat.align_hemisphere(q, q[int(np.argmax(w))]), axis=0))
+    assert float(np.degrees(quat.angle_between(flat, exact)).max()) > 100 * max(worst, 1e-7)
+    single = quat.weighted_average(q[:1], np.ones(1))
+    np.testing.assert_allclose(single, quat.canonical(q[0]), atol=1e-12)

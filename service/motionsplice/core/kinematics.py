@@ -7,6 +7,12 @@ slice; each step is then a few dozen elementwise operations on contiguous `(n, F
 Same maths as `quat.mul` / `quat.rotate`, several times faster than applying them joint by
 joint to `(F, J, 4)` slices.
 
+Few poses at once (up to `MATRIX_FK_MAX_POSES`: a blend's candidates, a hull's examples) take
+another layout: numpy's per-call cost, not arithmetic, is most of the time there, and with
+rotation matrices a level is three matrix products instead of about thirty elementwise
+operations (2x faster on 1-32 poses; slower on whole clips, where the products' stacked 3x3
+loops cost more than the elementwise rows).
+
 `pose_transforms` is the fast path beside it for ONE pose of a dozen joints (the hand's chain,
 evaluated many times by the blending solvers): plain float arithmetic, which beats numpy's
 per-call overhead there by about 20x.
@@ -18,6 +24,8 @@ from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
+
+from motionsplice.core import quat
 
 
 @lru_cache(maxsize=64)
@@ -47,6 +55,38 @@ def _levels(parents: tuple[int, ...]) -> tuple[tuple[tuple[int, int, np.ndarray 
 _PERM = np.array([[0, 1, 2, 3], [3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2]])
 _SIGN = np.array([[1.0, 1.0, 1.0, 1.0], [1.0, -1.0, 1.0, -1.0], [1.0, 1.0, -1.0, -1.0], [-1.0, 1.0, 1.0, -1.0]])
 _YZX, _ZXY = [1, 2, 0], [2, 0, 1]  # cross(u, v) = u_yzx v_zxy - u_zxy v_yzx
+MATRIX_FK_MAX_POSES = 32
+
+
+def rotation_matrices(q: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices of unit quaternions (..., 4)."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
+    m = np.empty((*q.shape[:-1], 3, 3))
+    m[..., 0, 0], m[..., 0, 1], m[..., 0, 2] = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)
+    m[..., 1, 0], m[..., 1, 1], m[..., 1, 2] = 2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)
+    m[..., 2, 0], m[..., 2, 1], m[..., 2, 2] = 2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)
+    return m
+
+
+def _few_poses_fk(steps, order, slot, root_pos, local_rot, offsets, rotations):
+    """`forward_kinematics` for a few poses: joint-major (J, F, ...) arrays, matrix products."""
+    local = local_rot.transpose(1, 0, 2)[order]  # (J, F, 4)
+    world = rotation_matrices(local)  # local rotations, overwritten level by level with world ones
+    off = (offsets.transpose(1, 0, 2)[order] if offsets.ndim == 3 else offsets[order][:, None])[..., None]
+    pos = np.empty((len(order), local.shape[1], 3))
+    pos[0] = root_pos
+    world_q = local.copy() if rotations else None
+    for start, stop, parent_slots in steps:
+        parent = world[parent_slots]
+        pos[start:stop] = pos[parent_slots] + (parent @ off[start:stop])[..., 0]
+        world[start:stop] = parent @ world[start:stop]
+        if rotations:
+            world_q[start:stop] = quat.mul(world_q[parent_slots], world_q[start:stop])
+    positions = np.ascontiguousarray(pos[slot].transpose(1, 0, 2))
+    if not rotations:
+        return positions, None
+    return positions, np.ascontiguousarray(world_q[slot].transpose(1, 0, 2))
 
 
 def forward_kinematics(
@@ -66,6 +106,8 @@ def forward_kinematics(
     """
     parents = np.asarray(parents)
     steps, order, slot = _levels(tuple(parents.tolist()))  # level-major order; joint -> its position
+    if local_rot.shape[0] <= MATRIX_FK_MAX_POSES:
+        return _few_poses_fk(steps, order, slot, root_pos, local_rot, offsets, rotations)
     # component-major, level-major copies of the inputs
     local = local_rot[:, order].transpose(2, 1, 0)  # (4, J, F)
     terms = [local[perm] * sign[:, None, None] for perm, sign in zip(_PERM, _SIGN, strict=True)]
@@ -176,8 +218,6 @@ def pose_transforms(
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Shortest-arc unit quaternions (..., 4) taking directions a (..., 3) to directions b."""
-    from motionsplice.core import quat
-
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-300)
@@ -211,8 +251,6 @@ def two_bone_ik(
     root-target line so the middle joint points that way; without it the swivel is the least
     rotation from the current pose.
     """
-    from motionsplice.core import quat
-
     root, mid, end, target = (np.asarray(v, dtype=float) for v in (root, mid, end, target))
     upper = np.linalg.norm(mid - root, axis=-1)
     lower = np.linalg.norm(end - mid, axis=-1)

@@ -17,14 +17,24 @@ def normalize(q: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
+# a * b = L(a) @ b, L(a) = a[..., _L_INDEX] * _L_SIGN: the left-multiplication matrix of a
+_L_INDEX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
+_L_SIGN = np.array([[1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, 1.0], [-1.0, -1.0, -1.0, 1.0]])
+_MATRIX_MUL_MAX = 2048  # array sizes (512 quaternions) up to which the matrix form is faster
+
+
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b (apply b first, then a)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    if a.size <= _MATRIX_MUL_MAX and b.size <= _MATRIX_MUL_MAX:
+        # small arrays (a splice makes hundreds of these calls): numpy's per-call cost is most of
+        # the time, and the matrix form is 3 calls instead of about 30 (2-4x faster)
+        return ((a[..., _L_INDEX] * _L_SIGN) @ b[..., None])[..., 0]
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    # components written into one array: no moveaxis/stack per call (this runs thousands of times
-    # a splice on small arrays, where numpy's per-call overhead is most of the cost)
+    # components written into one array: no moveaxis/stack per call; the matrix form's stacked
+    # 4x4 products are 5x slower on whole clips
     out = np.empty((*np.broadcast_shapes(a.shape[:-1], b.shape[:-1]), 4))
     out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
     out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
@@ -96,11 +106,32 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     return normalize(wa * a + wb * b)
 
 
-def weighted_average(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Weighted mean of quaternions along axis 0 (Markley's eigenvector method).
+SQUARINGS = 4  # M^16: the mean to 1e-5 degrees on every real example stack (bench/quat_average.py)
 
-    q: (K, ..., 4), weights: (K,). Exact for any spread, unlike a normalised linear sum.
+
+def weighted_average(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted mean of quaternions along axis 0: Markley's, the principal eigenvector of
+    M = sum w q q^T, by power iteration with M squared `SQUARINGS` times.
+
+    q: (K, ..., 4), weights: (K,). Exact for any spread, unlike a normalised linear sum. The
+    iteration starts from M times the heaviest example, so the error shrinks as (second / first
+    eigenvalue)^17; a blend-sized call costs about half of numpy's `eigh` of M.
     """
+    q = np.asarray(q, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    w = w / w.sum()  # M's eigenvalues in [0, 1], the largest >= 1/4: M^16 neither overflows nor vanishes
+    columns = np.moveaxis(q, 0, -1)  # (..., 4, K)
+    m = (columns * w) @ np.swapaxes(columns, -1, -2)  # (..., 4, 4)
+    mean = (m @ q[int(np.argmax(w)), ..., None])[..., 0]
+    for _ in range(SQUARINGS):
+        m = m @ m
+    mean = (m @ mean[..., None])[..., 0]
+    return canonical(mean / np.linalg.norm(mean, axis=-1, keepdims=True))
+
+
+def weighted_average_eigh(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The same mean by numpy's eigen-decomposition (the previous implementation: the reference
+    `bench/quat_average.py` measures `weighted_average` against)."""
     q = np.asarray(q, dtype=float)
     w = np.asarray(weights, dtype=float)
     m = np.einsum("k,k...i,k...j->...ij", w, q, q)
@@ -148,13 +179,23 @@ def to_euler(order: str, q: np.ndarray) -> np.ndarray:
 
 
 def to_rotvec(q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    return Rotation.from_quat(q.reshape(-1, 4)).as_rotvec().reshape((*q.shape[:-1], 3))
+    """Rotation vectors (..., 3), angle in [0, pi] (as scipy's as_rotvec; numpy here, because a
+    splice calls this on small arrays dozens of times, where scipy's per-call cost dominates)."""
+    q = canonical(q)
+    v = q[..., :3]
+    sin_half = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(sin_half, q[..., 3:])
+    return v * (angle / np.where(sin_half > 0.0, sin_half, 1.0))
 
 
 def from_rotvec(v: np.ndarray) -> np.ndarray:
+    """Unit quaternions of rotation vectors (..., 3) (as scipy's from_rotvec)."""
     v = np.asarray(v, dtype=float)
-    return Rotation.from_rotvec(v.reshape(-1, 3)).as_quat().reshape((*v.shape[:-1], 4))
+    angle = np.linalg.norm(v, axis=-1, keepdims=True)
+    out = np.empty((*v.shape[:-1], 4))
+    out[..., :3] = v * (0.5 * np.sinc(angle / (2.0 * np.pi)))  # sin(angle/2)/angle, exact at 0
+    out[..., 3:] = np.cos(0.5 * angle)
+    return out
 
 
 def yaw(q: np.ndarray) -> np.ndarray:
