@@ -78,3 +78,45 @@ def test_bake_cli_writes_a_loadable_archive(tmp_path):
     db = load_database_archive(out)
     assert {"idle", "walk", "run"} <= db.locomotion.keys()
     assert len(db.actions["left"]["reach"].examples) >= 40
+
+
+def test_archive_stores_shared_objects_once_and_arrays_packed(builtin_db, tmp_path):
+    """Every clip shares the database's one Skeleton: stored once, shared again on load; the
+    arrays live in one buffer per dtype (a member per array made start-up read 4,400 of them)."""
+    path = tmp_path / "builtin.npz"
+    save_database(builtin_db, path)
+    with zipfile.ZipFile(path) as z:
+        assert len(z.namelist()) <= 4, z.namelist()
+    loaded = load_database_archive(path)
+    clips = [loco.clip for loco in loaded.locomotion.values()]
+    clips += [ex.clip for per_hand in loaded.actions.values() for a in per_hand.values() for ex in a.examples]
+    assert len(clips) > 100 and all(c.skeleton is loaded.skeleton for c in clips)
+    # arrays are views of the packed buffers, each its own, not overlapping a neighbour
+    first, second = clips[0], clips[1]
+    before = second.root_pos.copy()
+    first.root_pos[:] = 0.0
+    np.testing.assert_array_equal(second.root_pos, before)
+
+
+def test_archive_of_format_1_still_loads(builtin_db, tmp_path):
+    """Format 1 (a member per array, every object written out in full) is read as before."""
+    import json
+
+    from motionsplice.data import archive
+
+    class _NoSharing(dict):  # format 1 never referred back to an object
+        def __contains__(self, key):
+            return False
+
+    arrays: list = []
+    tree = archive._encode(builtin_db, arrays, _NoSharing())
+    header = json.dumps({"format": "motionsplice-database/1", "database": tree}).encode()
+    path = tmp_path / "v1.npz"
+    np.savez_compressed(
+        path, header=np.frombuffer(header, dtype=np.uint8), **{f"a{i}": a for i, a in enumerate(arrays)}
+    )
+    loaded = load_database_archive(path)
+    assert loaded.locomotion.keys() == builtin_db.locomotion.keys()
+    _assert_clips_equal(builtin_db.locomotion["walk"].clip, loaded.locomotion["walk"].clip)
+    reach = builtin_db.actions["left"]["reach"].examples[-1].clip
+    _assert_clips_equal(reach, loaded.actions["left"]["reach"].examples[-1].clip)

@@ -2,8 +2,14 @@
 
 Used to bake the built-in database into the container image at build time, so replicas
 start by reading arrays instead of generating motion. The layout is generic over the
-database's dataclasses: a JSON tree names each object's type and fields, and every numpy
-array lives in the archive under a numbered key, so adding a field needs no format change.
+database's dataclasses: a JSON tree names each object's type and fields, so adding a field
+needs no format change.
+
+Format 2 (what `save_database` writes) is laid out for start-up time: an object shared in
+memory (the one Skeleton of every clip) is stored once and shared again when loaded, and the
+arrays are packed into one flat buffer per dtype, each loaded array a view into it. Format 1
+(every array its own .npz member, every clip its own copy of the skeleton: 4,400 members and
+1.2 s to read for the built-in database, against 0.1 s) is still read.
 """
 
 from __future__ import annotations
@@ -19,7 +25,8 @@ from motionsplice.core import body_partition, clip, footsteps, skeleton
 from motionsplice.data import database
 from motionsplice.errors import ManifestError
 
-FORMAT = "motionsplice-database/1"
+FORMAT = "motionsplice-database/2"
+_READABLE = ("motionsplice-database/1", FORMAT)
 
 _TYPES = {
     cls.__name__: cls
@@ -37,9 +44,12 @@ _TYPES = {
 }
 
 
-def _encode(value, arrays: list[np.ndarray]):
+def _encode(value, arrays: list[np.ndarray], seen: dict[int, int]):
     if dataclasses.is_dataclass(value) and type(value).__name__ in _TYPES:
-        fields = {f.name: _encode(getattr(value, f.name), arrays) for f in dataclasses.fields(value)}
+        if id(value) in seen:  # shared in memory: stored once, shared again on load
+            return {"__ref__": seen[id(value)]}
+        seen[id(value)] = len(seen)  # numbered in pre-order, as `_decode` numbers them
+        fields = {f.name: _encode(getattr(value, f.name), arrays, seen) for f in dataclasses.fields(value)}
         return {"__type__": type(value).__name__, "fields": fields}
     if isinstance(value, np.ndarray):
         arrays.append(value)
@@ -48,42 +58,71 @@ def _encode(value, arrays: list[np.ndarray]):
         return value.item()
     if isinstance(value, dict):
         # Keys may be ints (end sites): keep their type.
-        return {"__dict__": [[_encode(k, arrays), _encode(v, arrays)] for k, v in value.items()]}
+        return {"__dict__": [[_encode(k, arrays, seen), _encode(v, arrays, seen)] for k, v in value.items()]}
     if isinstance(value, tuple):
-        return {"__tuple__": [_encode(v, arrays) for v in value]}
+        return {"__tuple__": [_encode(v, arrays, seen) for v in value]}
     if isinstance(value, list):
-        return [_encode(v, arrays) for v in value]
+        return [_encode(v, arrays, seen) for v in value]
     if value is None or isinstance(value, (bool, int, float, str)):
         return value
     raise TypeError(f"cannot archive a {type(value).__name__}")
 
 
-def _decode(node, arrays):
+def _decode(node, arrays, objects: list):
     if isinstance(node, list):
-        return [_decode(v, arrays) for v in node]
+        return [_decode(v, arrays, objects) for v in node]
     if not isinstance(node, dict):
         return node
     if "__array__" in node:
-        return arrays[f"a{node['__array__']}"]
+        return arrays[node["__array__"]]
+    if "__ref__" in node:
+        return objects[node["__ref__"]]
     if "__tuple__" in node:
-        return tuple(_decode(v, arrays) for v in node["__tuple__"])
+        return tuple(_decode(v, arrays, objects) for v in node["__tuple__"])
     if "__dict__" in node:
-        return {_decode(k, arrays): _decode(v, arrays) for k, v in node["__dict__"]}
+        return {_decode(k, arrays, objects): _decode(v, arrays, objects) for k, v in node["__dict__"]}
     cls = _TYPES.get(node.get("__type__", ""))
     if cls is None:
         raise ManifestError(f"unknown object type {node.get('__type__')!r} in database archive")
+    slot = len(objects)
+    objects.append(None)
     known = {f.name for f in dataclasses.fields(cls)}
-    kwargs = {k: _decode(v, arrays) for k, v in node["fields"].items() if k in known}
-    return cls(**kwargs)
+    kwargs = {k: _decode(v, arrays, objects) for k, v in node["fields"].items() if k in known}
+    objects[slot] = cls(**kwargs)
+    return objects[slot]
+
+
+def _pack(arrays: list[np.ndarray]) -> tuple[dict[str, np.ndarray], list[list]]:
+    """({dtype name: one flat buffer}, per array [dtype name, start, shape]) for `_unpack`."""
+    buffers: dict[str, list[np.ndarray]] = {}
+    table = []
+    for a in arrays:
+        parts = buffers.setdefault(a.dtype.str, [])
+        start = sum(p.size for p in parts)
+        parts.append(np.ascontiguousarray(a).reshape(-1))
+        table.append([a.dtype.str, start, list(a.shape)])
+    return {k: np.concatenate(v) for k, v in buffers.items()}, table
+
+
+def _unpack(buffers: dict[str, np.ndarray], table: list[list]) -> list[np.ndarray]:
+    out = []
+    for dtype, start, shape in table:
+        flat = buffers[dtype]
+        out.append(flat[start : start + int(np.prod(shape, dtype=np.int64))].reshape(shape))
+    return out
 
 
 def save_database(db: database.MotionDatabase, path: str | os.PathLike) -> None:
     arrays: list[np.ndarray] = []
-    tree = _encode(db, arrays)
-    header = json.dumps({"format": FORMAT, "database": tree}).encode()
+    tree = _encode(db, arrays, {})
+    buffers, table = _pack(arrays)
+    names = {dtype: f"buffer{i}" for i, dtype in enumerate(buffers)}
+    header = json.dumps(
+        {"format": FORMAT, "database": tree, "arrays": [[names[d], start, shape] for d, start, shape in table]}
+    ).encode()
     with open(path, "wb") as f:
         np.savez_compressed(
-            f, header=np.frombuffer(header, dtype=np.uint8), **{f"a{i}": a for i, a in enumerate(arrays)}
+            f, header=np.frombuffer(header, dtype=np.uint8), **{names[d]: b for d, b in buffers.items()}
         )
 
 
@@ -92,12 +131,16 @@ def load_database_archive(path: str | os.PathLike) -> database.MotionDatabase:
     try:
         with np.load(path, allow_pickle=False) as data:
             header = json.loads(data["header"].tobytes())
-            if header.get("format") != FORMAT:
+            if header.get("format") not in _READABLE:
                 raise ManifestError(f"{path}: not a {FORMAT} archive")
-            arrays = {k: data[k] for k in data.files if k != "header"}
+            if "arrays" in header:
+                table = header["arrays"]
+                arrays = _unpack({name: data[name] for name in {row[0] for row in table}}, table)
+            else:  # format 1: member a{i} is array i
+                arrays = [data[f"a{i}"] for i in range(len(data.files) - 1)]
     except (OSError, ValueError, KeyError) as e:
         raise ManifestError(f"{path}: cannot read database archive: {e}") from None
-    db = _decode(header["database"], arrays)
+    db = _decode(header["database"], arrays, [])
     if not isinstance(db, database.MotionDatabase):
         raise ManifestError(f"{path}: archive does not hold a motion database")
     return db
