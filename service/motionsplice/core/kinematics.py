@@ -3,9 +3,10 @@
 All joints at the same depth are posed together: a CMU rig's 31 joints are 10 levels, so
 the Python loop runs 9 times. Internally rotations are held component-major as `(4, J, F)`
 and positions as `(3, J, F)`, with the joints permuted so that each level is one contiguous
-slice; each step is then a few dozen elementwise operations on contiguous `(n, F)` rows.
-Same maths as `quat.mul` / `quat.rotate`, several times faster than applying them joint by
-joint to `(F, J, 4)` slices.
+slice; each step is then the Hamilton product and the offset's rotation written out component
+by component on contiguous `(n, F)` rows (each row read straight from the inputs: no permuted
+copies of the whole clip, which made a 27,000-frame FK 1.5x slower). Same maths as `quat.mul` /
+`quat.rotate`, several times faster than applying them joint by joint to `(F, J, 4)` slices.
 
 Few poses at once (up to `MATRIX_FK_MAX_POSES`: a blend's candidates, a hull's examples) take
 another layout: numpy's per-call cost, not arithmetic, is most of the time there, and with
@@ -49,12 +50,6 @@ def _levels(parents: tuple[int, ...]) -> tuple[tuple[tuple[int, int, np.ndarray 
     return tuple(steps), order, slot
 
 
-# The Hamilton product a * b, term by term: out = aw P0(b) + ax P1(b) + ay P2(b) + az P3(b), each
-# P a signed permutation of b's components (the same products and sums, in the same order, as
-# `quat.mul`); P(local) is computed once per call, so each level is 7 array operations, not 28.
-_PERM = np.array([[0, 1, 2, 3], [3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2]])
-_SIGN = np.array([[1.0, 1.0, 1.0, 1.0], [1.0, -1.0, 1.0, -1.0], [1.0, 1.0, -1.0, -1.0], [-1.0, 1.0, 1.0, -1.0]])
-_YZX, _ZXY = [1, 2, 0], [2, 0, 1]  # cross(u, v) = u_yzx v_zxy - u_zxy v_yzx
 MATRIX_FK_MAX_POSES = 32
 
 
@@ -109,8 +104,7 @@ def forward_kinematics(
     if local_rot.shape[0] <= MATRIX_FK_MAX_POSES:
         return _few_poses_fk(steps, order, slot, root_pos, local_rot, offsets, rotations)
     # component-major, level-major copies of the inputs
-    local = local_rot[:, order].transpose(2, 1, 0)  # (4, J, F)
-    terms = [local[perm] * sign[:, None, None] for perm, sign in zip(_PERM, _SIGN, strict=True)]
+    local = np.ascontiguousarray(local_rot[:, order].transpose(2, 1, 0))  # (4, J, F)
     world = np.empty(local.shape)
     pos = np.empty((3, len(order), local.shape[2]))
     # (3, J, F) per-frame translations, or (3, J, 1) rest offsets broadcasting over frames
@@ -118,20 +112,21 @@ def forward_kinematics(
     world[:, 0] = local[:, 0]
     pos[:, 0] = root_pos.T
     for start, stop, parent_slots in steps:
-        a = world[:, parent_slots]  # (4, n, F) the parents' world rotations
-        aw = a[3]
-        # Hamilton product parent * local
-        world[:, start:stop] = (
-            aw * terms[0][:, start:stop]
-            + a[0] * terms[1][:, start:stop]
-            + a[1] * terms[2][:, start:stop]
-            + a[2] * terms[3][:, start:stop]
-        )
-        # offset rotated by the parent's world rotation: v + w t + u x t, with t = 2 u x v
-        u_yzx, u_zxy = a[_YZX], a[_ZXY]
-        v = off[:, start:stop]
-        t = 2.0 * (u_yzx * v[_ZXY] - u_zxy * v[_YZX])
-        pos[:, start:stop] = pos[:, parent_slots] + v + aw * t + (u_yzx * t[_ZXY] - u_zxy * t[_YZX])
+        ax, ay, az, aw = world[:, parent_slots]  # (n, F) rows: the parents' world rotations
+        bx, by, bz, bw = local[:, start:stop]
+        out = world[:, start:stop]
+        # Hamilton product parent * local, as quat.mul
+        out[0] = aw * bx + ax * bw + ay * bz - az * by
+        out[1] = aw * by - ax * bz + ay * bw + az * bx
+        out[2] = aw * bz + ax * by - ay * bx + az * bw
+        out[3] = aw * bw - ax * bx - ay * by - az * bz
+        # offset rotated by the parent's world rotation: v + w t + u x t, with t = 2 u x v (as quat.rotate)
+        vx, vy, vz = off[:, start:stop]
+        tx, ty, tz = 2.0 * (ay * vz - az * vy), 2.0 * (az * vx - ax * vz), 2.0 * (ax * vy - ay * vx)
+        px, py, pz = pos[:, parent_slots]
+        pos[0, start:stop] = px + vx + aw * tx + (ay * tz - az * ty)
+        pos[1, start:stop] = py + vy + aw * ty + (az * tx - ax * tz)
+        pos[2, start:stop] = pz + vz + aw * tz + (ax * ty - ay * tx)
     # back to joint order and (F, J, k) layout, as fresh contiguous arrays
     positions = np.ascontiguousarray(pos[:, slot].transpose(2, 1, 0))
     if not rotations:
