@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from motionsplice.core import quat
-from motionsplice.core.body_partition import BodyPartition
+from motionsplice.core.body_partition import BodyPartition, hip_joints
 from motionsplice.core.clip import Clip, character_frame
 from motionsplice.errors import RequestError
 
@@ -216,9 +216,14 @@ def character_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "to
     world's vertical, so the gait's pelvis tilt does not leak into the heading.
     """
     joints = upper_body_joints(partition, cloud)
-    pos = clip.global_positions()
+    base = base_joint(partition)
+    # FK along the chains the cloud and the heading read only (the hips', the torso's: about half
+    # of a rig's joints), scattered where character_frame looks for them
+    needed = np.unique(np.concatenate([joints, [base], hip_joints(partition, clip.skeleton.parents)]))
+    pos = np.zeros((clip.num_frames, clip.skeleton.num_joints, 3))
+    pos[:, needed] = clip.joint_transforms(needed, rotations=False)[0]
     _, heading = character_frame(clip, partition, positions=pos)
-    rel = pos[:, joints] - pos[:, base_joint(partition), None]
+    rel = pos[:, joints] - pos[:, base, None]
     return quat.rotate(quat.conj(heading)[:, None], rel)
 
 
