@@ -78,6 +78,12 @@ def test_bake_cli_writes_a_loadable_archive(tmp_path):
     db = load_database_archive(out)
     assert {"idle", "walk", "run"} <= db.locomotion.keys()
     assert len(db.actions["left"]["reach"].examples) >= 40
+    # the splicer's precomputation is baked beside the database, and a Splicer of this code reuses it
+    from motionsplice.data.archive import load_archive
+    from motionsplice.method.splicer import PRECOMPUTATION_TYPES, Splicer
+
+    db, extras = load_archive(out, PRECOMPUTATION_TYPES)
+    assert Splicer(db, precomputed=extras["splicer"]).reused_precomputation
 
 
 def test_archive_stores_shared_objects_once_and_arrays_packed(builtin_db, tmp_path):
@@ -120,3 +126,58 @@ def test_archive_of_format_1_still_loads(builtin_db, tmp_path):
     _assert_clips_equal(builtin_db.locomotion["walk"].clip, loaded.locomotion["walk"].clip)
     reach = builtin_db.actions["left"]["reach"].examples[-1].clip
     _assert_clips_equal(reach, loaded.actions["left"]["reach"].examples[-1].clip)
+
+
+def _splices(splicer):
+    """A splice with two reaches inside their hulls, the same at another height, and a re-splice."""
+    from motionsplice.core.clip import character_frame, from_character_frame
+    from motionsplice.method.request import Character
+    from motionsplice.method.splicer import HandTask, SpliceRequest
+
+    plain = splicer.splice(SpliceRequest("walk", 3.0)).clip
+    origins, headings = character_frame(plain, splicer.partition)
+    tasks = {}
+    for hand, contact_s in (("left", 1.2), ("right", 2.2)):
+        space = splicer.action_space(hand, "reach", locomotion="walk", other_action="reach")
+        f = round(contact_s * plain.fps)
+        target = from_character_frame(space.sample_interior(1, 7)[0], origins[f], headings[f])
+        tasks[hand] = HandTask("reach", tuple(target), contact_s)
+    both = SpliceRequest("walk", 3.0, **tasks)
+    first = splicer.splice(both)
+    tall = splicer.splice(SpliceRequest("walk", 3.0, character=Character(1.9), right=HandTask("drink")))
+    again = splicer.resplice(both, first, 40, "left", np.asarray(tasks["left"].target) + np.array([0.0, 0.05, 0.0]))
+    return [first, tall, again]
+
+
+def test_baked_precomputation_splices_bit_for_bit_and_is_not_recomputed(builtin_db, tmp_path, monkeypatch):
+    from motionsplice.data.archive import load_archive
+    from motionsplice.method import splicer as splicer_module
+    from motionsplice.method.splicer import PAPER_MODES, PRECOMPUTATION_TYPES, Splicer
+
+    computed = Splicer(builtin_db)
+    assert not computed.reused_precomputation
+    path = tmp_path / "baked.npz"
+    save_database(builtin_db, path, extras={"splicer": computed.precomputation()}, extra_types=PRECOMPUTATION_TYPES)
+    db, extras = load_archive(path, PRECOMPUTATION_TYPES)
+    assert load_archive(path)[1] == {}  # the database alone skips the extras
+    stack = extras["splicer"].actions[("left", "reach")].stack
+    assert stack.skeleton is db.skeleton  # the extras share the database's objects
+
+    def recomputed(*args, **kwargs):
+        raise AssertionError("a reused precomputation was computed again")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(splicer_module, "precompute_alignments", recomputed)
+        patch.setattr(splicer_module, "fit_trunk_weights", recomputed)
+        patch.setattr(Splicer, "_action_model", recomputed)
+        reused = Splicer(db, precomputed=extras["splicer"])
+        assert reused.reused_precomputation
+        for want, got in zip(_splices(computed), _splices(reused), strict=True):
+            np.testing.assert_array_equal(got.clip.local_rot, want.clip.local_rot)
+            np.testing.assert_array_equal(got.clip.root_pos, want.clip.root_pos)
+            assert got.report["hands"].keys() == want.report["hands"].keys()
+    # made by other modes, or by other code (its fingerprint differs): computed again, not reused
+    assert not Splicer(db, modes=PAPER_MODES, precomputed=extras["splicer"]).reused_precomputation
+    with monkeypatch.context() as patch:
+        patch.setattr(splicer_module, "_code_digest", lambda: "other code")
+        assert not Splicer(db, precomputed=extras["splicer"]).reused_precomputation

@@ -54,10 +54,11 @@ def serving(cmd: list[str], env: dict[str, str]):
     finally:
         process.send_signal(signal.SIGINT)
         try:
-            process.communicate(timeout=15)  # reads and closes stderr
+            _, stderr = process.communicate(timeout=15)  # reads and closes stderr
         except subprocess.TimeoutExpired:
             process.kill()
-            process.communicate()
+            _, stderr = process.communicate()
+        process.stderr_text = stderr.decode(errors="replace")
 
 
 def healthy(port: int, process: subprocess.Popen, timeout_s: float = 60) -> bool:
@@ -204,3 +205,26 @@ def test_a_reader_that_goes_away_ends_info_quietly():
         f"{MOTIONSPLICE} info --json | head -1", shell=True, capture_output=True, text=True, timeout=120
     )
     assert shell.stdout == "{\n" and shell.stderr == ""
+
+
+# -- a baked archive ---------------------------------------------------------------------------------
+def test_serve_on_a_baked_archive_reuses_its_precomputation(tmp_path):
+    """`motionsplice bake` stores the splicer's precomputation beside the database; a server of the
+    same code starting on the archive says it reused it, and serves."""
+    import json
+
+    archive = tmp_path / "builtin.npz"
+    bake = subprocess.run([MOTIONSPLICE, "bake", str(archive)], capture_output=True, text=True, timeout=300)
+    assert bake.returncode == 0, bake.stderr
+    port = free_port()
+    cmd = [MOTIONSPLICE, "serve", "--host", "127.0.0.1", "--port", str(port), "--data", str(archive)]
+    with serving(cmd, _env(log_level="info")) as process:
+        assert healthy(port, process)
+        deadline = time.monotonic() + 120
+        while httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=5).status_code != 200:
+            assert time.monotonic() < deadline and process.poll() is None
+            time.sleep(0.1)
+        reply = httpx.post(f"http://127.0.0.1:{port}/v1/splices", json={"locomotion": "walk", "duration_s": 1.0})
+        assert reply.status_code == 200, reply.text
+    ready = [json.loads(line) for line in process.stderr_text.splitlines() if '"msg": "ready"' in line]
+    assert ready and ready[0]["reused_precomputation"] is True, ready

@@ -399,10 +399,13 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
 def _bake(args: argparse.Namespace) -> int:
     from motionsplice.data.archive import save_database
     from motionsplice.data.sources import load_database
+    from motionsplice.method.splicer import PRECOMPUTATION_TYPES, Splicer
 
     db = load_database(args.data, root=args.root)
-    save_database(db, args.out)
-    print(f"baked database {db.name!r} to {args.out}")
+    # the splicer's precomputation beside it: a server starting from the archive skips that work
+    precomputed = Splicer(db).precomputation()
+    save_database(db, args.out, extras={"splicer": precomputed}, extra_types=PRECOMPUTATION_TYPES)
+    print(f"baked database {db.name!r} and its splicer precomputation to {args.out}")
     return 0
 
 

@@ -10,6 +10,11 @@ memory (the one Skeleton of every clip) is stored once and shared again when loa
 arrays are packed into one flat buffer per dtype, each loaded array a view into it. Format 1
 (every array its own .npz member, every clip its own copy of the skeleton: 4,400 members and
 1.2 s to read for the built-in database, against 0.1 s) is still read.
+
+Beside the database an archive may hold named extras (what the splicer precomputes from it, so
+a server does not redo that work at start-up), made of the caller's types: dataclasses, or
+classes with `archive_fields()` and `from_archive_fields(**fields)`. They share the database's
+objects (a stack's skeleton is the database's), and reading the database alone skips them.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -44,12 +50,18 @@ _TYPES = {
 }
 
 
-def _encode(value, arrays: list[np.ndarray], seen: dict[int, int]):
-    if dataclasses.is_dataclass(value) and type(value).__name__ in _TYPES:
+def _fields(value) -> dict:
+    if hasattr(value, "archive_fields"):
+        return value.archive_fields()
+    return {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+
+
+def _encode(value, arrays: list[np.ndarray], seen: dict[int, int], types: Mapping[str, type] = _TYPES):
+    if type(value).__name__ in types and types[type(value).__name__] is type(value):
         if id(value) in seen:  # shared in memory: stored once, shared again on load
             return {"__ref__": seen[id(value)]}
         seen[id(value)] = len(seen)  # numbered in pre-order, as `_decode` numbers them
-        fields = {f.name: _encode(getattr(value, f.name), arrays, seen) for f in dataclasses.fields(value)}
+        fields = {k: _encode(v, arrays, seen, types) for k, v in _fields(value).items()}
         return {"__type__": type(value).__name__, "fields": fields}
     if isinstance(value, np.ndarray):
         arrays.append(value)
@@ -58,19 +70,21 @@ def _encode(value, arrays: list[np.ndarray], seen: dict[int, int]):
         return value.item()
     if isinstance(value, dict):
         # Keys may be ints (end sites): keep their type.
-        return {"__dict__": [[_encode(k, arrays, seen), _encode(v, arrays, seen)] for k, v in value.items()]}
+        return {
+            "__dict__": [[_encode(k, arrays, seen, types), _encode(v, arrays, seen, types)] for k, v in value.items()]
+        }
     if isinstance(value, tuple):
-        return {"__tuple__": [_encode(v, arrays, seen) for v in value]}
+        return {"__tuple__": [_encode(v, arrays, seen, types) for v in value]}
     if isinstance(value, list):
-        return [_encode(v, arrays, seen) for v in value]
+        return [_encode(v, arrays, seen, types) for v in value]
     if value is None or isinstance(value, (bool, int, float, str)):
         return value
     raise TypeError(f"cannot archive a {type(value).__name__}")
 
 
-def _decode(node, arrays, objects: list):
+def _decode(node, arrays, objects: list, types: Mapping[str, type] = _TYPES):
     if isinstance(node, list):
-        return [_decode(v, arrays, objects) for v in node]
+        return [_decode(v, arrays, objects, types) for v in node]
     if not isinstance(node, dict):
         return node
     if "__array__" in node:
@@ -78,18 +92,27 @@ def _decode(node, arrays, objects: list):
     if "__ref__" in node:
         return objects[node["__ref__"]]
     if "__tuple__" in node:
-        return tuple(_decode(v, arrays, objects) for v in node["__tuple__"])
+        return tuple(_decode(v, arrays, objects, types) for v in node["__tuple__"])
     if "__dict__" in node:
-        return {_decode(k, arrays, objects): _decode(v, arrays, objects) for k, v in node["__dict__"]}
-    cls = _TYPES.get(node.get("__type__", ""))
+        return {_decode(k, arrays, objects, types): _decode(v, arrays, objects, types) for k, v in node["__dict__"]}
+    cls = types.get(node.get("__type__", ""))
     if cls is None:
         raise ManifestError(f"unknown object type {node.get('__type__')!r} in database archive")
     slot = len(objects)
     objects.append(None)
+    if hasattr(cls, "from_archive_fields"):
+        objects[slot] = cls.from_archive_fields(
+            **{k: _decode(v, arrays, objects, types) for k, v in node["fields"].items()}
+        )
+        return objects[slot]
     known = {f.name for f in dataclasses.fields(cls)}
-    kwargs = {k: _decode(v, arrays, objects) for k, v in node["fields"].items() if k in known}
+    kwargs = {k: _decode(v, arrays, objects, types) for k, v in node["fields"].items() if k in known}
     objects[slot] = cls(**kwargs)
     return objects[slot]
+
+
+def _types(extra_types: Iterable[type]) -> dict[str, type]:
+    return {**_TYPES, **{cls.__name__: cls for cls in extra_types}}
 
 
 def _pack(arrays: list[np.ndarray]) -> tuple[dict[str, np.ndarray], list[list]]:
@@ -112,13 +135,27 @@ def _unpack(buffers: dict[str, np.ndarray], table: list[list]) -> list[np.ndarra
     return out
 
 
-def save_database(db: database.MotionDatabase, path: str | os.PathLike) -> None:
+def save_database(
+    db: database.MotionDatabase,
+    path: str | os.PathLike,
+    extras: Mapping[str, object] | None = None,
+    extra_types: Iterable[type] = (),
+) -> None:
+    """Write db (and named extras made of extra_types, see the module doc) to path."""
     arrays: list[np.ndarray] = []
-    tree = _encode(db, arrays, {})
+    seen: dict[int, int] = {}
+    types = _types(extra_types)
+    tree = _encode(db, arrays, seen, types)  # first: the extras refer to its objects, numbered after it
+    extra_trees = {name: _encode(value, arrays, seen, types) for name, value in (extras or {}).items()}
     buffers, table = _pack(arrays)
     names = {dtype: f"buffer{i}" for i, dtype in enumerate(buffers)}
     header = json.dumps(
-        {"format": FORMAT, "database": tree, "arrays": [[names[d], start, shape] for d, start, shape in table]}
+        {
+            "format": FORMAT,
+            "database": tree,
+            "extras": extra_trees,
+            "arrays": [[names[d], start, shape] for d, start, shape in table],
+        }
     ).encode()
     with open(path, "wb") as f:
         np.savez_compressed(
@@ -126,7 +163,10 @@ def save_database(db: database.MotionDatabase, path: str | os.PathLike) -> None:
         )
 
 
-def load_database_archive(path: str | os.PathLike) -> database.MotionDatabase:
+def load_archive(
+    path: str | os.PathLike, extra_types: Iterable[type] | None = None
+) -> tuple[database.MotionDatabase, dict[str, object]]:
+    """(the database, its extras) of an archive; extra_types=None skips the extras ({})."""
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as data:
@@ -140,7 +180,16 @@ def load_database_archive(path: str | os.PathLike) -> database.MotionDatabase:
                 arrays = [data[f"a{i}"] for i in range(len(data.files) - 1)]
     except (OSError, ValueError, KeyError) as e:
         raise ManifestError(f"{path}: cannot read database archive: {e}") from None
-    db = _decode(header["database"], arrays, [])
+    objects: list = []
+    db = _decode(header["database"], arrays, objects)
     if not isinstance(db, database.MotionDatabase):
         raise ManifestError(f"{path}: archive does not hold a motion database")
-    return db
+    extras: dict[str, object] = {}
+    if extra_types is not None:
+        types = _types(extra_types)
+        extras = {name: _decode(tree, arrays, objects, types) for name, tree in header.get("extras", {}).items()}
+    return db, extras
+
+
+def load_database_archive(path: str | os.PathLike) -> database.MotionDatabase:
+    return load_archive(path)[0]

@@ -204,6 +204,14 @@ class ActionSpace:
         self._query_scale = 1.0  # `scaled` hulls locate points in the unscaled triangulation
 
     # -- construction --------------------------------------------------------------------------
+    def archive_fields(self) -> dict:
+        """What `from_archive_fields` rebuilds this hull from (a database archive's extras)."""
+        return {"hand": self.hand, "vertices": self.vertices, "sources": self.sources}
+
+    @classmethod
+    def from_archive_fields(cls, hand: str, vertices: np.ndarray, sources: Sequence[str]) -> ActionSpace:
+        return cls(hand, vertices, sources)
+
     @classmethod
     def from_examples(
         cls, examples: Sequence[ActionExample], partition: BodyPartition, hand: str, effector=None

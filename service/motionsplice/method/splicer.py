@@ -6,6 +6,9 @@ motion window of the examples (where the hand leaves rest and comes back), the e
 d_U; per (locomotion, hand, action) the spatial alignment (Sec. 3.2) and the arm's attachment;
 the layered trunk weights (Sec. 3.4, eqs. 1-3). Another height is a uniform scale: its view
 scales the base's lengths, hulls and triangulations about the ground point (nothing rebuilt).
+The base view's work, the alignments and the trunk weights are a `Precomputation`: `motionsplice
+bake` stores it beside the database, and ``Splicer(db, precomputed=...)`` reuses it when it was
+made by the same code and modes (its fingerprint), else computes it again.
 ``splice(request)`` then reads as its stages::
 
     req        = validate(request)                      limits, known clips and actions
@@ -45,10 +48,13 @@ Splices are deterministic: the same request on the same database gives bit-ident
 
 from __future__ import annotations
 
+import hashlib
 import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -229,6 +235,45 @@ class _View:
     own_hulls: bool = False
 
 
+@dataclass(frozen=True, eq=False)
+class Precomputation:
+    """What a Splicer computes from its database before its first splice: the alignments, the
+    trunk weights and the base view's action models (stacks, hulls, windows), to be stored beside
+    the database (`motionsplice bake`). fingerprint: the code and modes that made it."""
+
+    fingerprint: str
+    alignments: dict[tuple[str, str, str], UpperBodyAlignment]
+    trunk_weights: TrunkWeights
+    actions: dict[tuple[str, str], ActionModel]
+
+
+# every type a Precomputation is made of, for the archive (`data.archive.save_database`)
+PRECOMPUTATION_TYPES = (
+    Precomputation,
+    UpperBodyAlignment,
+    TrunkWeights,
+    ActionModel,
+    ExampleStack,
+    Effector,
+    ActionSpace,
+)
+
+
+@lru_cache(maxsize=1)
+def _code_digest() -> str:
+    """sha256 of the motion core's and the method's sources: what a precomputation depends on."""
+    digest = hashlib.sha256()
+    package = Path(__file__).resolve().parents[1]
+    for folder in ("core", "method"):
+        for path in sorted((package / folder).glob("*.py")):
+            digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def precomputation_fingerprint(modes: SpliceModes) -> str:
+    return hashlib.sha256(f"{_code_digest()} {modes!r}".encode()).hexdigest()
+
+
 # -- what a splice's stages return ----------------------------------------------------------------------
 
 
@@ -337,6 +382,7 @@ class Splicer:
         modes: SpliceModes = DEFAULT_MODES,
         limits: Limits | None = None,
         ease_s: float = DEFAULT_EASE_S,
+        precomputed: Precomputation | None = None,
     ):
         if not db.locomotion:
             raise RequestError(f"database {db.name!r} has no locomotion clips")
@@ -351,13 +397,25 @@ class Splicer:
         self.base_height_m = db.standing_height_m()  # what character heights scale from
         self._trunk = np.asarray(self.partition.trunk, dtype=np.int64)
         self._base_joint = base_joint(self.partition)
-        self.alignments = precompute_alignments(db, rotation=modes.alignment)
-        self.trunk_weights: TrunkWeights = fit_trunk_weights(db.two_handed, self.partition, mode=modes.trunk_weights)
+        self._fingerprint = precomputation_fingerprint(modes)
+        # a precomputation from other code or modes would be silently wrong: it is computed again
+        self.reused_precomputation = precomputed is not None and precomputed.fingerprint == self._fingerprint
+        if self.reused_precomputation:
+            self.alignments = precomputed.alignments
+            self.trunk_weights: TrunkWeights = precomputed.trunk_weights
+        else:
+            self.alignments = precompute_alignments(db, rotation=modes.alignment)
+            self.trunk_weights = fit_trunk_weights(db.two_handed, self.partition, mode=modes.trunk_weights)
         self._lock = threading.Lock()
         self._views: OrderedDict[float, _View] = OrderedDict()
         self._placed: OrderedDict[tuple, Placement] = OrderedDict()
-        self._views[1.0] = self._build_view(1.0, db, None)
+        models = precomputed.actions if self.reused_precomputation else None
+        self._views[1.0] = self._build_view(1.0, db, None, models)
         self._views[1.0].own_hulls = True
+
+    def precomputation(self) -> Precomputation:
+        """What this Splicer computed from its database (see `Precomputation`)."""
+        return Precomputation(self._fingerprint, self.alignments, self.trunk_weights, self._views[1.0].actions)
 
     # -- public helpers ------------------------------------------------------------------------
     @property
@@ -408,7 +466,7 @@ class Splicer:
         return space
 
     # -- views per height ----------------------------------------------------------------------
-    def _build_view(self, factor: float, db: MotionDatabase, base: _View | None) -> _View:
+    def _build_view(self, factor: float, db: MotionDatabase, base: _View | None, models: dict | None = None) -> _View:
         if base is not None:  # rotations are height-free: scale the base's lengths
             actions = {
                 key: replace(
@@ -422,11 +480,14 @@ class Splicer:
                 for key, m in base.actions.items()
             }
             return _View(factor, db, actions, base.pairings)
-        actions = {}
-        for hand, per_hand in db.actions.items():
-            for action_id, action in per_hand.items():
-                if action.examples:
-                    actions[(hand, action_id)] = self._action_model(db, hand, action)
+        if models is None:
+            models = {
+                (hand, action_id): self._action_model(db, hand, action)
+                for hand, per_hand in db.actions.items()
+                for action_id, action in per_hand.items()
+                if action.examples
+            }
+        actions = dict(models)
         pairings = {}
         for key, alignment in self.alignments.items():
             _, hand, action_id = key

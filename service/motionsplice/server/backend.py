@@ -16,11 +16,11 @@ import numpy as np
 
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.data.database import MotionDatabase
-from motionsplice.data.sources import load_database
+from motionsplice.data.sources import load_database_and_extras
 from motionsplice.method.action_space import ActionSpace
 from motionsplice.method.request import Character, SpliceRequest
 from motionsplice.method.retargeting import height_scale
-from motionsplice.method.splicer import Splicer, SpliceResult
+from motionsplice.method.splicer import PRECOMPUTATION_TYPES, Splicer, SpliceResult
 
 from .frames import JSON_DECIMALS
 from .settings import Settings
@@ -117,9 +117,11 @@ BackendLoader = Callable[[Settings], Backend]
 
 
 def load_backend(settings: Settings) -> Backend:
-    """Load the database settings name (`data.sources.load_database`) and build the splicer once."""
+    """Load the database settings name (`data.sources.load_database`) and build the splicer once
+    (from the precomputation baked beside an archive's database, when it was made by this code)."""
     started = time.perf_counter()
-    db = load_database(settings.data, root=settings.data_root)
-    backend = Backend(db=db, splicer=Splicer(db, limits=settings.limits()))
+    db, extras = load_database_and_extras(settings.data, root=settings.data_root, extra_types=PRECOMPUTATION_TYPES)
+    splicer = Splicer(db, limits=settings.limits(), precomputed=extras.get("splicer"))
+    backend = Backend(db=db, splicer=splicer)
     backend.load_time_s = time.perf_counter() - started
     return backend

@@ -143,6 +143,7 @@ class ServiceState:
                 "database": backend.name,
                 "locomotion": sorted(backend.db.locomotion),
                 "load_s": round(time.perf_counter() - started, 3),
+                "reused_precomputation": bool(getattr(backend.splicer, "reused_precomputation", False)),
             },
         )
 
