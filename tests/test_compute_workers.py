@@ -5,6 +5,7 @@ whole, a dead worker costs one 503, and workers hold no sockets and end with the
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import pickle
 import socket
@@ -244,6 +245,28 @@ def test_a_waiting_job_that_is_cancelled_gives_its_turn_on():
         await asyncio.sleep(0)
         slots.release("a")
         await asyncio.wait_for(staying, 1)
+        slots.release("c")
+        return slots.free, slots.running, slots.waiting
+
+    assert asyncio.run(main()) == (1, {}, {})
+
+
+def test_a_slot_freed_while_a_waiter_is_being_cancelled_goes_to_the_next_one():
+    """The waiter's turn is cancelled at once, its task leaves the queue only on its next step: a
+    release in between (a job ending in the same loop turn, as at a shutdown) skips it, rather than
+    failing to hand it the slot (asyncio's InvalidStateError, logged at a SIGTERM in a full run)."""
+
+    async def main():
+        slots = FairSlots(1)
+        await slots.acquire("a")
+        leaving = asyncio.ensure_future(slots.acquire("b"))
+        staying = asyncio.ensure_future(slots.acquire("c"))
+        await asyncio.sleep(0)
+        leaving.cancel()  # b's turn is cancelled now; b's task has not run its handler yet
+        slots.release("a")
+        await asyncio.wait_for(staying, 1)
+        with contextlib.suppress(asyncio.CancelledError):
+            await leaving
         slots.release("c")
         return slots.free, slots.running, slots.waiting
 

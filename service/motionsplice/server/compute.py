@@ -188,6 +188,8 @@ class FairSlots:
             turn = queue.popleft()
             if not queue:
                 del self.waiting[client]
+            if turn.done():  # cancelled (its task is being cancelled, and has not yet left the queue)
+                continue
             self._grant(client)
             turn.set_result(None)
 
