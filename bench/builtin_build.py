@@ -49,17 +49,45 @@ def timings(repeats: int) -> dict:
 
 
 def archive_timings(repeats: int) -> dict:
-    """Median wall time to load the built-in database from a .npz archive, and the file's size."""
+    """Median wall times from a .npz archive baked as `motionsplice bake` does (the database and the
+    splicer's precomputation): the database alone; ready to splice (database + Splicer from the
+    baked precomputation); and ready to splice computing the Splicer's precomputation at load (what
+    a server did before it was baked), alternating in one run; and the file's size."""
+    from motionsplice.data.archive import load_archive
+    from motionsplice.method.splicer import PRECOMPUTATION_TYPES, Splicer
+
+    def database() -> None:
+        load_database_archive(path)
+
+    def ready_baked() -> None:
+        db, extras = load_archive(path, PRECOMPUTATION_TYPES)
+        assert Splicer(db, precomputed=extras["splicer"]).reused_precomputation
+
+    def ready_computed() -> None:
+        Splicer(load_database_archive(path))
+
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "builtin.npz"
-        save_database(build_builtin_database(), path)
-        wall = []
+        db = build_builtin_database()
+        save_database(db, path, {"splicer": Splicer(db).precomputation()}, PRECOMPUTATION_TYPES)
+        runs = {"database": database, "ready_baked": ready_baked, "ready_computed": ready_computed}
+        wall: dict[str, list[float]] = {k: [] for k in runs}
         for _ in range(repeats):
-            t0 = time.perf_counter()
-            load_database_archive(path)
-            wall.append(time.perf_counter() - t0)
+            for name, fn in runs.items():
+                t0 = time.perf_counter()
+                fn()
+                wall[name].append(time.perf_counter() - t0)
         size = path.stat().st_size
-    return {"wall_s": [round(x, 4) for x in wall], "median_wall_s": round(statistics.median(wall), 4), "bytes": size}
+    median = {k: round(statistics.median(v), 4) for k, v in wall.items()}
+    return {
+        "wall_s": [round(x, 4) for x in wall["database"]],
+        "median_wall_s": median["database"],
+        "ready_to_splice_median_s": {
+            "baked precomputation": median["ready_baked"],
+            "computed": median["ready_computed"],
+        },
+        "bytes": size,
+    }
 
 
 def palm(db, clip, hand: str) -> np.ndarray:
@@ -140,7 +168,10 @@ def main() -> None:
     print(f"build_builtin_database: median wall {b['median_wall_s']:.3f} s, median CPU {b['median_cpu_s']:.3f} s "
           f"over {b['repeats']} builds (load average {b['load_average_1min']:.1f})")  # fmt: skip
     a = result["archive_load"]
-    print(f"load from a baked .npz ({a['bytes'] / 1e6:.1f} MB): median wall {a['median_wall_s']:.3f} s")
+    r = a["ready_to_splice_median_s"]
+    print(f"load from a baked .npz ({a['bytes'] / 1e6:.1f} MB): median wall {a['median_wall_s']:.3f} s; "
+          f"ready to splice {r['baked precomputation']:.3f} s from its precomputation, "
+          f"{r['computed']:.3f} s computing it")  # fmt: skip
     print(json.dumps(result["content"], indent=2))
     print(f"wrote {OUT}")
 

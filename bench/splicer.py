@@ -130,6 +130,7 @@ def _measure(fn, runs: int) -> dict:
         "wall_ms_median": statistics.median(wall),
         "cpu_ms_median": statistics.median(cpu),
         "wall_ms_min": min(wall),
+        "cpu_ms_min": min(cpu),  # the least disturbed run: steadier than the median on a shared machine
         "stage_ms_median": median,
         "other_ms_median": median["total"] - paper_total,
         "paper_stage_share": {k: v / paper_total for k, v in paper.items()},
@@ -191,17 +192,21 @@ def compare(other: Path, runs: int, rounds: int, heights: int) -> dict:
             cmd = [sys.executable, __file__, "--worker", "--runs", str(runs), "--heights", str(heights)]
             out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
             got[name].append(json.loads(out.strip().splitlines()[-1]))
-    result: dict = {"other": str(other), "rounds": rounds, "runs": runs, "heights": heights}
+    result: dict = {"other_path": str(other), "rounds": rounds, "runs": runs, "heights": heights}
     for name, rows in got.items():
         result[name] = {
             "walk_both_cpu_ms_median": statistics.median(r["walk_both"]["cpu_ms_median"] for r in rows),
             "walk_both_wall_ms_median": statistics.median(r["walk_both"]["wall_ms_median"] for r in rows),
+            "walk_both_cpu_ms_min": min(r["walk_both"]["cpu_ms_min"] for r in rows),
             "walk_both_stage_ms": rows[0]["walk_both"]["stage_ms_median"],
             "height_cycle_ms_median": statistics.median(r["heights"]["cycling_ms_median"] for r in rows),
             "height_ratio": statistics.median(r["heights"]["ratio"] for r in rows),
         }
     result["walk_both_cpu_speedup"] = (
         result["other"]["walk_both_cpu_ms_median"] / result["this"]["walk_both_cpu_ms_median"]
+    )
+    result["walk_both_cpu_speedup_of_minima"] = (
+        result["other"]["walk_both_cpu_ms_min"] / result["this"]["walk_both_cpu_ms_min"]
     )
     result["height_cycle_speedup"] = (
         result["other"]["height_cycle_ms_median"] / result["this"]["height_cycle_ms_median"]
@@ -319,13 +324,14 @@ def main() -> None:
         for side in ("other", "this"):
             r = cmp[side]
             print(
-                f"{side:5} ({cmp['other'] if side == 'other' else ROOT}): walk_both CPU "
-                f"{r['walk_both_cpu_ms_median']:.1f} ms"
+                f"{side:5} ({cmp['other_path'] if side == 'other' else ROOT}): walk_both CPU "
+                f"{r['walk_both_cpu_ms_median']:.1f} ms (least {r['walk_both_cpu_ms_min']:.1f})"
                 f" (wall {r['walk_both_wall_ms_median']:.1f}), new height {r['height_cycle_ms_median']:.1f} ms"
                 f" = {r['height_ratio']:.2f}x one height"
             )
         print(
-            f"speed-up: walk_both CPU {cmp['walk_both_cpu_speedup']:.2f}x, first splice at a new height "
+            f"speed-up: walk_both CPU {cmp['walk_both_cpu_speedup']:.2f}x (of the least: "
+            f"{cmp['walk_both_cpu_speedup_of_minima']:.2f}x), first splice at a new height "
             f"{cmp['height_cycle_speedup']:.2f}x ({cmp['rounds']} alternating rounds)"
         )
     print(
