@@ -56,11 +56,12 @@ def _fields(value) -> dict:
     return {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
 
 
-def _encode(value, arrays: list[np.ndarray], seen: dict[int, int], types: Mapping[str, type] = _TYPES):
+def _encode(value, arrays: list[np.ndarray], seen: dict[int, tuple], types: Mapping[str, type] = _TYPES):
     if type(value).__name__ in types and types[type(value).__name__] is type(value):
         if id(value) in seen:  # shared in memory: stored once, shared again on load
-            return {"__ref__": seen[id(value)]}
-        seen[id(value)] = len(seen)  # numbered in pre-order, as `_decode` numbers them
+            return {"__ref__": seen[id(value)][0]}
+        # numbered in pre-order, as `_decode` numbers them; held, so no other object takes its id
+        seen[id(value)] = (len(seen), value)
         fields = {k: _encode(v, arrays, seen, types) for k, v in _fields(value).items()}
         return {"__type__": type(value).__name__, "fields": fields}
     if isinstance(value, np.ndarray):
@@ -118,11 +119,12 @@ def _types(extra_types: Iterable[type]) -> dict[str, type]:
 def _pack(arrays: list[np.ndarray]) -> tuple[dict[str, np.ndarray], list[list]]:
     """({dtype name: one flat buffer}, per array [dtype name, start, shape]) for `_unpack`."""
     buffers: dict[str, list[np.ndarray]] = {}
+    sizes: dict[str, int] = {}
     table = []
     for a in arrays:
-        parts = buffers.setdefault(a.dtype.str, [])
-        start = sum(p.size for p in parts)
-        parts.append(np.ascontiguousarray(a).reshape(-1))
+        start = sizes.get(a.dtype.str, 0)
+        buffers.setdefault(a.dtype.str, []).append(np.ascontiguousarray(a).reshape(-1))
+        sizes[a.dtype.str] = start + a.size
         table.append([a.dtype.str, start, list(a.shape)])
     return {k: np.concatenate(v) for k, v in buffers.items()}, table
 
@@ -143,7 +145,7 @@ def save_database(
 ) -> None:
     """Write db (and named extras made of extra_types, see the module doc) to path."""
     arrays: list[np.ndarray] = []
-    seen: dict[int, int] = {}
+    seen: dict[int, tuple] = {}
     types = _types(extra_types)
     tree = _encode(db, arrays, seen, types)  # first: the extras refer to its objects, numbered after it
     extra_trees = {name: _encode(value, arrays, seen, types) for name, value in (extras or {}).items()}
