@@ -181,3 +181,70 @@ def test_baked_precomputation_splices_bit_for_bit_and_is_not_recomputed(builtin_
     with monkeypatch.context() as patch:
         patch.setattr(splicer_module, "_code_digest", lambda: "other code")
         assert not Splicer(db, precomputed=extras["splicer"]).reused_precomputation
+
+
+def test_a_precomputation_of_another_database_is_not_reused(builtin_db):
+    import dataclasses
+
+    from motionsplice.method.splicer import Splicer
+
+    precomputed = Splicer(builtin_db).precomputation()
+    other = dataclasses.replace(builtin_db, name="another")  # same clips, another database
+    assert not Splicer(other, precomputed=precomputed).reused_precomputation
+    assert Splicer(builtin_db, precomputed=precomputed).reused_precomputation
+
+
+def test_an_extra_that_no_longer_decodes_is_left_out_and_the_database_loads(builtin_db, tmp_path):
+    """An archive baked by older code whose types have changed since: its database still loads, the
+    extra is dropped (the splicer then computes its precomputation again), no error."""
+    import json
+
+    from motionsplice.data.archive import load_archive
+    from motionsplice.method.splicer import PRECOMPUTATION_TYPES, Splicer
+
+    path = tmp_path / "baked.npz"
+    save_database(builtin_db, path, {"splicer": Splicer(builtin_db).precomputation()}, PRECOMPUTATION_TYPES)
+    with np.load(path) as data:
+        members = {k: data[k] for k in data.files}
+    header = json.loads(members["header"].tobytes())
+    models = header["extras"]["splicer"]["fields"]["actions"]["__dict__"]
+    del models[0][1]["fields"]["peak_speed_mps"]  # a field the code now requires
+    members["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    np.savez_compressed(path, **members)
+    db, extras = load_archive(path, PRECOMPUTATION_TYPES)
+    assert extras == {} and db.locomotion.keys() == builtin_db.locomotion.keys()
+    assert not Splicer(db, precomputed=extras.get("splicer")).reused_precomputation
+
+
+def test_a_field_the_code_no_longer_has_keeps_later_references_right():
+    """Objects inside a dropped field still take their numbers: a reference after them resolves to
+    the object it named (not its neighbour)."""
+    import dataclasses
+
+    from motionsplice.data import archive
+
+    @dataclasses.dataclass
+    class Leaf:
+        value: int
+
+    @dataclasses.dataclass
+    class Pair:
+        gone: Leaf
+        kept: Leaf
+
+    @dataclasses.dataclass
+    class Root:
+        pair: Pair
+        again: Leaf
+
+    kept = Leaf(2)
+    arrays: list = []
+    tree = archive._encode(Root(Pair(Leaf(1), kept), kept), arrays, {}, archive._types((Leaf, Pair, Root)))
+
+    @dataclasses.dataclass
+    class NewPair:  # the same type after its field `gone` was removed
+        kept: Leaf
+
+    types = {**archive._types((Leaf, Root)), "Pair": NewPair}
+    root = archive._decode(tree, arrays, [], types)
+    assert root.again is root.pair.kept and root.again.value == 2

@@ -126,7 +126,7 @@ def test_weighted_average_is_markleys_mean_on_real_example_stacks(cmu_clips):
     clips = list(cmu_clips.values())
     worst = 0.0
     for clip in clips:
-        # four poses of one take a second apart: examples as far apart as a hull's corners
+        # four random poses of one take: examples as far apart as a hull's corners, or further
         frames = rng.choice(clip.num_frames, size=4, replace=False)
         q = clip.local_rot[frames]
         for _ in range(5):
@@ -138,3 +138,15 @@ def test_weighted_average_is_markleys_mean_on_real_example_stacks(cmu_clips):
     assert float(np.degrees(quat.angle_between(flat, exact)).max()) > 100 * max(worst, 1e-7)
     single = quat.weighted_average(q[:1], np.ones(1))
     np.testing.assert_allclose(single, quat.canonical(q[0]), atol=1e-12)
+
+
+def test_weighted_average_falls_back_where_the_iteration_has_not_converged():
+    """Nearly opposite examples with nearly equal weights (a close second eigenvalue): the power
+    iteration alone is a degree off; the mean is then eigh's. Negative weights go to eigh too."""
+    a = quat.from_rotvec(np.array([0.0, 0.0, 0.0]))
+    b = quat.from_rotvec(np.array([0.3, np.radians(179.5), 0.1]))
+    q = np.stack([np.broadcast_to(a, (3, 4)), np.broadcast_to(b, (3, 4))])  # three joints alike
+    w = np.array([0.52, 0.48])
+    np.testing.assert_allclose(quat.weighted_average(q, w), quat.weighted_average_eigh(q, w), atol=1e-12)
+    w = np.array([1.2, -0.2])
+    np.testing.assert_allclose(quat.weighted_average(q, w), quat.weighted_average_eigh(q, w), atol=1e-12)

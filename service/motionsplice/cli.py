@@ -403,9 +403,14 @@ def _bake(args: argparse.Namespace) -> int:
 
     db = load_database(args.data, root=args.root)
     # the splicer's precomputation beside it: a server starting from the archive skips that work
-    precomputed = Splicer(db).precomputation()
-    save_database(db, args.out, extras={"splicer": precomputed}, extra_types=PRECOMPUTATION_TYPES)
-    print(f"baked database {db.name!r} and its splicer precomputation to {args.out}")
+    try:
+        extras = {"splicer": Splicer(db).precomputation()}
+    except MotionspliceError as e:  # a database no splicer serves (no locomotion) still bakes
+        print(f"motionsplice bake: no splicer precomputation: {e}", file=sys.stderr)
+        extras = {}
+    save_database(db, args.out, extras=extras, extra_types=PRECOMPUTATION_TYPES)
+    what = "and its splicer precomputation " if extras else ""
+    print(f"baked database {db.name!r} {what}to {args.out}")
     return 0
 
 

@@ -71,7 +71,7 @@ def _few_poses_fk(steps, order, slot, root_pos, local_rot, offsets, rotations):
     off = (offsets.transpose(1, 0, 2)[order] if offsets.ndim == 3 else offsets[order][:, None])[..., None]
     pos = np.empty((len(order), local.shape[1], 3))
     pos[0] = root_pos
-    world_q = local.copy() if rotations else None
+    world_q = local if rotations else None  # `local` is already a copy (indexed by `order`)
     for start, stop, parent_slots in steps:
         parent = world[parent_slots]
         pos[start:stop] = pos[parent_slots] + (parent @ off[start:stop])[..., 0]

@@ -107,26 +107,38 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
 
 
 SQUARINGS = 4  # M^16: the mean to 1e-5 degrees on every real example stack (bench/quat_average.py)
+_CONVERGED = 1e-9  # |M v - (v.M v) v| below which v is taken as M's principal eigenvector
 
 
 def weighted_average(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Weighted mean of quaternions along axis 0: Markley's, the principal eigenvector of
-    M = sum w q q^T, by power iteration with M squared `SQUARINGS` times.
+    M = sum w q q^T (weights >= 0), for any spread (unlike a normalised linear sum).
 
-    q: (K, ..., 4), weights: (K,). Exact for any spread, unlike a normalised linear sum. The
-    iteration starts from M times the heaviest example, so the error shrinks as (second / first
-    eigenvalue)^17; a blend-sized call costs about half of numpy's `eigh` of M.
+    q: (K, ..., 4), weights: (K,). Power iteration with M squared `SQUARINGS` times, from M times
+    the heaviest example: the error shrinks as (second / first eigenvalue)^17, and a blend-sized
+    call costs 2.5x less than numpy's `eigh` of M. Where that has not converged (examples nearly
+    opposite with nearly equal weights: a close second eigenvalue), or for negative weights, the
+    mean is `weighted_average_eigh`'s.
     """
     q = np.asarray(q, dtype=float)
     w = np.asarray(weights, dtype=float)
+    if np.any(w < 0) or not w.sum() > 0:
+        return weighted_average_eigh(q, w)
     w = w / w.sum()  # M's eigenvalues in [0, 1], the largest >= 1/4: M^16 neither overflows nor vanishes
     columns = np.moveaxis(q, 0, -1)  # (..., 4, K)
     m = (columns * w) @ np.swapaxes(columns, -1, -2)  # (..., 4, 4)
     mean = (m @ q[int(np.argmax(w)), ..., None])[..., 0]
+    power = m
     for _ in range(SQUARINGS):
-        m = m @ m
-    mean = (m @ mean[..., None])[..., 0]
-    return canonical(mean / np.linalg.norm(mean, axis=-1, keepdims=True))
+        power = power @ power
+    mean = (power @ mean[..., None])[..., 0]
+    mean /= np.linalg.norm(mean, axis=-1, keepdims=True)
+    image = (m @ mean[..., None])[..., 0]
+    residual = image - np.sum(image * mean, axis=-1, keepdims=True) * mean
+    slow = np.linalg.norm(residual, axis=-1) > _CONVERGED
+    if np.any(slow):
+        mean[slow] = weighted_average_eigh(q[:, slow], w)
+    return canonical(mean)
 
 
 def weighted_average_eigh(q: np.ndarray, weights: np.ndarray) -> np.ndarray:

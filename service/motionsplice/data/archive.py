@@ -20,7 +20,9 @@ objects (a stack's skeleton is the database's), and reading the database alone s
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import logging
 import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -30,6 +32,8 @@ import numpy as np
 from motionsplice.core import body_partition, clip, footsteps, skeleton
 from motionsplice.data import database
 from motionsplice.errors import ManifestError
+
+log = logging.getLogger(__name__)
 
 FORMAT = "motionsplice-database/2"
 _READABLE = ("motionsplice-database/1", FORMAT)
@@ -107,8 +111,10 @@ def _decode(node, arrays, objects: list, types: Mapping[str, type] = _TYPES):
         )
         return objects[slot]
     known = {f.name for f in dataclasses.fields(cls)}
-    kwargs = {k: _decode(v, arrays, objects, types) for k, v in node["fields"].items() if k in known}
-    objects[slot] = cls(**kwargs)
+    # every field is decoded, the unknown ones too (then dropped): the objects inside them take their
+    # numbers, so later references still point at the right objects
+    decoded = {k: _decode(v, arrays, objects, types) for k, v in node["fields"].items()}
+    objects[slot] = cls(**{k: v for k, v in decoded.items() if k in known})
     return objects[slot]
 
 
@@ -137,6 +143,18 @@ def _unpack(buffers: dict[str, np.ndarray], table: list[list]) -> list[np.ndarra
     return out
 
 
+def database_digest(db: database.MotionDatabase) -> str:
+    """sha256 of everything a database holds (its archive tree and every array's bytes): what
+    tells work computed from one database from another's."""
+    arrays: list[np.ndarray] = []
+    tree = _encode(db, arrays, {})
+    digest = hashlib.sha256(json.dumps(tree, sort_keys=True).encode())
+    for a in arrays:
+        digest.update(f"{a.dtype.str}{a.shape}".encode())
+        digest.update(np.ascontiguousarray(a).data)
+    return digest.hexdigest()
+
+
 def save_database(
     db: database.MotionDatabase,
     path: str | os.PathLike,
@@ -148,7 +166,9 @@ def save_database(
     seen: dict[int, tuple] = {}
     types = _types(extra_types)
     tree = _encode(db, arrays, seen, types)  # first: the extras refer to its objects, numbered after it
-    extra_trees = {name: _encode(value, arrays, seen, types) for name, value in (extras or {}).items()}
+    # each extra numbered on its own after the database's objects: one left out on load (made by other
+    # code) does not shift the others' references
+    extra_trees = {name: _encode(value, arrays, dict(seen), types) for name, value in (extras or {}).items()}
     buffers, table = _pack(arrays)
     names = {dtype: f"buffer{i}" for i, dtype in enumerate(buffers)}
     header = json.dumps(
@@ -183,13 +203,21 @@ def load_archive(
     except (OSError, ValueError, KeyError) as e:
         raise ManifestError(f"{path}: cannot read database archive: {e}") from None
     objects: list = []
-    db = _decode(header["database"], arrays, objects)
+    try:
+        db = _decode(header["database"], arrays, objects)
+    except (TypeError, KeyError, IndexError, ValueError) as e:
+        raise ManifestError(f"{path}: cannot read database archive: {type(e).__name__}: {e}") from None
     if not isinstance(db, database.MotionDatabase):
         raise ManifestError(f"{path}: archive does not hold a motion database")
     extras: dict[str, object] = {}
     if extra_types is not None:
         types = _types(extra_types)
-        extras = {name: _decode(tree, arrays, objects, types) for name, tree in header.get("extras", {}).items()}
+        for name, tree in header.get("extras", {}).items():
+            try:
+                extras[name] = _decode(tree, arrays, list(objects), types)
+            except (ManifestError, TypeError, KeyError, IndexError, ValueError) as e:
+                # an extra is optional (a cache of work): one made by other code is left out, not fatal
+                log.warning("archive extra left out", extra={"archive": str(path), "extra": name, "error": str(e)})
     return db, extras
 
 

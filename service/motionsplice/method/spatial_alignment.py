@@ -218,9 +218,9 @@ def character_point_cloud(clip: Clip, partition: BodyPartition, cloud: str = "to
     joints = upper_body_joints(partition, cloud)
     base = base_joint(partition)
     # FK along the chains the cloud and the heading read only (the hips', the torso's: about half
-    # of a rig's joints), scattered where character_frame looks for them
+    # of a rig's joints), scattered where character_frame looks for them (NaN elsewhere: loud if read)
     needed = np.unique(np.concatenate([joints, [base], hip_joints(partition, clip.skeleton.parents)]))
-    pos = np.zeros((clip.num_frames, clip.skeleton.num_joints, 3))
+    pos = np.full((clip.num_frames, clip.skeleton.num_joints, 3), np.nan)
     pos[:, needed] = clip.joint_transforms(needed, rotations=False)[0]
     _, heading = character_frame(clip, partition, positions=pos)
     rel = pos[:, joints] - pos[:, base, None]

@@ -57,6 +57,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+import scipy
 
 from motionsplice.core import quat
 from motionsplice.core.body_partition import hip_joints, partition_skeleton
@@ -70,6 +71,7 @@ from motionsplice.core.clip import (
     transformed,
 )
 from motionsplice.core.kinematics import chain_transforms
+from motionsplice.data.archive import database_digest
 from motionsplice.data.database import MotionDatabase
 from motionsplice.errors import RequestError, UnreachableTargetError
 from motionsplice.method.action_space import ActionSpace, DegenerateActionSpaceError
@@ -260,18 +262,26 @@ PRECOMPUTATION_TYPES = (
 
 
 @lru_cache(maxsize=1)
-def _code_digest() -> str:
-    """sha256 of the motion core's and the method's sources: what a precomputation depends on."""
-    digest = hashlib.sha256()
+def _code_digest() -> str | None:
+    """sha256 of the motion core's and the method's sources and of numpy's and scipy's versions:
+    the code a precomputation depends on; None where the sources cannot be read (a zipped or
+    compiled-only install: nothing is then reused)."""
+    digest = hashlib.sha256(f"numpy {np.__version__} scipy {scipy.__version__}".encode())
     package = Path(__file__).resolve().parents[1]
-    for folder in ("core", "method"):
-        for path in sorted((package / folder).glob("*.py")):
-            digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    sources = [path for folder in ("core", "method") for path in sorted((package / folder).glob("*.py"))]
+    if not sources:
+        return None
+    for path in sources:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()
 
 
-def precomputation_fingerprint(modes: SpliceModes) -> str:
-    return hashlib.sha256(f"{_code_digest()} {modes!r}".encode()).hexdigest()
+def precomputation_fingerprint(db: MotionDatabase, modes: SpliceModes) -> str | None:
+    """What a precomputation was made from: the code, the modes and the database (None: unknown)."""
+    code = _code_digest()
+    if code is None:
+        return None
+    return hashlib.sha256(f"{code} {modes!r} {database_digest(db)}".encode()).hexdigest()
 
 
 # -- what a splice's stages return ----------------------------------------------------------------------
@@ -397,9 +407,9 @@ class Splicer:
         self.base_height_m = db.standing_height_m()  # what character heights scale from
         self._trunk = np.asarray(self.partition.trunk, dtype=np.int64)
         self._base_joint = base_joint(self.partition)
-        self._fingerprint = precomputation_fingerprint(modes)
-        # a precomputation from other code or modes would be silently wrong: it is computed again
-        self.reused_precomputation = precomputed is not None and precomputed.fingerprint == self._fingerprint
+        self._fingerprint: str | None = None
+        # a precomputation from other code, modes or data would be silently wrong: it is computed again
+        self.reused_precomputation = precomputed is not None and precomputed.fingerprint == self.fingerprint()
         if self.reused_precomputation:
             self.alignments = precomputed.alignments
             self.trunk_weights: TrunkWeights = precomputed.trunk_weights
@@ -413,9 +423,15 @@ class Splicer:
         self._views[1.0] = self._build_view(1.0, db, None, models)
         self._views[1.0].own_hulls = True
 
+    def fingerprint(self) -> str | None:
+        """`precomputation_fingerprint` of this Splicer's database and modes (computed once: 50 ms)."""
+        if self._fingerprint is None:
+            self._fingerprint = precomputation_fingerprint(self.db, self.modes) or ""
+        return self._fingerprint or None
+
     def precomputation(self) -> Precomputation:
         """What this Splicer computed from its database (see `Precomputation`)."""
-        return Precomputation(self._fingerprint, self.alignments, self.trunk_weights, self._views[1.0].actions)
+        return Precomputation(self.fingerprint() or "", self.alignments, self.trunk_weights, self._views[1.0].actions)
 
     # -- public helpers ------------------------------------------------------------------------
     @property
