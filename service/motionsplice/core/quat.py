@@ -116,7 +116,7 @@ def weighted_average(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
 
     q: (K, ..., 4), weights: (K,). Power iteration with M squared `SQUARINGS` times, from M times
     the heaviest example: the error shrinks as (second / first eigenvalue)^17, and a blend-sized
-    call costs 2.5x less than numpy's `eigh` of M. Where that has not converged (examples nearly
+    call costs half of numpy's `eigh` of M. Where that has not converged (examples nearly
     opposite with nearly equal weights: a close second eigenvalue), or for negative weights, the
     mean is `weighted_average_eigh`'s.
     """
