@@ -51,7 +51,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
 
 from motionsplice.core import quat
 from motionsplice.core.body_partition import BodyPartition, hip_joints
@@ -758,6 +757,8 @@ def inverse_blend(
     as soon as an evaluation meets the convergence test. ``iterations`` is SLSQP's; every
     evaluation (finite-difference gradients included) is in ``history_m`` and ``evaluations``.
     """
+    from scipy.optimize import minimize  # here: 0.15 s of a server's start, for a solver not the default
+
     started = time.perf_counter()
     target, count = _prepare(space, evaluator, target)
     track = _Tracker(target, tolerance, min_error_m)

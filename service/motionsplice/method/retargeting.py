@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from motionsplice.core.clip import Clip
@@ -145,6 +144,8 @@ class CommonReachable:
 
 def common_reachable(space_a, space_b) -> CommonReachable:
     """Exact intersection of two convex goal hulls (ActionSpace or (N, 3) points) by half-spaces."""
+    from scipy.optimize import linprog  # here: scipy.optimize is 0.15 s of a server's start, which never calls this
+
     eq = np.concatenate([ConvexHull(_vertices(space_a)).equations, ConvexHull(_vertices(space_b)).equations])
     # Chebyshev centre: the interior point deepest inside every facet (maximise r with n.x + d + r <= 0)
     norms = np.linalg.norm(eq[:, :3], axis=1)
