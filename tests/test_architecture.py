@@ -18,3 +18,11 @@ def test_import_contracts_hold():
     proc = subprocess.run([str(lint), "--no-cache"], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "BROKEN" not in proc.stdout and proc.stdout.count("KEPT") == 4, proc.stdout
+
+
+def test_a_server_start_does_not_import_what_only_other_solvers_use():
+    """scipy.optimize (0.15 s of a start) serves only solvers a server never calls by default."""
+    script = "import sys, motionsplice.cli, motionsplice.server.app; print('scipy.optimize' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "False"
