@@ -29,6 +29,7 @@ measured in worker processes alternating between this checkout and DIR's `servic
 code, same machine load), medians and the ratio.
 
 Run: .venv/bin/python bench/splicer.py [--runs 15] [--compare /tmp/main]   -> table, bench/out/splicer.json
+     .venv/bin/python bench/splicer.py --profile   -> cProfile of walk_both (nothing written)
 """
 
 from __future__ import annotations
@@ -174,6 +175,23 @@ def height_cycle(db, heights: list[float]) -> dict:
     }
 
 
+def profile_walk_both(splices: int = 10, top: int = 15) -> None:
+    """cProfile of walk_both (after a warm-up): total and the functions with the most own time."""
+    import cProfile
+    import pstats
+
+    fn = _cases(Splicer(build_builtin_database()))["walk_both"]
+    fn()
+    profiler = cProfile.Profile()
+    profiler.enable()
+    for _ in range(splices):
+        fn()
+    profiler.disable()
+    stats = pstats.Stats(profiler)
+    print(f"walk_both x {splices} under cProfile: {stats.total_tt:.3f} s, {stats.total_calls} calls")
+    stats.sort_stats("tottime").print_stats(top)
+
+
 def _worker(runs: int, heights: int) -> None:
     """One side of --compare: walk_both and the height cycle, JSON on stdout."""
     db = build_builtin_database()
@@ -259,9 +277,13 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="--compare: alternating worker pairs")
     parser.add_argument("--heights", type=int, default=len(HEIGHTS), help="heights in the cycle (at most 100)")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--profile", action="store_true", help="only cProfile 10 walk_both splices: top 15 by own time")
     args = parser.parse_args()
     if args.worker:
         _worker(args.runs, args.heights)
+        return
+    if args.profile:
+        profile_walk_both()
         return
     t0 = time.perf_counter()
     db = build_builtin_database()

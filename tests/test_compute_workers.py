@@ -234,7 +234,13 @@ def test_a_client_with_a_queue_of_jobs_delays_another_clients_job_by_one_turn_at
     assert asyncio.run(main()) == ["a0", "b0", "a1", "a2", "a3"]
 
 
-def test_a_waiting_job_that_is_cancelled_gives_its_turn_on():
+@pytest.mark.parametrize("left_before_the_release", [True, False])
+def test_a_waiting_job_that_is_cancelled_gives_its_turn_on(left_before_the_release):
+    """A cancelled waiter's turn goes to the next one, whether its task has left the queue by the
+    release or not yet: its turn is cancelled at once, the task leaves only on its next step, and a
+    release in between (a job ending in the same loop turn, as at a shutdown) must skip it, not fail
+    to hand it the slot (asyncio's InvalidStateError, logged at a SIGTERM in a full run)."""
+
     async def main():
         slots = FairSlots(1)
         await slots.acquire("a")
@@ -242,27 +248,8 @@ def test_a_waiting_job_that_is_cancelled_gives_its_turn_on():
         staying = asyncio.ensure_future(slots.acquire("c"))
         await asyncio.sleep(0)
         leaving.cancel()
-        await asyncio.sleep(0)
-        slots.release("a")
-        await asyncio.wait_for(staying, 1)
-        slots.release("c")
-        return slots.free, slots.running, slots.waiting
-
-    assert asyncio.run(main()) == (1, {}, {})
-
-
-def test_a_slot_freed_while_a_waiter_is_being_cancelled_goes_to_the_next_one():
-    """The waiter's turn is cancelled at once, its task leaves the queue only on its next step: a
-    release in between (a job ending in the same loop turn, as at a shutdown) skips it, rather than
-    failing to hand it the slot (asyncio's InvalidStateError, logged at a SIGTERM in a full run)."""
-
-    async def main():
-        slots = FairSlots(1)
-        await slots.acquire("a")
-        leaving = asyncio.ensure_future(slots.acquire("b"))
-        staying = asyncio.ensure_future(slots.acquire("c"))
-        await asyncio.sleep(0)
-        leaving.cancel()  # b's turn is cancelled now; b's task has not run its handler yet
+        if left_before_the_release:
+            await asyncio.sleep(0)
         slots.release("a")
         await asyncio.wait_for(staying, 1)
         with contextlib.suppress(asyncio.CancelledError):

@@ -53,7 +53,7 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -407,9 +407,8 @@ class Splicer:
         self.base_height_m = db.standing_height_m()  # what character heights scale from
         self._trunk = np.asarray(self.partition.trunk, dtype=np.int64)
         self._base_joint = base_joint(self.partition)
-        self._fingerprint: str | None = None
         # a precomputation from other code, modes or data would be silently wrong: it is computed again
-        self.reused_precomputation = precomputed is not None and precomputed.fingerprint == self.fingerprint()
+        self.reused_precomputation = precomputed is not None and precomputed.fingerprint == self.fingerprint
         if self.reused_precomputation:
             self.alignments = precomputed.alignments
             self.trunk_weights: TrunkWeights = precomputed.trunk_weights
@@ -423,15 +422,14 @@ class Splicer:
         self._views[1.0] = self._build_view(1.0, db, None, models)
         self._views[1.0].own_hulls = True
 
+    @cached_property
     def fingerprint(self) -> str | None:
         """`precomputation_fingerprint` of this Splicer's database and modes (computed once: 50 ms)."""
-        if self._fingerprint is None:
-            self._fingerprint = precomputation_fingerprint(self.db, self.modes) or ""
-        return self._fingerprint or None
+        return precomputation_fingerprint(self.db, self.modes)
 
     def precomputation(self) -> Precomputation:
         """What this Splicer computed from its database (see `Precomputation`)."""
-        return Precomputation(self.fingerprint() or "", self.alignments, self.trunk_weights, self._views[1.0].actions)
+        return Precomputation(self.fingerprint or "", self.alignments, self.trunk_weights, self._views[1.0].actions)
 
     # -- public helpers ------------------------------------------------------------------------
     @property
