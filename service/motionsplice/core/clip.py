@@ -196,8 +196,8 @@ def heading_from_hips(left_hip: np.ndarray, right_hip: np.ndarray) -> np.ndarray
     orientation). Broadcasts over leading axes.
     """
     left = np.asarray(left_hip, dtype=float) - np.asarray(right_hip, dtype=float)
-    forward = np.cross(left, np.array([0.0, 1.0, 0.0]))
-    return np.arctan2(forward[..., 0], forward[..., 2])
+    # forward = left x (0, 1, 0) = (-left_z, 0, left_x), written out (np.cross costs 40 us a call)
+    return np.arctan2(-left[..., 2], left[..., 0])
 
 
 def character_frame_from_hips(root_pos, left_hip, right_hip) -> tuple[np.ndarray, np.ndarray]:
@@ -445,7 +445,7 @@ def _seam_ramps(count: int, blend: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _rotvec_delta(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation vector of a * conj(b) (the rotation taking b to a, in world axes)."""
-    return quat.to_rotvec(quat.canonical(quat.mul(a, quat.conj(quat.align_hemisphere(b, a)))))
+    return quat.to_rotvec(quat.mul(a, quat.conj(quat.align_hemisphere(b, a))))
 
 
 def close_cycle(clip: Clip, partition=None, blend_frames: int | None = None) -> Clip:

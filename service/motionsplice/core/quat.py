@@ -219,8 +219,10 @@ def yaw(q: np.ndarray) -> np.ndarray:
 def from_yaw(angle_rad: np.ndarray | float) -> np.ndarray:
     """Rotation about +Y by angle (radians); 0 faces +Z, +pi/2 faces +X."""
     a = np.asarray(angle_rad, dtype=float) * 0.5
-    z = np.zeros_like(a)
-    return np.stack([z, np.sin(a), z, np.cos(a)], axis=-1)
+    out = np.zeros((*a.shape, 4))
+    out[..., 1] = np.sin(a)
+    out[..., 3] = np.cos(a)
+    return out
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -119,7 +119,7 @@ class Tracking:
 
 
 def _limit(q: np.ndarray, max_rad: float) -> tuple[np.ndarray, np.ndarray]:
-    rv = quat.to_rotvec(quat.canonical(q))
+    rv = quat.to_rotvec(q)  # the w >= 0 sign: to_rotvec's own
     angle = np.linalg.norm(rv, axis=-1)
     scale = np.where(angle > max_rad, max_rad / np.maximum(angle, 1e-12), 1.0)
     return quat.from_rotvec(rv * scale[..., None]), angle > max_rad

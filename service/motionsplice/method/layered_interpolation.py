@@ -122,7 +122,7 @@ class TrunkWeights:
 def trunk_deviation(rot: np.ndarray, base: np.ndarray) -> np.ndarray:
     """Rotation vector (radians) of base^-1 * rot, per joint: the DOFs of eq. 1. Broadcasts."""
     rel = quat.mul(quat.conj(np.asarray(base, dtype=float)), np.asarray(rot, dtype=float))
-    return quat.to_rotvec(quat.canonical(rel))
+    return quat.to_rotvec(rel)  # to_rotvec takes the w >= 0 sign itself
 
 
 def from_deviation(base: np.ndarray, deviation: np.ndarray) -> np.ndarray:
@@ -320,15 +320,35 @@ def layer_deviations(
         raise RequestError(f"trunk weights of mode {weights.mode!r} carry no weight arrays")
     if weights.w_left.shape != d_left.shape[-2:]:
         raise RequestError(f"trunk weights are {weights.w_left.shape}, the layers' DOFs {d_left.shape[-2:]}")
-    w_left, w_right = weights.w_left, weights.w_right
     frames = d_left.shape[0] if d_left.ndim == 3 else 1
-    a_left = _activity(left_activity, frames, "left_activity")
-    a_right = _activity(right_activity, frames, "right_activity")
+    w_left, w_right = _gated(
+        weights,
+        _activity(left_activity, frames, "left_activity"),
+        _activity(right_activity, frames, "right_activity"),
+    )
+    return w_left * d_left + w_right * d_right
+
+
+def _gated(weights: TrunkWeights, a_left, a_right) -> tuple[np.ndarray, np.ndarray]:
+    w_left, w_right = weights.w_left, weights.w_right
     if a_right is not None:
         w_left = w_left + (1.0 - w_left) * (1.0 - a_right)
     if a_left is not None:
         w_right = w_right + (1.0 - w_right) * (1.0 - a_left)
-    return w_left * d_left + w_right * d_right
+    return w_left, w_right
+
+
+def layer_weights(
+    weights: TrunkWeights, left_activity: float, right_activity: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(w_left, w_right), each (T, 3): the weights `layer_deviations` gives the layers while the
+    hands act this much, for many deviations at one moment (`w_left * dL + w_right * dR`, the same
+    numbers); None for "influence", whose weights follow the deviations themselves."""
+    if weights.mode == "influence":
+        return None
+    if weights.w_left is None or weights.w_right is None:
+        raise RequestError(f"trunk weights of mode {weights.mode!r} carry no weight arrays")
+    return _gated(weights, float(left_activity), float(right_activity))
 
 
 def layer_trunk(

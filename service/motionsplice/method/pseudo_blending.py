@@ -364,8 +364,8 @@ class ApexEvaluator:
         # the apex and the reference pose in one average (each joint's mean is its own)
         n = len(self._blended)
         both = blend_rotations(self._apex_and_reference[active], w[active])
-        joints = self.stack.skeleton.num_joints
-        apex = np.broadcast_to(quat.IDENTITY, (joints, 4)).copy()
+        apex = np.zeros((self.stack.skeleton.num_joints, 4))
+        apex[:, 3] = 1.0  # the identity where nothing is blended
         reference = apex.copy()
         apex[self._blended] = both[:n]
         reference[self._blended] = both[n:]

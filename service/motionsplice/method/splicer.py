@@ -85,6 +85,7 @@ from motionsplice.method.layered_interpolation import (
     fit_trunk_weights,
     from_deviation,
     layer_deviations,
+    layer_weights,
     trunk_deviation,
 )
 from motionsplice.method.pseudo_blending import (
@@ -1071,14 +1072,26 @@ class Splicer:
         weights = self.trunk_weights
         base_slot = int(np.nonzero(trunk == base)[0][0])
         activity = 0.0 if other is None else float(other.activity)
+        # the other hand's layer at this frame, and eq. 1's weights of both layers here (the
+        # activities are fixed for every candidate blend): worked out once, not per candidate
+        their_trunk = np.zeros((len(trunk), 3)) if other is None else other.trunk_delta * activity
+        their_turn = np.zeros(3) if other is None else other.pelvis_turn * activity
+        gates = layer_weights(weights, 1.0, activity) if hand == "left" else layer_weights(weights, activity, 1.0)
 
-        def layered(own: np.ndarray, theirs: np.ndarray | None) -> np.ndarray:
-            n = len(own)
-            theirs = np.zeros_like(own) if theirs is None else np.broadcast_to(theirs * activity, own.shape)
-            ones, other_a = np.ones(n), np.full(n, activity)
+        def layered(own: np.ndarray, theirs: np.ndarray, slot=slice(None)) -> np.ndarray:
+            """Eq. 1 of this hand's deviations `own` (n, T, 3) and the other's (T, 3) (as
+            `layer_deviations` with these activities); slot picks trunk joints of the weights."""
+            if gates is None:  # "influence": weights from the deviations themselves
+                theirs = np.broadcast_to(theirs, own.shape)
+                n = len(own)
+                ones, other_a = np.ones(n), np.full(n, activity)
+                if hand == "left":
+                    return layer_deviations(own, theirs, weights, ones, other_a)
+                return layer_deviations(theirs, own, weights, other_a, ones)
+            w_left, w_right = gates[0][slot], gates[1][slot]
             if hand == "left":
-                return layer_deviations(own, theirs, weights, ones, other_a)
-            return layer_deviations(theirs, own, weights, other_a, ones)
+                return w_left * own + w_right * theirs
+            return w_left * theirs + w_right * own
 
         def pose(apex: np.ndarray, reference: np.ndarray) -> np.ndarray:
             out = np.array(apex, dtype=float, copy=True)
@@ -1090,14 +1103,10 @@ class Splicer:
                 own_rot = out[..., trunk, :].reshape(n, len(trunk), 4).copy()
                 own_rot[:, base_slot] = quat.mul(qr, own_rot[:, base_slot])
                 own = trunk_deviation(own_rot, loco_trunk)
-            d = layered(own, None if other is None else other.trunk_delta)
-            trunk_rot = from_deviation(loco_trunk, d)
+            trunk_rot = from_deviation(loco_trunk, layered(own, their_trunk))
             if additive:
                 turn = pelvis_turn(out[..., 0, :].reshape(n, 4), reference[..., 0, :].reshape(n, 4))
-                both = layered(
-                    np.repeat(turn[:, None], len(trunk), axis=1),
-                    None if other is None else np.broadcast_to(other.pelvis_turn, (len(trunk), 3)),
-                )[:, base_slot]
+                both = layered(turn[:, None], their_turn, slice(base_slot, base_slot + 1))[:, 0]
                 trunk_rot[:, base_slot] = carry_pelvis_turn(
                     np.broadcast_to(root_rot, (n, 4)),
                     np.broadcast_to(quat.IDENTITY, (n, 4)),
@@ -1540,7 +1549,7 @@ def pelvis_turn(pelvis: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """
     heading = quat.yaw(reference)
     turn = quat.mul(quat.mul(quat.conj(heading), pelvis), quat.mul(quat.conj(reference), heading))
-    return quat.to_rotvec(quat.canonical(turn))
+    return quat.to_rotvec(turn)  # to_rotvec takes the w >= 0 sign itself
 
 
 def carry_pelvis_turn(pelvis: np.ndarray, headings: np.ndarray, turn: np.ndarray, base_local: np.ndarray) -> np.ndarray:
