@@ -66,7 +66,7 @@ def transition_time_s(x0: np.ndarray, v0: np.ndarray, duration_s: float | np.nda
 
 
 def _rotvec(q: np.ndarray) -> np.ndarray:
-    return quat.to_rotvec(quat.canonical(q))
+    return quat.to_rotvec(q)  # to_rotvec takes the w >= 0 sign itself
 
 
 def rotation_offsets(prev: np.ndarray, new: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -132,6 +132,10 @@ def inertialize_rotations(
     t1 = transition_time_s(angle, np.sum(w0 * axis, axis=-1), duration_s)[:, None]  # (J, 1)
     a0 = alpha0 if match_acceleration else (-8.0 * w0 * t1 - 20.0 * r0) / t1**2
     coeffs = decay_coefficients(r0, w0, a0, t1)  # (6, J, 3)
+    # the offset is gone after the longest t1: B itself from there on, only the frames before change
     t = np.arange(len(new)) / fps
-    x = decay(coeffs[:, None], t[:, None, None], t1[None])  # (F, J, 3)
-    return quat.mul(quat.from_rotvec(x), new), t1[:, 0]
+    decaying = int(np.count_nonzero(t < t1.max()))
+    x = decay(coeffs[:, None], t[:decaying, None, None], t1[None])  # (F', J, 3)
+    out = new.copy()
+    out[:decaying] = quat.mul(quat.from_rotvec(x), new[:decaying])
+    return out, t1[:, 0]
