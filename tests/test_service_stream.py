@@ -216,6 +216,28 @@ def test_stop_ends_the_stream_early(live_server):
     assert rec.arrivals[-1] - rec.arrivals[0] < 1.0
 
 
+def _frames_sent_total(server, encoding: str) -> float:
+    for line in httpx.get(server.base_url + "/metrics").text.splitlines():
+        if line.startswith(f'motionsplice_ws_frames_sent_total{{encoding="{encoding}"}}'):
+            return float(line.rsplit(" ", 1)[1])
+    return 0.0
+
+
+def test_frames_sent_total_counts_every_frame_sent(live_server):
+    """The counter is added to in batches: a stream's last frames count too, stopped or not."""
+    before = _frames_sent_total(live_server, "json")
+    whole = stream(live_server, start_message(REQUEST, pace="asap"))
+
+    async def stop_at_10(ws, record):
+        if record.frames[-1]["seq"] == 10:
+            await ws.send(json.dumps({"type": "stop"}))
+
+    stopped = stream(live_server, start_message(LONG, pace="realtime"), on_frame=stop_at_10)
+    assert whole.end["frames_sent"] == whole.header["frame_count"] and stopped.end["reason"] == "stopped"
+    sent = whole.end["frames_sent"] + stopped.end["frames_sent"]
+    assert _frames_sent_total(live_server, "json") - before == sent
+
+
 # -- malformed clients: an error message, a close code with a reason, and everyone else served ----
 BAD_STARTS = [
     ("not json", 1003, "invalid_json"),

@@ -63,6 +63,9 @@ START_TIMEOUT_S = 10.0
 # Realtime keeps at most this many frames queued: a newer frame replaces the oldest.
 REALTIME_QUEUE_FRAMES = 2
 CONTROL_SEND_TIMEOUT_S = 1.0
+# Frames a stream sends between additions to motionsplice_ws_frames_sent_total (a second at 60 fps;
+# the rest when it ends): the counter's lock was a few percent of a busy server's time per frame
+SENT_COUNTER_BATCH = 60
 CLOSE_ABNORMAL = 1006  # never sent: what a stream counts as when the client vanished
 # Client messages per second per stream (bucket of 2x): updates coalesce, so only a flood passes this.
 CLIENT_MESSAGES_PER_S = 200.0
@@ -426,9 +429,10 @@ class StreamSession:
         while seq < self.frames.count and not self.stop_event.is_set():
             due = t0 + (seq - self.from_seq) / self.frames.fps
             if realtime:
+                # one yield per frame lets the sender take the last one: drops must mean a slow
+                # client, not a busy producer (a stop is noticed within one frame below)
                 delay = due - self.loop.time()
-                if delay > 0:
-                    await asyncio.sleep(delay)  # a stop is noticed within one frame below
+                await asyncio.sleep(delay if delay > 0 else 0)
             while self.pending_from is not None and seq >= self.pending_from:
                 await self.installed.wait()
             if self.stop_event.is_set():
@@ -442,8 +446,6 @@ class StreamSession:
                 if dropped:
                     self.frames_dropped += dropped
                     self.metrics.frames_dropped.inc(dropped)
-                # Let the sender take it: drops must mean a slow client, not a busy producer.
-                await asyncio.sleep(0)
             else:
                 await self.out.put_frame_waiting(item)
             seq += 1
@@ -462,16 +464,23 @@ class StreamSession:
 
     async def send_loop(self) -> None:
         sent_counter = self.metrics.frames_sent.labels(self.start.encoding.value)
-        while True:
-            item = await self.out.get()
-            if item.kind == "end":
-                await self._send(Outgoing("control", dumps(self.end_message())))
-                return
-            await self._send(item)
-            if item.kind == "frame":
-                self.frames_sent += 1
-                sent_counter.inc()
-                self.metrics.send_latency.observe(max(0.0, self.loop.time() - item.since))
+        counted = 0  # frames already in the counter: it is added to once a second, and at the end
+        try:
+            while True:
+                item = await self.out.get()
+                if item.kind == "end":
+                    await self._send(Outgoing("control", dumps(self.end_message())))
+                    return
+                await self._send(item)
+                if item.kind == "frame":
+                    self.frames_sent += 1
+                    self.metrics.send_latency.observe(max(0.0, self.loop.time() - item.since))
+                    if self.frames_sent - counted >= SENT_COUNTER_BATCH:
+                        sent_counter.inc(self.frames_sent - counted)
+                        counted = self.frames_sent
+        finally:
+            if self.frames_sent > counted:
+                sent_counter.inc(self.frames_sent - counted)
 
     async def _send(self, item: Outgoing) -> None:
         self.sending_since = self.loop.time()
