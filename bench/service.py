@@ -2,7 +2,11 @@
 
 - POST /v1/splices latency (p50/p99) at 1, 8 and 32 concurrent clients, for
   (a) the same request again (answered from the splice cache: the web layer's own cost) and
-  (b) distinct requests (each a fresh splice with a reaching hand, computed on the threadpool).
+  (b) distinct requests (each a fresh splice with a reaching hand, computed in the server's
+  compute worker processes).
+  The clients run in processes of at most 8 connections each (32: four processes), since one
+  asyncio httpx client saturates its own core first; at 32 the previous method, one client
+  process, is measured too in the same run ("one_client_process_at_32").
 - Websocket time to first frame (connect -> start -> header -> first frame), cached and fresh.
 
     .venv/bin/python bench/service.py            # writes bench/out/service.json
@@ -16,6 +20,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import multiprocessing as mp
 import os
 import platform
 import time
@@ -28,6 +33,7 @@ from bench_server import Server
 
 OUT = Path(__file__).resolve().parent / "out"
 BASE = {"locomotion": "walk", "duration_s": 3.0}
+CLIENTS_PER_PROCESS = 8
 
 
 def reachable_request(url: str) -> dict:
@@ -47,7 +53,8 @@ def shifted(request: dict, i: int) -> dict:
     return moved
 
 
-async def post_latencies(url: str, bodies: list[dict], concurrency: int) -> dict:
+async def _post_all(url: str, bodies: list[dict], concurrency: int) -> tuple[list[float], dict[int, int], float]:
+    """(latencies s, statuses, wall s) of POSTing bodies over `concurrency` connections of one client."""
     latencies: list[float] = []
     statuses: dict[int, int] = {}
     queue: asyncio.Queue = asyncio.Queue()
@@ -67,9 +74,44 @@ async def post_latencies(url: str, bodies: list[dict], concurrency: int) -> dict
         started = time.perf_counter()
         await asyncio.gather(*(worker() for _ in range(concurrency)))
         wall = time.perf_counter() - started
+    return latencies, statuses, wall
+
+
+def _client_process(url: str, bodies: list[dict], concurrency: int, start, results) -> None:
+    start.wait()  # every client process begins at once
+    results.put(asyncio.run(_post_all(url, bodies, concurrency)))
+
+
+def post_latencies(url: str, bodies: list[dict], concurrency: int, per_process: int = CLIENTS_PER_PROCESS) -> dict:
+    """POST latencies with `concurrency` requests in flight, from client processes of at most
+    `per_process` connections each: one asyncio httpx client saturates its own core first (32
+    connections in one process answered cached splices at half the rate and 6x the p99 of 4 x 8)."""
+    processes = max(1, -(-concurrency // per_process))
+    if processes == 1:
+        latencies, statuses, wall = asyncio.run(_post_all(url, bodies, concurrency))
+    else:
+        ctx = mp.get_context("fork")
+        start, results = ctx.Barrier(processes), ctx.Queue()
+        shares = [concurrency // processes + (i < concurrency % processes) for i in range(processes)]
+        workers = [
+            ctx.Process(target=_client_process, args=(url, bodies[i::processes], share, start, results))
+            for i, share in enumerate(shares)
+        ]
+        for w in workers:
+            w.start()
+        parts = [results.get(timeout=600) for _ in workers]
+        for w in workers:
+            w.join()
+        latencies = [t for part in parts for t in part[0]]
+        statuses: dict[int, int] = {}
+        for part in parts:
+            for code, n in part[1].items():
+                statuses[code] = statuses.get(code, 0) + n
+        wall = max(part[2] for part in parts)
     ms = np.array(latencies) * 1000
     return {
         "concurrency": concurrency,
+        "client_processes": processes,
         "requests": len(bodies),
         "statuses": {str(k): v for k, v in statuses.items()},
         "p50_ms": round(float(np.percentile(ms, 50)), 2),
@@ -110,20 +152,30 @@ def main() -> int:
     ws_url = url.replace("http", "ws") + "/v1/stream"
     try:
         request = reachable_request(url)
-        asyncio.run(post_latencies(url, [request], 1))  # warm the cache
+        post_latencies(url, [request], 1)  # warm the cache
         results = {"cached": [], "fresh": []}
         serial = 0
         for concurrency in (1, 8, 32):
-            results["cached"].append(asyncio.run(post_latencies(url, [request] * cached_n, concurrency)))
+            results["cached"].append(post_latencies(url, [request] * cached_n, concurrency))
             count = max(concurrency, 4 if args.quick else 8)
             bodies = [shifted(request, serial + i) for i in range(count)]
             serial += count
-            results["fresh"].append(asyncio.run(post_latencies(url, bodies, concurrency)))
+            results["fresh"].append(post_latencies(url, bodies, concurrency))
             cached, fresh = results["cached"][-1], results["fresh"][-1]
             print(
                 f"c={concurrency:3d}  cached p50 {cached['p50_ms']:8.1f} ms p99 {cached['p99_ms']:8.1f} ms  |  "
                 f"fresh p50 {fresh['p50_ms']:8.1f} ms p99 {fresh['p99_ms']:8.1f} ms"
             )
+        # the previous method side by side: all 32 connections from one client process
+        one_process = {
+            "cached": post_latencies(url, [request] * cached_n, 32, per_process=32),
+            "fresh": post_latencies(url, [shifted(request, serial + i) for i in range(32)], 32, per_process=32),
+        }
+        serial += 32
+        print(
+            f"c= 32 from one client process: cached p99 {one_process['cached']['p99_ms']:.1f} ms, "
+            f"fresh p99 {one_process['fresh']['p99_ms']:.1f} ms"
+        )
         samples = 5 if args.quick else 15
         ttff_cached = asyncio.run(time_to_first_frame(ws_url, [request] * samples))
         ttff_fresh = asyncio.run(time_to_first_frame(ws_url, [shifted(request, 1000 + i) for i in range(samples)]))
@@ -138,6 +190,7 @@ def main() -> int:
         "with a reaching left hand, 3 s walk); websocket time to first frame",
         "request": request,
         "post_splices": results,
+        "one_client_process_at_32": one_process,
         "ws_time_to_first_frame": {"cached": ttff_cached, "fresh": ttff_fresh},
         "fresh_over_cached_p50_at_c1": round(results["fresh"][0]["p50_ms"] / results["cached"][0]["p50_ms"], 1),
         "machine": {
