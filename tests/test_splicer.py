@@ -595,6 +595,24 @@ def test_start_position_and_heading_place_the_motion(builtin):
     assert travel[0] > 1.5 and abs(travel[2]) < 0.1 * travel[0]  # heading 90 deg walks along +X
 
 
+def test_a_new_start_reuses_the_looped_locomotion(db, monkeypatch):
+    """Starts differ per character in a game: the locomotion is looped to a duration once and
+    placed at each start, with the same frames as a splicer that never saw another start."""
+    from motionsplice.core.clip import Clip
+
+    loops = []
+    loop_to = Clip.loop_to
+    monkeypatch.setattr(Clip, "loop_to", lambda clip, *a, **k: loops.append(a) or loop_to(clip, *a, **k))
+    splicer = Splicer(db)
+    starts = [StartPose((0.0, 0.0, 0.0), 0.0), StartPose((1.5, 0.0, -2.0), 30.0), StartPose((-4.0, 0.0, 7.0), -120.0)]
+    results = [splicer.splice(SpliceRequest("walk", 3.0, start=start)) for start in starts]
+    assert len(loops) == 1
+    alone = Splicer(db).splice(SpliceRequest("walk", 3.0, start=starts[2]))
+    assert np.array_equal(results[2].clip.local_rot, alone.clip.local_rot)
+    assert np.array_equal(results[2].clip.root_pos, alone.clip.root_pos)
+    assert results[1].clip.root_pos[0, [0, 2]] == pytest.approx([1.5, -2.0], abs=1e-9)
+
+
 def test_the_papers_modes_stay_selectable(paper):
     result = paper.splice(SpliceRequest("walk", 4.0, left=HandTask("drink", start_time_s=0.8)))
     modes = result.report["modes"]

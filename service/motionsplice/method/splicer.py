@@ -156,6 +156,7 @@ EARLIEST_LEAD_S = 0.2  # standing still, an action starts this soon
 FACING_WINDOW_S = 1.0  # about a gait cycle: the hips' sway averages out over it
 _VIEW_CACHE = 16  # heights kept
 _PLACED_CACHE = 32  # placed locomotion clips kept
+_LOOPED_CACHE = 8  # locomotion clips looped to a duration, each placed at any start
 _HULL_CACHE = 256  # splice hulls kept per view
 
 
@@ -419,6 +420,7 @@ class Splicer:
         self._lock = threading.Lock()
         self._views: OrderedDict[float, _View] = OrderedDict()
         self._placed: OrderedDict[tuple, Placement] = OrderedDict()
+        self._looped_clips: OrderedDict[tuple, Clip] = OrderedDict()
         models = precomputed.actions if self.reused_precomputation else None
         self._views[1.0] = self._build_view(1.0, db, None, models)
         self._views[1.0].own_hulls = True
@@ -725,17 +727,7 @@ class Splicer:
             if placed is not None:
                 self._placed.move_to_end(key)
                 return placed
-        loco = view.db.locomotion[request.locomotion]
-        src = loco.clip
-        if loco.loopable:
-            src = src.loop_to(request.duration_s, self.partition)
-        elif src.duration_s + 1e-9 < request.duration_s:
-            raise RequestError(
-                f"locomotion {request.locomotion!r} lasts {src.duration_s:.2f} s and does not loop; "
-                f"ask for at most that duration"
-            )
-        frames = int(np.floor(request.duration_s * src.fps + 1e-6)) + 1
-        src = src.slice(0, frames)
+        src = self._looped(view, request.locomotion, request.duration_s)
         # place by the locomotion's travel direction, not frame 0's hip heading: the hips twist
         # +-5 degrees or more in a gait cycle, which would send a walk off the requested line
         reference = self._reference_heading(view, request.locomotion)
@@ -749,6 +741,31 @@ class Splicer:
             while len(self._placed) > _PLACED_CACHE:
                 self._placed.popitem(last=False)
         return placed
+
+    def _looped(self, view: _View, locomotion: str, duration_s: float) -> Clip:
+        """The locomotion looped to the duration, before placing: shared by every start (a game's
+        characters start wherever they are; looping was two thirds of placing one)."""
+        key = (view.factor, locomotion, duration_s)
+        with self._lock:
+            looped = self._looped_clips.get(key)
+            if looped is not None:
+                self._looped_clips.move_to_end(key)
+                return looped
+        loco = view.db.locomotion[locomotion]
+        src = loco.clip
+        if loco.loopable:
+            src = src.loop_to(duration_s, self.partition)
+        elif src.duration_s + 1e-9 < duration_s:
+            raise RequestError(
+                f"locomotion {locomotion!r} lasts {src.duration_s:.2f} s and does not loop; "
+                f"ask for at most that duration"
+            )
+        looped = src.slice(0, int(np.floor(duration_s * src.fps + 1e-6)) + 1)
+        with self._lock:
+            self._looped_clips[key] = looped
+            while len(self._looped_clips) > _LOOPED_CACHE:
+                self._looped_clips.popitem(last=False)
+        return looped
 
     def _reference_heading(self, view: _View, locomotion: str) -> float:
         """Yaw (radians, 0 = +Z) the locomotion faces "on the whole", in its own clip's frame.
