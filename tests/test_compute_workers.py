@@ -258,3 +258,27 @@ def test_a_waiting_job_that_is_cancelled_gives_its_turn_on(left_before_the_relea
         return slots.free, slots.running, slots.waiting
 
     assert asyncio.run(main()) == (1, {}, {})
+
+
+def test_a_client_whose_last_waiter_is_cancelled_is_forgotten():
+    """FairSlots remembers when a client was last served only while it has jobs running or
+    waiting (bounded by those, not by every address seen): also when its last waiter gives up."""
+
+    async def main():
+        slots = FairSlots(1)
+        await slots.acquire("a")  # a runs
+        second = asyncio.ensure_future(slots.acquire("a"))  # a's next job waits ...
+        other = asyncio.ensure_future(slots.acquire("b"))  # ... and so does b's
+        await asyncio.sleep(0)
+        slots.release("a")  # b was never served: its turn first, a's job still waits
+        await asyncio.wait_for(other, 1)
+        remembered = "a" in slots._served
+        second.cancel()  # a gives up
+        with contextlib.suppress(asyncio.CancelledError):
+            await second
+        slots.release("b")
+        return remembered, slots._served, slots.waiting, slots.running, slots.free
+
+    remembered, served, waiting, running, free = asyncio.run(main())
+    assert remembered  # while a's job waited, its last turn counted
+    assert (served, waiting, running, free) == ({}, {}, {}, 1)

@@ -205,6 +205,8 @@ class FairSlots:
             queue.remove(turn)
             if not queue:
                 del self.waiting[client]
+                if client not in self.running:
+                    self._served.pop(client, None)  # idle now too: no longer remembered (bounded)
 
 
 class ComputeGate:
