@@ -323,12 +323,33 @@ def test_streams_of_one_splice_share_its_computation_and_its_encoded_frames(live
     records = asyncio.run(main())
     after = compute_counts(live_server)
     assert all(r.close_code == 1000 and len(r.frames) == r.header["frame_count"] for r in records)
-    # Six streams at once: one splice, and its frames encoded once per encoding.
+    # Six streams at once: one splice, and its frames encoded once per encoding (the first one's
+    # by the splice's own job)
     assert after["splice"] - before.get("splice", 0) == 1
-    assert after["format"] - before.get("format", 0) == 2
+    assert after["format"] - before.get("format", 0) == 1
     for r in records[1:]:
         for a, b in zip(records[0].frames, r.frames, strict=True):
             np.testing.assert_allclose(a["rot"], b["rot"], atol=2e-6)
+
+
+def test_a_new_streams_splice_and_frames_are_one_job(live_server):
+    """A stream of a new splice waits for one computation, not a splice and then its encoding;
+    a stream of a splice already made (here by POST) has its frames encoded, with the same frames."""
+    fresh = {**REQUEST, "duration_s": 2.4567}
+    before = compute_counts(live_server)
+    first = stream(live_server, start_message(fresh, encoding="binary"))
+    middle = compute_counts(live_server)
+    assert middle["splice"] - before.get("splice", 0) == 1
+    assert middle.get("format", 0) - before.get("format", 0) == 0
+    posted = {**REQUEST, "duration_s": 2.5678}
+    assert httpx.post(live_server.base_url + "/v1/splices", json=posted, timeout=60).status_code == 200
+    after_post = compute_counts(live_server)
+    second = stream(live_server, start_message(posted, encoding="binary"))
+    after = compute_counts(live_server)
+    assert after["splice"] - after_post["splice"] == 0 and after["format"] - after_post.get("format", 0) == 1
+    assert first.close_code == second.close_code == 1000
+    again = stream(live_server, start_message(fresh, encoding="binary", pace="asap"))
+    assert_same_frames(first.frames, again.frames)  # the frames the splice's job encoded, replayed from the cache
 
 
 def test_a_resume_whose_client_left_stops_replaying(live_server):

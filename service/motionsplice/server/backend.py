@@ -22,7 +22,7 @@ from motionsplice.method.request import Character, SpliceRequest
 from motionsplice.method.retargeting import height_scale
 from motionsplice.method.splicer import PRECOMPUTATION_TYPES, Splicer, SpliceResult
 
-from .frames import JSON_DECIMALS
+from .frames import JSON_DECIMALS, FrameData
 from .settings import Settings
 
 
@@ -41,6 +41,13 @@ class Backend:
     # -- splices ------------------------------------------------------------------------------
     def splice(self, request: SpliceRequest) -> SpliceResult:
         return self.splicer.splice(request)
+
+    def splice_and_frames(
+        self, request: SpliceRequest, positions: bool, binary: bool
+    ) -> tuple[SpliceResult, FrameData]:
+        """A splice and its frames encoded for a stream, in one job (one queue wait for a new stream)."""
+        result = self.splicer.splice(request)
+        return result, FrameData(result.clip, positions, binary)
 
     def resplice(
         self, request: SpliceRequest, previous: SpliceResult, from_frame: int, hand: str, target: Any

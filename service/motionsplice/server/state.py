@@ -80,16 +80,23 @@ class ServiceState:
         payload = {"db": self.require_backend().name, "request": request_to_json(request)}
         return encode_id(payload, self.settings.id_secret)
 
-    async def cached_splice(self, request: SpliceRequest, client: str) -> SpliceResult:
+    async def cached_splice(
+        self, request: SpliceRequest, client: str, frames_for: tuple[bool, bool] | None = None
+    ) -> SpliceResult:
         """The splice of a request: from the cache (splices are deterministic), else computed
-        (once for all who ask at the same time)."""
+        (once for all who ask at the same time). frames_for=(positions, binary): a stream's, whose
+        frames a new splice's job encodes too, into the frames cache (`cached_frames` then finds them)."""
         backend = self.require_backend()
-        return await self._cached(
-            self.cache,
-            self.splice_id(request),
-            lambda: self.compute("splice", client, backend.splice, request),
-            lambda result: int(result.clip.num_frames),
-        )
+        splice_id = self.splice_id(request)
+
+        async def make() -> SpliceResult:
+            if frames_for is None:
+                return await self.compute("splice", client, backend.splice, request)
+            result, frames = await self.compute("splice", client, backend.splice_and_frames, request, *frames_for)
+            self.frames_cache.put((splice_id, *frames_for), frames, frames.count)
+            return result
+
+        return await self._cached(self.cache, splice_id, make, lambda result: int(result.clip.num_frames))
 
     async def cached_frames(
         self, request: SpliceRequest, result: SpliceResult, client: str, positions: bool, binary: bool

@@ -220,8 +220,11 @@ async def open_stream(ws: WebSocket, state: ServiceState, start: StartMessage) -
     backend = state.require_backend()
     client = client_key(ws.scope)
     request = start.request
+    binary = start.encoding == Encoding.binary
     try:
-        result = await state.cached_splice(request, client)
+        # a new splice's frames come with it (one job), unless updates are replayed onto it
+        frames_for = None if start.resume is not None and start.resume.updates else (start.positions, binary)
+        result = await state.cached_splice(request, client, frames_for)
     except MotionspliceError as e:
         raise service_error(e) from e
     applied = 0
@@ -237,7 +240,6 @@ async def open_stream(ws: WebSocket, state: ServiceState, start: StartMessage) -
             request = with_target(request, hand, update.target)
             applied += 1
     from_seq = min(start.resume.from_seq, result.clip.num_frames) if start.resume else 0
-    binary = start.encoding == Encoding.binary
     if applied:  # frames no other stream has
         frames = await state.compute("format", client, FrameData, result.clip, start.positions, binary, from_seq)
     else:
