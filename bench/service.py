@@ -7,7 +7,8 @@
   The clients run in processes of at most 8 connections each (32: four processes), since one
   asyncio httpx client saturates its own core first; at 32 the previous method, one client
   process, is measured too in the same run ("one_client_process_at_32").
-- Websocket time to first frame (connect -> start -> header -> first frame), cached and fresh.
+- Websocket time to first frame (connect -> start -> header -> first frame), cached and fresh,
+  one stream at a time, and 16 fresh streams started at once.
 
     .venv/bin/python bench/service.py            # writes bench/out/service.json
     .venv/bin/python bench/service.py --quick    # fewer samples
@@ -133,8 +134,11 @@ async def first_frame_s(ws_url: str, request: dict) -> float:
     return elapsed
 
 
-async def time_to_first_frame(ws_url: str, requests: list[dict]) -> dict:
-    ms = np.array([await first_frame_s(ws_url, r) for r in requests]) * 1000
+async def time_to_first_frame(ws_url: str, requests: list[dict], at_once: bool = False) -> dict:
+    if at_once:  # every stream started together (a crowd of characters deciding at once)
+        ms = np.array(await asyncio.gather(*(first_frame_s(ws_url, r) for r in requests))) * 1000
+    else:
+        ms = np.array([await first_frame_s(ws_url, r) for r in requests]) * 1000
     return {
         "samples": len(ms),
         "p50_ms": round(float(np.median(ms)), 2),
@@ -179,9 +183,12 @@ def main() -> int:
         samples = 5 if args.quick else 15
         ttff_cached = asyncio.run(time_to_first_frame(ws_url, [request] * samples))
         ttff_fresh = asyncio.run(time_to_first_frame(ws_url, [shifted(request, 1000 + i) for i in range(samples)]))
+        crowd = [shifted(request, 2000 + i) for i in range(16)]
+        ttff_crowd = asyncio.run(time_to_first_frame(ws_url, crowd, at_once=True))
         print(
             f"websocket time to first frame: cached p50 {ttff_cached['p50_ms']:.1f} ms, "
-            f"fresh p50 {ttff_fresh['p50_ms']:.1f} ms"
+            f"fresh p50 {ttff_fresh['p50_ms']:.1f} ms; 16 fresh at once p50 {ttff_crowd['p50_ms']:.1f} ms, "
+            f"p99 {ttff_crowd['p99_ms']:.1f} ms"
         )
     finally:
         server.stop()
@@ -191,7 +198,7 @@ def main() -> int:
         "request": request,
         "post_splices": results,
         "one_client_process_at_32": one_process,
-        "ws_time_to_first_frame": {"cached": ttff_cached, "fresh": ttff_fresh},
+        "ws_time_to_first_frame": {"cached": ttff_cached, "fresh": ttff_fresh, "fresh_16_at_once": ttff_crowd},
         "fresh_over_cached_p50_at_c1": round(results["fresh"][0]["p50_ms"] / results["cached"][0]["p50_ms"], 1),
         "machine": {
             "cpus": os.cpu_count(),
