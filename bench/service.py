@@ -79,8 +79,11 @@ async def _post_all(url: str, bodies: list[dict], concurrency: int) -> tuple[lis
 
 
 def _client_process(url: str, bodies: list[dict], concurrency: int, start, results) -> None:
-    start.wait()  # every client process begins at once
-    results.put(asyncio.run(_post_all(url, bodies, concurrency)))
+    try:
+        start.wait()  # every client process begins at once
+        results.put(asyncio.run(_post_all(url, bodies, concurrency)))
+    except BaseException as e:  # reported by the parent, not left for it to wait on
+        results.put(repr(e))
 
 
 def post_latencies(url: str, bodies: list[dict], concurrency: int, per_process: int = CLIENTS_PER_PROCESS) -> dict:
@@ -92,17 +95,24 @@ def post_latencies(url: str, bodies: list[dict], concurrency: int, per_process: 
         latencies, statuses, wall = asyncio.run(_post_all(url, bodies, concurrency))
     else:
         ctx = mp.get_context("fork")
-        start, results = ctx.Barrier(processes), ctx.Queue()
+        start, results = ctx.Barrier(processes, timeout=60), ctx.Queue()
         shares = [concurrency // processes + (i < concurrency % processes) for i in range(processes)]
         workers = [
-            ctx.Process(target=_client_process, args=(url, bodies[i::processes], share, start, results))
+            ctx.Process(target=_client_process, args=(url, bodies[i::processes], share, start, results), daemon=True)
             for i, share in enumerate(shares)
         ]
-        for w in workers:
-            w.start()
-        parts = [results.get(timeout=600) for _ in workers]
-        for w in workers:
-            w.join()
+        try:
+            for w in workers:
+                w.start()
+            parts = [results.get(timeout=600) for _ in workers]
+        finally:
+            for w in workers:
+                w.join(timeout=5)
+                if w.is_alive():
+                    w.terminate()
+        failed = [part for part in parts if isinstance(part, str)]
+        if failed:
+            raise RuntimeError(f"a client process failed: {failed[0]}")
         latencies = [t for part in parts for t in part[0]]
         statuses: dict[int, int] = {}
         for part in parts:

@@ -260,9 +260,11 @@ def test_a_waiting_job_that_is_cancelled_gives_its_turn_on(left_before_the_relea
     assert asyncio.run(main()) == (1, {}, {})
 
 
-def test_a_client_whose_last_waiter_is_cancelled_is_forgotten():
+@pytest.mark.parametrize("released_before_it_left", [False, True])
+def test_a_client_whose_last_waiter_is_cancelled_is_forgotten(released_before_it_left):
     """FairSlots remembers when a client was last served only while it has jobs running or
-    waiting (bounded by those, not by every address seen): also when its last waiter gives up."""
+    waiting (bounded by those, not by every address seen): also when its last waiter gives up,
+    whether a release takes its cancelled turn off the queue first or not."""
 
     async def main():
         slots = FairSlots(1)
@@ -274,9 +276,12 @@ def test_a_client_whose_last_waiter_is_cancelled_is_forgotten():
         await asyncio.wait_for(other, 1)
         remembered = "a" in slots._served
         second.cancel()  # a gives up
+        if released_before_it_left:
+            slots.release("b")  # in the same loop turn: the release finds the turn cancelled
         with contextlib.suppress(asyncio.CancelledError):
             await second
-        slots.release("b")
+        if not released_before_it_left:
+            slots.release("b")
         return remembered, slots._served, slots.waiting, slots.running, slots.free
 
     remembered, served, waiting, running, free = asyncio.run(main())

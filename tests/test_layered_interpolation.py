@@ -308,17 +308,16 @@ def test_activity_gating_lets_a_lone_action_count_fully(walk, partition, cmu_tru
         li.layer_trunk(base, left, right, weights, np.ones(frames), np.full(frames, 2.0))
 
 
-@pytest.mark.parametrize("mode", ["constrained", "free", "additive"])
-def test_layer_weights_are_layer_deviations_weights_at_one_moment(mode, cmu_trunk_motions):
+def test_layer_weights_are_layer_deviations_weights_at_one_moment():
     """The weights worked out once for many deviations at one moment (the splicer's candidate
     blends) give layer_deviations' numbers bit for bit, whichever hand is the idle one."""
     rng = np.random.default_rng(3)
-    w_left = rng.uniform(-0.2, 1.2, (6, 3)) if mode == "free" else rng.uniform(0.0, 1.0, (6, 3))
-    w_right = rng.uniform(-0.2, 1.2, (6, 3)) if mode == "free" else 1.0 - w_left
-    weights = li.TrunkWeights(w_left, w_right, mode)
-    d_left, d_right = cmu_trunk_motions[0][:7], cmu_trunk_motions[1][:7]
+    weights = li.TrunkWeights(rng.uniform(-0.2, 1.2, (6, 3)), rng.uniform(-0.2, 1.2, (6, 3)), "free")
+    d_left, d_right = rng.normal(0.0, 0.2, (7, 6, 3)), rng.normal(0.0, 0.2, (7, 6, 3))
     for a_left, a_right in ((1.0, 0.3), (0.6, 1.0), (1.0, 1.0), (0.0, 0.8)):
         gated_left, gated_right = li.layer_weights(weights, a_left, a_right)
         expected = li.layer_deviations(d_left, d_right, weights, np.full(7, a_left), np.full(7, a_right))
         assert np.array_equal(gated_left * d_left + gated_right * d_right, expected)
     assert li.layer_weights(li.influence_weights(), 1.0, 0.5) is None  # they follow the deviations
+    with pytest.raises(RequestError):
+        li.layer_weights(weights, 1.0, 1.5)

@@ -239,6 +239,37 @@ def test_the_blend_is_solved_in_the_trunk_it_really_has(builtin, monkeypatch):
     assert dropped > CONTACT_TOL_M, (with_context, dropped)
 
 
+@pytest.mark.parametrize(
+    "modes",
+    [
+        SpliceModes(),
+        PAPER_MODES,
+        SpliceModes(trunk="replace", trunk_weights="constrained"),
+        SpliceModes(trunk="replace", trunk_weights="influence"),
+    ],
+    ids=["default", "paper", "constrained", "influence"],
+)
+def test_the_blends_context_is_the_composed_body_for_either_hand(db, modes):
+    """A hand solved in its final context (the other hand's layer known) lands where the composed
+    motion puts it before the touch-up, to the micrometre: the left hand re-solved in the right
+    reach's layer, and a right reach in a left gesture's; in every trunk mode."""
+    splicer = Splicer(db, modes=modes)
+    left = _inside_target(splicer, "left", "reach", "walk", 2.0, 3, margin_m=0.03, other_action="reach")
+    right = _inside_target(splicer, "right", "reach", "walk", 2.3, 4, margin_m=0.03, other_action="reach")
+    both = splicer.splice(
+        SpliceRequest("walk", 4.0, left=HandTask("reach", tuple(left), 2.0), right=HandTask("reach", tuple(right), 2.3))
+    )
+    right_only = _inside_target(splicer, "right", "reach", "walk", 2.3, 4, margin_m=0.03, other_action="punch")
+    gesture = splicer.splice(
+        SpliceRequest(
+            "walk", 4.0, left=HandTask("punch", start_time_s=1.8), right=HandTask("reach", tuple(right_only), 2.3)
+        )
+    )
+    for report, hand in ((both.report, "left"), (gesture.report, "right")):
+        info = report["hands"][hand]
+        assert info["touch_up"]["contact_before_m"] == pytest.approx(info["ipb"]["final_error_m"], abs=1e-6)
+
+
 def test_unreachable_targets_error_with_a_hint_or_clamp_and_report_the_true_distance(builtin):
     far = np.array([0.6, 3.5, 2.0])  # far above the head
     with pytest.raises(UnreachableTargetError) as err:

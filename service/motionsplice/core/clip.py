@@ -196,7 +196,8 @@ def heading_from_hips(left_hip: np.ndarray, right_hip: np.ndarray) -> np.ndarray
     orientation). Broadcasts over leading axes.
     """
     left = np.asarray(left_hip, dtype=float) - np.asarray(right_hip, dtype=float)
-    # forward = left x (0, 1, 0) = (-left_z, 0, left_x), written out (np.cross costs 40 us a call)
+    # forward = left x (0, 1, 0) = (-left_z, 0, left_x), written out (np.cross costs 40 us a call;
+    # a hip axis exactly along -X gives -pi where np.cross gave +pi: the same heading)
     return np.arctan2(-left[..., 2], left[..., 0])
 
 

@@ -134,7 +134,7 @@ def inertialize_rotations(
     coeffs = decay_coefficients(r0, w0, a0, t1)  # (6, J, 3)
     # the offset is gone after the longest t1: B itself from there on, only the frames before change
     t = np.arange(len(new)) / fps
-    decaying = int(np.count_nonzero(t < t1.max()))
+    decaying = int(np.count_nonzero(t < t1.max(initial=0.0)))
     x = decay(coeffs[:, None], t[:decaying, None, None], t1[None])  # (F', J, 3)
     out = new.copy()
     out[:decaying] = quat.mul(quat.from_rotvec(x), new[:decaying])

@@ -348,6 +348,8 @@ def layer_weights(
         return None
     if weights.w_left is None or weights.w_right is None:
         raise RequestError(f"trunk weights of mode {weights.mode!r} carry no weight arrays")
+    if not (0.0 <= left_activity <= 1.0 and 0.0 <= right_activity <= 1.0):
+        raise RequestError(f"activities must be in [0, 1], got {left_activity} and {right_activity}")
     return _gated(weights, float(left_activity), float(right_activity))
 
 

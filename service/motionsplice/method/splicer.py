@@ -1098,13 +1098,10 @@ class Splicer:
         def layered(own: np.ndarray, theirs: np.ndarray, slot=slice(None)) -> np.ndarray:
             """Eq. 1 of this hand's deviations `own` (n, T, 3) and the other's (T, 3) (as
             `layer_deviations` with these activities); slot picks trunk joints of the weights."""
-            if gates is None:  # "influence": weights from the deviations themselves
+            if gates is None:  # "influence": weights from the deviations themselves, per element (no slot)
                 theirs = np.broadcast_to(theirs, own.shape)
-                n = len(own)
-                ones, other_a = np.ones(n), np.full(n, activity)
-                if hand == "left":
-                    return layer_deviations(own, theirs, weights, ones, other_a)
-                return layer_deviations(theirs, own, weights, other_a, ones)
+                pair = (own, theirs) if hand == "left" else (theirs, own)
+                return layer_deviations(*pair, weights)
             w_left, w_right = gates[0][slot], gates[1][slot]
             if hand == "left":
                 return w_left * own + w_right * theirs

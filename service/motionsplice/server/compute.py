@@ -205,8 +205,10 @@ class FairSlots:
             queue.remove(turn)
             if not queue:
                 del self.waiting[client]
-                if client not in self.running:
-                    self._served.pop(client, None)  # idle now too: no longer remembered (bounded)
+        # a release may have taken the cancelled turn off the queue first: either way, a client with
+        # nothing running or waiting is no longer remembered (bounded by the clients with jobs)
+        if client not in self.waiting and client not in self.running:
+            self._served.pop(client, None)
 
 
 class ComputeGate:

@@ -63,8 +63,8 @@ START_TIMEOUT_S = 10.0
 # Realtime keeps at most this many frames queued: a newer frame replaces the oldest.
 REALTIME_QUEUE_FRAMES = 2
 CONTROL_SEND_TIMEOUT_S = 1.0
-# Frames a stream sends between additions to motionsplice_ws_frames_sent_total (a second at 60 fps;
-# the rest when it ends): the counter's lock was a few percent of a busy server's time per frame
+# Frames a stream sends between additions to motionsplice_ws_frames_sent_total (a second of a realtime
+# stream; the rest when it ends): the counter's lock was a few percent of a busy server's time per frame
 SENT_COUNTER_BATCH = 60
 CLOSE_ABNORMAL = 1006  # never sent: what a stream counts as when the client vanished
 # Client messages per second per stream (bucket of 2x): updates coalesce, so only a flood passes this.
@@ -471,6 +471,8 @@ class StreamSession:
             while True:
                 item = await self.out.get()
                 if item.kind == "end":
+                    sent_counter.inc(self.frames_sent - counted)  # counted before the client hears the end
+                    counted = self.frames_sent
                     await self._send(Outgoing("control", dumps(self.end_message())))
                     return
                 await self._send(item)
