@@ -626,22 +626,41 @@ def test_start_position_and_heading_place_the_motion(builtin):
     assert travel[0] > 1.5 and abs(travel[2]) < 0.1 * travel[0]  # heading 90 deg walks along +X
 
 
-def test_a_new_start_reuses_the_looped_locomotion(db, monkeypatch):
-    """Starts differ per character in a game: the locomotion is looped to a duration once and
-    placed at each start, with the same frames as a splicer that never saw another start."""
+def test_a_new_start_moves_the_placed_locomotion(db, monkeypatch):
+    """Starts differ per character in a game: the locomotion is looped and placed once per
+    duration, and a splice at any start is the one at the origin moved rigidly, its target too,
+    on an upper floor as well (the start's height is the floor the character frames stand on):
+    the same motion to a nanometre, and bit for bit what a splicer that saw only that start makes."""
     from motionsplice.core.clip import Clip
 
     loops = []
     loop_to = Clip.loop_to
     monkeypatch.setattr(Clip, "loop_to", lambda clip, *a, **k: loops.append(a) or loop_to(clip, *a, **k))
     splicer = Splicer(db)
-    starts = [StartPose((0.0, 0.0, 0.0), 0.0), StartPose((1.5, 0.0, -2.0), 30.0), StartPose((-4.0, 0.0, 7.0), -120.0)]
-    results = [splicer.splice(SpliceRequest("walk", 3.0, start=start)) for start in starts]
-    assert len(loops) == 1
-    alone = Splicer(db).splice(SpliceRequest("walk", 3.0, start=starts[2]))
-    assert np.array_equal(results[2].clip.local_rot, alone.clip.local_rot)
-    assert np.array_equal(results[2].clip.root_pos, alone.clip.root_pos)
-    assert results[1].clip.root_pos[0, [0, 2]] == pytest.approx([1.5, -2.0], abs=1e-9)
+    target = np.asarray(_inside_target(splicer, "left", "reach", "walk", 2.0, 5))
+    at_origin = splicer.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", tuple(target), 2.0)))
+    assert len(loops) == 1  # the walk looped to 4 s once, placed at the origin
+    placed = []
+    for position, heading_deg in (((1.5, 0.0, -2.0), 30.0), ((-4.0, 3.0, 7.0), -120.0)):
+        turn = quat.from_yaw(np.radians(heading_deg))
+        moved_target = quat.rotate(turn, target) + np.asarray(position)
+        start = StartPose(position, heading_deg)
+        request = SpliceRequest("walk", 4.0, start=start, left=HandTask("reach", tuple(moved_target), 2.0))
+        moved = splicer.splice(request)
+        np.testing.assert_allclose(
+            moved.clip.root_pos, quat.rotate(turn, at_origin.clip.root_pos) + position, rtol=0, atol=1e-9
+        )
+        expected_rot = at_origin.clip.local_rot.copy()
+        expected_rot[:, 0] = quat.mul(turn, expected_rot[:, 0])
+        aligned = quat.align_hemisphere(moved.clip.local_rot, expected_rot)
+        np.testing.assert_allclose(aligned, expected_rot, rtol=0, atol=1e-9)
+        assert moved.report["hands"]["left"]["reachable"]
+        placed.append((request, moved))
+    assert len(loops) == 1  # the other starts moved it, looping nothing
+    for request, moved in placed:
+        alone = Splicer(db).splice(request)
+        assert np.array_equal(moved.clip.local_rot, alone.clip.local_rot)
+        assert np.array_equal(moved.clip.root_pos, alone.clip.root_pos)
 
 
 def test_the_papers_modes_stay_selectable(paper):

@@ -106,6 +106,7 @@ from motionsplice.method.request import (
     HandTask,
     Limits,
     SpliceRequest,
+    StartPose,
     check_request,
     parse_target,
 )
@@ -156,7 +157,7 @@ EARLIEST_LEAD_S = 0.2  # standing still, an action starts this soon
 FACING_WINDOW_S = 1.0  # about a gait cycle: the hips' sway averages out over it
 _VIEW_CACHE = 16  # heights kept
 _PLACED_CACHE = 32  # placed locomotion clips kept
-_LOOPED_CACHE = 8  # locomotion clips looped to a duration, each placed at any start
+_ORIGIN = StartPose()  # where each locomotion is placed first (the others are moved from there)
 _HULL_CACHE = 256  # splice hulls kept per view
 
 
@@ -420,7 +421,6 @@ class Splicer:
         self._lock = threading.Lock()
         self._views: OrderedDict[float, _View] = OrderedDict()
         self._placed: OrderedDict[tuple, Placement] = OrderedDict()
-        self._looped_clips: OrderedDict[tuple, Clip] = OrderedDict()
         models = precomputed.actions if self.reused_precomputation else None
         self._views[1.0] = self._build_view(1.0, db, None, models)
         self._views[1.0].own_hulls = True
@@ -719,7 +719,12 @@ class Splicer:
 
     # -- placement -----------------------------------------------------------------------------
     def _placement(self, view: _View, request: SpliceRequest) -> Placement:
-        """The locomotion looped to the duration and placed at the start, heading along its travel."""
+        """The locomotion looped to the duration and placed at the start, heading along its travel.
+
+        Placed at the origin facing +Z once per (height, locomotion, duration); any other start is
+        that placement moved rigidly, its character frames too (a game's characters start wherever
+        they are: looping and the hips' headings were nine tenths of placing one). So a start's
+        height is a floor: the character frames, the ones targets are aimed in, stand on it."""
         start = request.start
         key = (view.factor, request.locomotion, request.duration_s, start.position, start.heading_deg)
         with self._lock:
@@ -727,30 +732,23 @@ class Splicer:
             if placed is not None:
                 self._placed.move_to_end(key)
                 return placed
-        src = self._looped(view, request.locomotion, request.duration_s)
-        # place by the locomotion's travel direction, not frame 0's hip heading: the hips twist
-        # +-5 degrees or more in a gait cycle, which would send a walk off the requested line
-        reference = self._reference_heading(view, request.locomotion)
-        origin0 = src.root_pos[0] * np.array([1.0, 0.0, 1.0])
-        target = np.asarray(start.position, dtype=float)
-        clip = transformed(src, np.radians(start.heading_deg) - reference, origin0, target - origin0)
-        origins, headings = character_frame(clip, self.partition)
-        placed = Placement(clip, origins, headings, facings(clip, headings))
+        if start == _ORIGIN:
+            placed = self._placed_at_origin(view, request.locomotion, request.duration_s)
+        else:
+            at_origin = self._placement(view, replace(request, start=_ORIGIN))
+            yaw = np.radians(start.heading_deg)
+            turn, position = quat.from_yaw(yaw), np.asarray(start.position, dtype=float)
+            clip = transformed(at_origin.clip, yaw, np.zeros(3), position)
+            headings = quat.mul(turn, at_origin.headings)
+            origins = quat.rotate(turn, at_origin.origins) + position
+            placed = Placement(clip, origins, headings, facings(clip, headings))
         with self._lock:
             self._placed[key] = placed
             while len(self._placed) > _PLACED_CACHE:
                 self._placed.popitem(last=False)
         return placed
 
-    def _looped(self, view: _View, locomotion: str, duration_s: float) -> Clip:
-        """The locomotion looped to the duration, before placing: shared by every start (a game's
-        characters start wherever they are; looping was two thirds of placing one)."""
-        key = (view.factor, locomotion, duration_s)
-        with self._lock:
-            looped = self._looped_clips.get(key)
-            if looped is not None:
-                self._looped_clips.move_to_end(key)
-                return looped
+    def _placed_at_origin(self, view: _View, locomotion: str, duration_s: float) -> Placement:
         loco = view.db.locomotion[locomotion]
         src = loco.clip
         if loco.loopable:
@@ -760,12 +758,13 @@ class Splicer:
                 f"locomotion {locomotion!r} lasts {src.duration_s:.2f} s and does not loop; "
                 f"ask for at most that duration"
             )
-        looped = src.slice(0, int(np.floor(duration_s * src.fps + 1e-6)) + 1)
-        with self._lock:
-            self._looped_clips[key] = looped
-            while len(self._looped_clips) > _LOOPED_CACHE:
-                self._looped_clips.popitem(last=False)
-        return looped
+        src = src.slice(0, int(np.floor(duration_s * src.fps + 1e-6)) + 1)
+        # place by the locomotion's travel direction, not frame 0's hip heading: the hips twist
+        # +-5 degrees or more in a gait cycle, which would send a walk off the requested line
+        origin0 = src.root_pos[0] * np.array([1.0, 0.0, 1.0])
+        clip = transformed(src, -self._reference_heading(view, locomotion), origin0, -origin0)
+        origins, headings = character_frame(clip, self.partition)
+        return Placement(clip, origins, headings, facings(clip, headings))
 
     def _reference_heading(self, view: _View, locomotion: str) -> float:
         """Yaw (radians, 0 = +Z) the locomotion faces "on the whole", in its own clip's frame.
