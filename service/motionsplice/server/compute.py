@@ -179,8 +179,7 @@ class FairSlots:
             self.running[client] = left
         else:
             self.running.pop(client, None)
-            if client not in self.waiting:
-                self._served.pop(client, None)  # idle: no longer remembered (bounded)
+            self._forget_if_idle(client)
         self.free += 1
         while self.free > 0 and self.waiting:
             client = min(self.waiting, key=lambda c: (self.running.get(c, 0), self._served.get(c, -1)))
@@ -205,8 +204,10 @@ class FairSlots:
             queue.remove(turn)
             if not queue:
                 del self.waiting[client]
-        # a release may have taken the cancelled turn off the queue first: either way, a client with
-        # nothing running or waiting is no longer remembered (bounded by the clients with jobs)
+        self._forget_if_idle(client)  # also when a release took the cancelled turn off the queue first
+
+    def _forget_if_idle(self, client: str) -> None:
+        """A client with nothing running or waiting is no longer remembered (bounded by the clients with jobs)."""
         if client not in self.waiting and client not in self.running:
             self._served.pop(client, None)
 
