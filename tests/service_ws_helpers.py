@@ -12,6 +12,13 @@ import numpy as np
 import websockets
 
 
+def decode_binary_message(message: bytes, header: dict) -> list[dict]:
+    """A binary frame message (one record, or several back to back) as JSON-layout frames."""
+    size = header["layout"]["frame_bytes"]
+    assert len(message) % size == 0 and len(message) // size <= header.get("frames_per_message", 1)
+    return [decode_binary(message[i : i + size], header) for i in range(0, len(message), size)]
+
+
 def decode_binary(message: bytes, header: dict) -> dict:
     """A binary frame as the JSON layout, using only the header's layout and joint count."""
     joints = len(header["skeleton"]["joints"])
@@ -37,6 +44,7 @@ class StreamRecord:
     close_code: int | None = None
     close_reason: str = ""
     binary_sizes: set = field(default_factory=set)
+    frames_per_message: list[int] = field(default_factory=list)  # frames in each frame message
 
     @property
     def end(self) -> dict | None:
@@ -76,22 +84,26 @@ async def run_stream(url: str, first, on_frame=None, raw_first: bool = False, **
                 now = time.monotonic()
                 if isinstance(message, bytes):
                     record.binary_sizes.add(len(message))
-                    record.frames.append(decode_binary(message, record.header))
-                    record.arrivals.append(now)
+                    frames = decode_binary_message(message, record.header)
                 else:
                     data = json.loads(message)
                     if data["type"] == "header":
                         record.header = data
                     elif data["type"] == "frame":
-                        record.frames.append(as_arrays(data))
-                        record.arrivals.append(now)
+                        frames = [as_arrays(data)]
+                    elif data["type"] == "frames":
+                        frames = [as_arrays(f) for f in data["frames"]]
                     else:
                         record.controls.append(data)
                         continue
                     if data["type"] == "header":
                         continue
-                if on_frame is not None:
-                    await on_frame(ws, record)
+                record.frames_per_message.append(len(frames))
+                for frame in frames:
+                    record.frames.append(frame)
+                    record.arrivals.append(now)
+                    if on_frame is not None:
+                        await on_frame(ws, record)
         except websockets.ConnectionClosed:
             pass
         record.close_code = ws.close_code

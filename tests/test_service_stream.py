@@ -69,6 +69,52 @@ def test_stream_header_frames_end(live_server, encoding, pace):
     assert_same_frames(rec.frames, rest_frames(live_server, REQUEST), atol=2e-6 if encoding == "json" else 1e-4)
 
 
+def message_starts(rec) -> np.ndarray:
+    """Index in rec.frames of each frame message's first frame."""
+    return np.cumsum([0, *rec.frames_per_message[:-1]])
+
+
+@pytest.mark.parametrize("encoding", ["json", "binary"])
+@pytest.mark.parametrize("pace", ["realtime", "asap"])
+def test_frames_per_message_sends_the_same_frames_in_fewer_messages(live_server, encoding, pace):
+    one = stream(live_server, start_message(REQUEST, encoding=encoding, pace="asap", positions=True))
+    rec = stream(
+        live_server, start_message(REQUEST, encoding=encoding, pace=pace, positions=True, frames_per_message=7)
+    )
+    count = rec.header["frame_count"]
+    assert rec.header["frames_per_message"] == 7 and one.header["frames_per_message"] == 1
+    assert rec.frames_per_message == [7] * (count // 7) + ([count % 7] if count % 7 else [])
+    assert one.frames_per_message == [1] * count and rec.seqs() == one.seqs() == list(range(count))
+    for key in ("t", "root", "rot", "pos"):  # the very same values: slices of one encoding
+        np.testing.assert_array_equal(np.array([f[key] for f in rec.frames]), np.array([f[key] for f in one.frames]))
+    assert rec.end["frames_sent"] == count and rec.end["frames_dropped"] == 0 and rec.close_code == 1000
+
+
+def test_realtime_sends_a_message_when_its_first_frame_is_due(live_server):
+    rec = stream(live_server, start_message(LONG, encoding="binary", pace="realtime", frames_per_message=6))
+    first = message_starts(rec)
+    assert set(rec.frames_per_message[:-1]) == {6}
+    arrivals = np.array(rec.arrivals)[first] - rec.arrivals[0]
+    lateness = arrivals - np.array(rec.seqs())[first] / rec.header["fps"]
+    assert lateness.min() > -0.02  # a message never leaves before its first frame is due
+    assert np.percentile(lateness, 90) < 0.05
+    assert arrivals[-1] == pytest.approx(rec.seqs()[first[-1]] / rec.header["fps"], abs=0.15)
+
+
+def test_an_update_with_several_frames_per_message_resplices_from_its_ack(live_server):
+    rec = stream(
+        live_server,
+        start_message(LONG, pace="realtime", frames_per_message=5),
+        on_frame=update_after(20, "left", NEW_TARGET),
+    )
+    ack = rec.acks[0]
+    assert ack["applied"] and ack["seq"] in np.array(rec.seqs())[message_starts(rec)]  # no message straddles it
+    updates = [{"at_seq": ack["seq"], "hand": "left", "target": NEW_TARGET}]
+    reference = stream(live_server, start_message(LONG, pace="asap", resume={"from_seq": 0, "updates": updates}))
+    assert_same_frames(rec.frames, reference.frames, atol=0)  # old frames before the ack, new ones from it
+    assert rec.end["updates_applied"] == 1 and rec.end["frames_sent"] == rec.header["frame_count"]
+
+
 def test_realtime_paces_frames_at_their_times(live_server):
     request = LONG
     rec = stream(live_server, start_message(request, encoding="binary", pace="realtime"))
@@ -248,6 +294,9 @@ BAD_STARTS = [
     ('{"type": "start"}', 1008, "validation_error"),
     ('{"type": "start", "request": {"locomotion": "walk"}, "encoding": "xml"}', 1008, "validation_error"),
     ('{"type": "start", "request": {"locomotion": "walk"}, "pace": "slow"}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk"}, "frames_per_message": 0}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk"}, "frames_per_message": 31}', 1008, "validation_error"),
+    ('{"type": "start", "request": {"locomotion": "walk"}, "frames_per_message": "4"}', 1008, "validation_error"),
     ('{"type": "start", "request": {"locomotion": "walk", "left": {"target": [NaN, 1, 1]}}}', 1008, "validation_error"),
     ('{"type": "start", "request": {"locomotion": "walk", "duration_s": 0}}', 1008, "validation_error"),
     ('{"type": "start", "request": {"locomotion": "walk", "duration_s": 1e9}}', 1008, "duration_too_long"),

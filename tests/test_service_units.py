@@ -68,6 +68,17 @@ def test_realtime_queue_drops_the_oldest_frame_never_a_control():
     assert asyncio.run(scenario()) == ["ack", "f1", "f2"]
 
 
+def test_realtime_queue_counts_messages_and_drops_all_frames_of_one():
+    async def scenario():
+        q = OutboundQueue(capacity=2)
+        assert q.put_frame_dropping_oldest(Outgoing("frame", "f0-3", 0, frames=4)) == 0
+        assert q.put_frame_dropping_oldest(Outgoing("frame", "f4-7", 4, frames=4)) == 0  # two messages fit
+        assert q.put_frame_dropping_oldest(Outgoing("frame", "f8-9", 8, frames=2)) == 4  # f0-3 goes, 4 frames
+        return [(await q.get()).payload for _ in range(2)]
+
+    assert asyncio.run(scenario()) == ["f4-7", "f8-9"]
+
+
 def test_asap_queue_waits_for_room():
     async def scenario():
         q = OutboundQueue(capacity=2)

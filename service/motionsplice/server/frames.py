@@ -1,7 +1,7 @@
 """Spliced clips as what goes on the wire: per-frame JSON or binary, whole-splice JSON, BVH bytes.
 
 Binary frames: uint32 seq | float32 t | float32[3] root | float32[4J] rot | float32[3J] pos
-(optional), little-endian (docs/protocol.md).
+(optional), little-endian (docs/protocol.md); a message of several frames is their records back to back.
 """
 
 from __future__ import annotations
@@ -50,16 +50,26 @@ class FrameData:
             self._json = _json_frames(seqs, seqs / self.fps, root, rot, pos, "frame")
         self.frame_bytes = self.binary_layout()["frame_bytes"]
 
-    def encoded(self, seq: int) -> str | bytes:
-        """Frame `seq` as sent: binary bytes or a JSON text message."""
+    def encoded(self, seq: int, count: int = 1) -> str | bytes:
+        """Frames seq .. seq + count - 1 as one message. Binary: their records back to back (one
+        slice). JSON: one frame's own message, or {"type": "frames", "frames": [those messages]}.
+        A run lies on one side of `first` (all from `before`, or none)."""
         if seq < self.first:
-            if self.before is None:
-                raise IndexError(f"frame {seq} precedes the first encoded frame {self.first}")
-            return self.before.encoded(seq)
+            if self.before is None or seq + count > self.first:
+                raise IndexError(f"frames {seq}..{seq + count - 1} do not all precede the first encoded, {self.first}")
+            return self.before.encoded(seq, count)
         i = seq - self.first
         if self._json is not None:
-            return self._json[i]
-        return self._binary[i * self.frame_bytes : (i + 1) * self.frame_bytes]
+            if count == 1:
+                return self._json[i]
+            return '{"type":"frames","frames":[' + ",".join(self._json[i : i + count]) + "]}"
+        return self._binary[i * self.frame_bytes : (i + count) * self.frame_bytes]
+
+    def run_stop(self, seq: int, limit: int) -> int:
+        """Where the frames from `seq` (up to `limit`) that `encoded` can send as one run end."""
+        if seq < self.first and self.before is not None:
+            return self.before.run_stop(seq, min(limit, self.first))
+        return min(limit, self.count)
 
     def binary_layout(self) -> dict:
         floats = 3 + 4 * self.num_joints + (3 * self.num_joints if self.positions else 0)

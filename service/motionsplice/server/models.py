@@ -39,6 +39,9 @@ class _Strict(BaseModel):
 MAX_UPDATES_PER_STREAM = 128
 
 SeqNumber = Annotated[int, Strict(), Field(ge=0, le=10_000_000)]
+# Frames one websocket message may carry (half a second at 60 fps): a client that buffers takes
+# several frames per message, and each message costs both ends far more than its frames' bytes.
+MAX_FRAMES_PER_MESSAGE = 30
 
 
 class ReplayedUpdate(_Strict):
@@ -58,6 +61,16 @@ class StartMessage(_Strict):
     encoding: Encoding = Encoding.json
     pace: Pace = Pace.realtime
     positions: Annotated[bool, Strict()] = False
+    frames_per_message: Annotated[
+        int,
+        Strict(),
+        Field(
+            ge=1,
+            le=MAX_FRAMES_PER_MESSAGE,
+            description="Consecutive frames per message (binary: their records back to back; json: one "
+            '{"type": "frames", "frames": [...]} message); realtime sends a message when its first frame is due',
+        ),
+    ] = 1
     resume: Resume | None = None
 
 

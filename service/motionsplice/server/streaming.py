@@ -3,7 +3,8 @@
 A stream has two phases. Opening (`open_stream`): take the start message, splice (and replay a
 resume's updates), and build the frames; any error there closes with a reason. Then one
 `StreamSession` per connection runs five small tasks:
-  producer  decides which frame goes out when (realtime: at its time; asap: as fast as taken)
+  producer  decides which frames go out when, frames_per_message at a time (realtime: when the
+            first is due; asap: as fast as taken)
   sender    the only writer to the socket; takes messages from a bounded outbound queue
   reader    client messages: update / stop; anything malformed ends the stream with a reason
   updater   re-splices for updates on the compute threads, one at a time, and swaps frames in;
@@ -11,7 +12,7 @@ resume's updates), and build the frames; any error there closes with a reason. T
             so a drag at any rate is served at the rate the server can re-splice
   watchdog  closes with 1013 a client that has not accepted a message for max_lag_s
 A client that stops reading only ever blocks its own sender: realtime drops the oldest queued
-frame (latest wins, counted), asap waits on its bounded queue, and the watchdog ends both.
+frame message (latest wins, counted), asap waits on its bounded queue, and the watchdog ends both.
 """
 
 from __future__ import annotations
@@ -60,8 +61,8 @@ from .state import ServiceState
 log = logging.getLogger("motionsplice.server.stream")
 
 START_TIMEOUT_S = 10.0
-# Realtime keeps at most this many frames queued: a newer frame replaces the oldest.
-REALTIME_QUEUE_FRAMES = 2
+# Realtime keeps at most this many frame messages queued: a newer one replaces the oldest.
+REALTIME_QUEUE_MESSAGES = 2
 CONTROL_SEND_TIMEOUT_S = 1.0
 # Frames a stream sends between additions to motionsplice_ws_frames_sent_total (a second of a realtime
 # stream; the rest when it ends): the counter's lock was a few percent of a busy server's time per frame
@@ -98,17 +99,18 @@ async def departed_close_code(ws: WebSocket) -> int:
 class Outgoing:
     kind: str  # "frame" | "control" | "end"
     payload: Any = None  # str or bytes (frame, control)
-    seq: int = -1
+    seq: int = -1  # a frame message's first frame
     since: float = 0.0  # due time (realtime) or queue time (asap), loop clock
+    frames: int = 1  # frames in a frame message
 
 
 @dataclass
 class OutboundQueue:
-    """Bounded FIFO; only frames count toward (and can be dropped for) the bound."""
+    """Bounded FIFO; only frame messages count toward (and can be dropped for) the bound."""
 
     capacity: int
     items: deque = field(default_factory=deque)
-    frames: int = 0
+    frame_messages: int = 0
     _changed: asyncio.Event = field(default_factory=asyncio.Event, repr=False)
 
     def put_control(self, item: Outgoing) -> None:
@@ -116,26 +118,26 @@ class OutboundQueue:
         self._changed.set()
 
     def put_frame_dropping_oldest(self, item: Outgoing) -> int:
-        """Queue a frame; if full, drop the oldest queued frame first. Returns frames dropped."""
+        """Queue a frame message; if full, drop the oldest queued one first. Returns frames dropped."""
         dropped = 0
-        if self.frames >= self.capacity:
+        if self.frame_messages >= self.capacity:
             for i, old in enumerate(self.items):
                 if old.kind == "frame":
                     del self.items[i]
-                    self.frames -= 1
-                    dropped = 1
+                    self.frame_messages -= 1
+                    dropped = old.frames
                     break
         self.items.append(item)
-        self.frames += 1
+        self.frame_messages += 1
         self._changed.set()
         return dropped
 
     async def put_frame_waiting(self, item: Outgoing) -> None:
-        while self.frames >= self.capacity:
+        while self.frame_messages >= self.capacity:
             self._changed.clear()
             await self._changed.wait()
         self.items.append(item)
-        self.frames += 1
+        self.frame_messages += 1
         self._changed.set()
 
     async def get(self) -> Outgoing:
@@ -144,7 +146,7 @@ class OutboundQueue:
             await self._changed.wait()
         item = self.items.popleft()
         if item.kind == "frame":
-            self.frames -= 1
+            self.frame_messages -= 1
         self._changed.set()
         return item
 
@@ -294,7 +296,7 @@ class StreamSession:
         self.frames_sent = 0
         self.frames_dropped = 0
         realtime = self.start.pace == Pace.realtime
-        self.out = OutboundQueue(REALTIME_QUEUE_FRAMES if realtime else settings.stream_queue_frames)
+        self.out = OutboundQueue(REALTIME_QUEUE_MESSAGES if realtime else settings.stream_queue_frames)
         self.stop_event = asyncio.Event()
         self.installed = asyncio.Event()
         self.pending_from: int | None = None  # frame a computing update starts at; producer waits
@@ -426,13 +428,14 @@ class StreamSession:
     # -- sending --------------------------------------------------------------------------------
     async def produce(self) -> None:
         realtime = self.start.pace == Pace.realtime
+        per_message = self.start.frames_per_message
         seq = self.from_seq
         t0 = self.loop.time()
         while seq < self.frames.count and not self.stop_event.is_set():
             due = t0 + (seq - self.from_seq) / self.frames.fps
             if realtime:
-                # one yield per frame lets the sender take the last one: drops must mean a slow
-                # client, not a busy producer (a stop is noticed within one frame below)
+                # one yield per message lets the sender take the last one: drops must mean a slow
+                # client, not a busy producer (a stop is noticed within one message below)
                 delay = due - self.loop.time()
                 await asyncio.sleep(delay if delay > 0 else 0)
             while self.pending_from is not None and seq >= self.pending_from:
@@ -442,7 +445,13 @@ class StreamSession:
             frames = self.frames
             if frames.before is not None and seq >= frames.first:
                 frames.before = None  # the frames a re-splice replaced are all sent
-            item = Outgoing("frame", frames.encoded(seq), seq, due if realtime else self.loop.time())
+            # a message's frames: up to per_message, from one encoding, not past a re-splice's start
+            stop = frames.run_stop(seq, seq + per_message)
+            if self.pending_from is not None:
+                stop = min(stop, self.pending_from)
+            count = stop - seq
+            item = Outgoing("frame", frames.encoded(seq, count), seq, due if realtime else self.loop.time(), count)
+            self.next_seq = stop  # these frames are taken: an update re-splices after them
             if realtime:
                 dropped = self.out.put_frame_dropping_oldest(item)
                 if dropped:
@@ -450,8 +459,7 @@ class StreamSession:
                     self.metrics.frames_dropped.inc(dropped)
             else:
                 await self.out.put_frame_waiting(item)
-            seq += 1
-            self.next_seq = seq
+            seq = stop
         self.out.put_control(Outgoing("end"))
 
     def end_message(self) -> dict:
@@ -466,7 +474,7 @@ class StreamSession:
 
     async def send_loop(self) -> None:
         sent_counter = self.metrics.frames_sent.labels(self.start.encoding.value)
-        counted = 0  # frames already in the counter: it is added to once a second, and at the end
+        counted = 0  # frames already in the counter: added to every SENT_COUNTER_BATCH frames, and at the end
         try:
             while True:
                 item = await self.out.get()
@@ -477,7 +485,7 @@ class StreamSession:
                     return
                 await self._send(item)
                 if item.kind == "frame":
-                    self.frames_sent += 1
+                    self.frames_sent += item.frames
                     self.metrics.send_latency.observe(max(0.0, self.loop.time() - item.since))
                     if self.frames_sent - counted >= SENT_COUNTER_BATCH:
                         sent_counter.inc(self.frames_sent - counted)
@@ -518,6 +526,7 @@ class StreamSession:
             "encoding": self.start.encoding.value,
             "pace": self.start.pace.value,
             "positions": bool(self.start.positions),
+            "frames_per_message": self.start.frames_per_message,
             "layout": frames.binary_layout(),
         }
 
