@@ -426,6 +426,36 @@ def test_dropped_connection_resumes_without_gaps_or_duplicates(live_server, refe
     assert stream.report.frame_count == len(frames)
 
 
+@pytest.mark.parametrize("encoding", ["binary", "json"])
+def test_frames_come_one_by_one_however_many_a_message_carries(client, reference, encoding):
+    frames, _stream, _rest = reference
+    stream = client.stream(REQUEST, encoding=encoding, pace="realtime", frames_per_message=5)
+    got = list(stream)
+    assert stream.header["frames_per_message"] == 5 and stream.end["frames_dropped"] == 0
+    assert [f.seq for f in got] == list(range(len(frames)))
+    assert_same_frames(got, frames, atol=1e-5)
+
+
+def test_several_frames_a_message_resume_without_gaps_or_duplicates(live_server, reference, proxy):
+    frames, _stream, _rest = reference
+    p = proxy(throttle_bps=throttle_for(proxy, "binary", 1.0))
+
+    async def run():
+        async with AsyncSpliceClient(p.base_url, retry=FAST_RETRY) as c:
+            stream = c.stream(REQUEST, encoding="binary", pace="asap", resume=True, frames_per_message=4)
+            got = []
+            async for f in stream:
+                got.append(f)
+                if f.seq == 41:  # inside the message of frames 40-43
+                    p.cut()
+            return stream, got
+
+    stream, got = asyncio.run(run())
+    assert stream.resumes == 1 and p.connections == 2
+    assert [f.seq for f in got] == list(range(len(frames)))
+    assert_same_frames(got, frames)
+
+
 def replayed_reference(ws_url: str, updates: list[dict]) -> list:
     """An uninterrupted stream whose updates land at the given seqs (the protocol's replay)."""
     start = {
@@ -482,9 +512,12 @@ def test_resume_replays_updates_and_matches_an_uninterrupted_stream(live_server,
     assert moved > 1e-3, "frames after the update should follow the new target"
 
 
-def test_pose_player_on_a_realtime_stream(client):
-    player = PosePlayer(60.0)
-    stream = client.stream(SpliceRequest("walk", 1.5), encoding="binary", pace="realtime")
+@pytest.mark.parametrize("frames_per_message", [1, 4])
+def test_pose_player_on_a_realtime_stream(client, frames_per_message):
+    player = PosePlayer(60.0)  # frames that come early in a message of several wait in its buffer
+    stream = client.stream(
+        SpliceRequest("walk", 1.5), encoding="binary", pace="realtime", frames_per_message=frames_per_message
+    )
     poses = []
     it = iter(stream)
     done = False

@@ -461,7 +461,7 @@ def test_resume_start_message_replays_acknowledged_updates():
     core.pending.append(("left", [0.1, 1.0, 0.5]))
     core.on_message(json.dumps({"type": "ack", "seq": 6, "hand": "left", "target": [0.1, 1.0, 0.5]}))
     core.pending.append(("right", [0.2, 1.1, 0.4]))  # sent, never acknowledged
-    assert core.on_message(json.dumps({"type": "frame", "seq": 2, "t": 0, "root": [0, 0, 0], "rot": []})) is None
+    assert core.on_message(json.dumps({"type": "frame", "seq": 2, "t": 0, "root": [0, 0, 0], "rot": []})) == []
     assert core.duplicates_skipped == 1
     start = json.loads(core.start_message())
     assert start["resume"] == {
@@ -473,6 +473,31 @@ def test_resume_start_message_replays_acknowledged_updates():
     }
     with pytest.raises(InvalidInputError):
         StreamOptions(encoding="msgpack")
+
+
+def _binary_record(seq: int, joints: int) -> bytes:
+    return struct.pack(f"<If{3 + 4 * joints}f", seq, seq / 60, *([0.0] * 3), *([0.0, 0.0, 0.0, 1.0] * joints))
+
+
+def test_a_message_of_several_frames_hands_out_each_once_in_order():
+    """Binary records back to back and a JSON "frames" message both give frames one by one;
+    a resumed connection's repeats inside a message are skipped."""
+    header = {"type": "header", "fps": 60, "frame_count": 9, "positions": False, "skeleton": {"joints": []}}
+    core = _StreamCore({"locomotion": "walk"}, StreamOptions(frames_per_message=3))
+    assert json.loads(core.start_message())["frames_per_message"] == 3
+    assert "frames_per_message" not in json.loads(_StreamCore({}, StreamOptions()).start_message())
+    core.on_message(json.dumps(header))
+    assert [f.seq for f in core.on_message(b"".join(_binary_record(s, 0) for s in (0, 1, 2)))] == [0, 1, 2]
+    frames = [{"type": "frame", "seq": s, "t": s / 60, "root": [0, 0, 0], "rot": []} for s in (1, 2, 3, 4)]
+    assert [f.seq for f in core.on_message(json.dumps({"type": "frames", "frames": frames}))] == [3, 4]
+    assert core.duplicates_skipped == 2 and [f.seq for f in core.ready] == [0, 1, 2, 3, 4]
+    with pytest.raises(StreamProtocolError):
+        core.on_message(_binary_record(5, 0)[:-4])  # not a whole number of records
+    with pytest.raises(StreamProtocolError):
+        core.on_message(json.dumps({"type": "frames", "frames": "nope"}))
+    for bad in (0, 31, 2.0, True):
+        with pytest.raises(InvalidInputError):
+            StreamOptions(frames_per_message=bad)
 
 
 def test_an_unacknowledged_update_past_the_end_is_not_replayed():

@@ -25,7 +25,7 @@ from .errors import (
     UnavailableError,
     UnreachableTargetError,
 )
-from .frames import Frame, decode_binary_frame, encode_binary_frame, frame_from_json
+from .frames import Frame, decode_binary_frame, decode_binary_frames, encode_binary_frame, frame_from_json
 from .models import (
     ActionInfo,
     ActionSpace,
@@ -85,6 +85,7 @@ __all__ = [
     "UnavailableError",
     "UnreachableTargetError",
     "decode_binary_frame",
+    "decode_binary_frames",
     "encode_binary_frame",
     "frame_from_json",
 ]

@@ -197,9 +197,13 @@ class SpliceClient(_Common):
         positions: bool = False,
         resume: bool = False,
         max_resumes: int = 3,
+        frames_per_message: int = 1,
     ) -> SpliceStream:
-        """Open ``/v1/stream``; iterate the result for frames. See SpliceStream."""
-        options = StreamOptions(encoding, pace, positions, resume, max_resumes, self.timeout_s, self.retry)
+        """Open ``/v1/stream``; iterate the result for frames (one at a time, however many a
+        message carries). See SpliceStream."""
+        options = StreamOptions(
+            encoding, pace, positions, resume, max_resumes, self.timeout_s, self.retry, frames_per_message
+        )
         return SpliceStream(self.stream_url, request_json(request), options)
 
 
@@ -288,7 +292,10 @@ class AsyncSpliceClient(_Common):
         positions: bool = False,
         resume: bool = False,
         max_resumes: int = 3,
+        frames_per_message: int = 1,
     ) -> AsyncSpliceStream:
         """Open ``/v1/stream``: ``async for frame in client.stream(...)``."""
-        options = StreamOptions(encoding, pace, positions, resume, max_resumes, self.timeout_s, self.retry)
+        options = StreamOptions(
+            encoding, pace, positions, resume, max_resumes, self.timeout_s, self.retry, frames_per_message
+        )
         return AsyncSpliceStream(self.stream_url, request_json(request), options)

@@ -1,6 +1,7 @@
 """Frames as they arrive on the wire, and their decoding (JSON and packed binary).
 
-Binary layout (little-endian, one websocket binary message per frame):
+Binary layout (little-endian, one record per frame; a message holds one record, or several back
+to back when the stream was started with ``frames_per_message`` > 1):
 ``uint32 seq | float32 t | float32[3] root | float32[4*J] rot | float32[3*J] pos (if positions)``.
 With numpy installed the arrays are numpy float arrays; without it, tuples of tuples.
 """
@@ -69,6 +70,18 @@ def decode_binary_frame(data: bytes, joint_count: int, positions: bool) -> Frame
         rot = _rows(values[3 : 3 + 4 * joint_count], 4)
         pos = _rows(values[3 + 4 * joint_count :], 3) if positions else None
     return Frame(int(seq), float(t), root, rot, pos)
+
+
+def decode_binary_frames(data: bytes, joint_count: int, positions: bool) -> list[Frame]:
+    """Decode a binary frame message of one or more records back to back."""
+    size = binary_frame_size(joint_count, positions)
+    if not data or len(data) % size:
+        raise StreamProtocolError(
+            f"binary frame message has {len(data)} bytes, not a multiple of {size} for {joint_count} joints"
+            f"{' with positions' if positions else ''}",
+            code="protocol",
+        )
+    return [decode_binary_frame(data[i : i + size], joint_count, positions) for i in range(0, len(data), size)]
 
 
 def encode_binary_frame(frame: Frame) -> bytes:

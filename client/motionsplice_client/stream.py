@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import json
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,12 +37,13 @@ from .errors import (
     api_error_from_response,
     stream_error_from_close,
 )
-from .frames import Frame, binary_frame_size, decode_binary_frame, frame_from_json
+from .frames import Frame, binary_frame_size, decode_binary_frames, frame_from_json
 from .models import HANDS, Skeleton, SpliceReport, _vec3
 from .retry import RetryClock, RetryPolicy
 
 ENCODINGS = ("json", "binary")
 PACES = ("realtime", "asap")
+MAX_FRAMES_PER_MESSAGE = 30  # the server's bound (docs/protocol.md)
 # Close codes after which reconnecting can help (the server did not reject us).
 RESUMABLE_CLOSE_CODES = frozenset({None, 1000, 1001, 1006, 1012, 1013, 1014})
 # Closing mid-stream: frames still queued towards us delay the server's close frame; don't wait.
@@ -57,12 +59,18 @@ class StreamOptions:
     max_resumes: int = 3  # reconnections allowed over the stream's life
     timeout_s: float = 30.0  # connect timeout and longest silence tolerated mid-stream
     retry: RetryPolicy | None = None  # backoff between reconnection attempts
+    # Frames per websocket message: several cost the server and this client far less per frame;
+    # realtime sends a message when its first frame is due (the others come early, to buffer)
+    frames_per_message: int = 1
 
     def __post_init__(self) -> None:
         if self.encoding not in ENCODINGS:
             raise InvalidInputError(f"encoding must be one of {ENCODINGS}, got {self.encoding!r}")
         if self.pace not in PACES:
             raise InvalidInputError(f"pace must be one of {PACES}, got {self.pace!r}")
+        per = self.frames_per_message
+        if isinstance(per, bool) or not isinstance(per, int) or not 1 <= per <= MAX_FRAMES_PER_MESSAGE:
+            raise InvalidInputError(f"frames_per_message must be an int in 1..{MAX_FRAMES_PER_MESSAGE}, got {per!r}")
 
 
 @dataclass
@@ -93,6 +101,7 @@ class _StreamCore:
     updates: list[TargetUpdate] = field(default_factory=list)  # acknowledged and applied, in order
     rejected_updates: list[TargetUpdate] = field(default_factory=list)  # acknowledged, not applied
     pending: list[tuple[str, list[float]]] = field(default_factory=list)  # sent, not acknowledged
+    ready: deque[Frame] = field(default_factory=deque)  # received, not yet handed to the caller
     resumes: int = 0
     headers_seen: int = 0  # one per (re)connection
     connected_once: bool = False
@@ -121,16 +130,17 @@ class _StreamCore:
                 "from_seq": from_seq,
                 "updates": [{"at_seq": u.at_seq, "hand": u.hand, "target": u.target} for u in self.updates],
             }
-        return json.dumps(
-            {
-                "type": "start",
-                "request": self.request,
-                "encoding": self.options.encoding,
-                "pace": self.options.pace,
-                "positions": bool(self.options.positions),
-                "resume": resume,
-            }
-        )
+        start = {
+            "type": "start",
+            "request": self.request,
+            "encoding": self.options.encoding,
+            "pace": self.options.pace,
+            "positions": bool(self.options.positions),
+            "resume": resume,
+        }
+        if self.options.frames_per_message != 1:  # only when asked: a server before 2026-12 refuses the field
+            start["frames_per_message"] = self.options.frames_per_message
+        return json.dumps(start)
 
     def update_message(self, hand: str, target: Sequence[float]) -> tuple[str, list[float]]:
         if hand not in HANDS:
@@ -138,13 +148,13 @@ class _StreamCore:
         xyz = _vec3(target, "target")
         return json.dumps({"type": "update", "hand": hand, "target": xyz}), xyz
 
-    def on_message(self, msg: str | bytes) -> Frame | None:
-        """Digest one server message; returns a new frame, or None for control messages."""
+    def on_message(self, msg: str | bytes) -> list[Frame]:
+        """Digest one server message; returns its new frames (none for control messages), which
+        also join `ready`."""
         if isinstance(msg, bytes | bytearray | memoryview):
             if self.header is None:
                 raise StreamProtocolError("binary frame before the header", code="protocol")
-            frame = decode_binary_frame(bytes(msg), len(self.skeleton.joints), self._positions())
-            return self._accept(frame)
+            return self._accept(decode_binary_frames(bytes(msg), len(self.skeleton.joints), self._positions()))
         try:
             data = json.loads(msg)
         except ValueError:
@@ -152,10 +162,13 @@ class _StreamCore:
         if not isinstance(data, dict):
             raise StreamProtocolError(f"server sent a non-object message: {msg[:200]!r}", code="protocol")
         kind = data.get("type")
-        if kind == "frame":
+        if kind in ("frame", "frames"):
             if self.header is None:
                 raise StreamProtocolError("frame before the header", code="protocol")
-            return self._accept(frame_from_json(data))
+            frames = data.get("frames") if kind == "frames" else [data]
+            if not isinstance(frames, list) or not all(isinstance(f, dict) for f in frames):
+                raise StreamProtocolError(f"malformed frames message: {msg[:200]!r}", code="protocol")
+            return self._accept([frame_from_json(f) for f in frames])
         if kind == "header":
             self._on_header(data)
         elif kind == "ack":
@@ -165,7 +178,7 @@ class _StreamCore:
         elif kind == "error":
             self.error = (str(data.get("code", "stream_error")), str(data.get("message", "")))
         # Unknown message types are ignored: the server may add informational messages.
-        return None
+        return []
 
     def _positions(self) -> bool:
         assert self.header is not None
@@ -210,15 +223,19 @@ class _StreamCore:
                 return  # a replayed update acknowledged again
         (self.updates if update.applied else self.rejected_updates).append(update)
 
-    def _accept(self, frame: Frame) -> Frame | None:
-        if frame.seq <= self.last_seq:
-            self.duplicates_skipped += 1
-            return None
-        if frame.seq > self.last_seq + 1:
-            self.gaps.append((self.last_seq + 1, frame.seq))  # realtime pacing may drop frames
-        self.last_seq = frame.seq
-        self.frames_received += 1
-        return frame
+    def _accept(self, frames: list[Frame]) -> list[Frame]:
+        accepted = []
+        for frame in frames:
+            if frame.seq <= self.last_seq:
+                self.duplicates_skipped += 1
+                continue
+            if frame.seq > self.last_seq + 1:
+                self.gaps.append((self.last_seq + 1, frame.seq))  # realtime pacing may drop frames
+            self.last_seq = frame.seq
+            self.frames_received += 1
+            accepted.append(frame)
+        self.ready.extend(accepted)
+        return accepted
 
     def closed_error(self, close_code: int | None, reason: str) -> SpliceClientError:
         if self.error is not None:
@@ -377,10 +394,10 @@ class AsyncSpliceStream(_StreamBase):
         core.connected_once = True
         while core.headers_seen == seen:
             try:
-                frame = await self._recv_one()
+                frames = await self._recv_one()
             except _Closed as e:
                 raise core.closed_error(e.code_, e.reason) from None
-            if frame is not None:
+            if frames:
                 raise StreamProtocolError("frame before the header", code="protocol")
 
     async def _reconnect(self) -> None:
@@ -401,8 +418,8 @@ class AsyncSpliceStream(_StreamBase):
             delay = clock.next_delay_s()
         raise self._resume_failed(clock, last_exc)
 
-    async def _recv_one(self) -> Frame | None:
-        """Receive and digest one message; raises on close (after deciding about resume)."""
+    async def _recv_one(self) -> list[Frame]:
+        """Receive and digest one message (its new frames); raises on close (after deciding about resume)."""
         core = self._core
         try:
             msg = await asyncio.wait_for(self._ws.recv(), core.options.timeout_s)
@@ -412,10 +429,10 @@ class AsyncSpliceStream(_StreamBase):
         except ConnectionClosed as e:
             code, reason = _close_code(e)
             raise _Closed(code, reason) from None
-        frame = core.on_message(msg)
+        frames = core.on_message(msg)
         if core.error is not None:  # an error message: the close code follows
             raise _Closed(*await self._wait_close())
-        return frame
+        return frames
 
     async def _wait_close(self) -> tuple[int | None, str]:
         try:
@@ -429,13 +446,15 @@ class AsyncSpliceStream(_StreamBase):
         if self._ws is None and not core.connected_once:
             await self.open()
         while True:
+            if core.ready:  # a message of several frames: hand them out one by one
+                return core.ready.popleft()
             if core.finished:
                 await self.close()
                 raise StopAsyncIteration
             if self._ws is None:
                 raise StopAsyncIteration
             try:
-                frame = await self._recv_one()
+                await self._recv_one()
             except (_Closed, ConnectionLostError) as e:
                 code = e.code_ if isinstance(e, _Closed) else None
                 reason = e.reason if isinstance(e, _Closed) else str(e)
@@ -446,8 +465,6 @@ class AsyncSpliceStream(_StreamBase):
                     await self._reconnect()
                     continue
                 raise core.closed_error(code, reason) from None
-            if frame is not None:
-                return frame
 
     async def update_target(self, hand: str, target: Sequence[float]) -> None:
         """Move a hand's target mid-stream; the server re-splices the remaining frames."""
@@ -521,10 +538,10 @@ class SpliceStream(_StreamBase):
         core.connected_once = True
         while core.headers_seen == seen:
             try:
-                frame = self._recv_one()
+                frames = self._recv_one()
             except _Closed as e:
                 raise core.closed_error(e.code_, e.reason) from None
-            if frame is not None:
+            if frames:
                 raise StreamProtocolError("frame before the header", code="protocol")
 
     def _reconnect(self) -> None:
@@ -545,7 +562,7 @@ class SpliceStream(_StreamBase):
             delay = clock.next_delay_s()
         raise self._resume_failed(clock, last_exc)
 
-    def _recv_one(self) -> Frame | None:
+    def _recv_one(self) -> list[Frame]:
         core = self._core
         try:
             msg = self._ws.recv(timeout=core.options.timeout_s)
@@ -555,10 +572,10 @@ class SpliceStream(_StreamBase):
         except ConnectionClosed as e:
             code, reason = _close_code(e)
             raise _Closed(code, reason) from None
-        frame = core.on_message(msg)
+        frames = core.on_message(msg)
         if core.error is not None:  # an error message: the close code follows
             raise _Closed(*self._wait_close())
-        return frame
+        return frames
 
     def _wait_close(self) -> tuple[int | None, str]:
         with contextlib.suppress(ConnectionClosed, TimeoutError):
@@ -571,13 +588,15 @@ class SpliceStream(_StreamBase):
         if self._ws is None and not core.connected_once:
             self.open()
         while True:
+            if core.ready:  # a message of several frames: hand them out one by one
+                return core.ready.popleft()
             if core.finished:
                 self.close()
                 raise StopIteration
             if self._ws is None:
                 raise StopIteration
             try:
-                frame = self._recv_one()
+                self._recv_one()
             except (_Closed, ConnectionLostError) as e:
                 code = e.code_ if isinstance(e, _Closed) else None
                 reason = e.reason if isinstance(e, _Closed) else str(e)
@@ -588,8 +607,6 @@ class SpliceStream(_StreamBase):
                     self._reconnect()
                     continue
                 raise core.closed_error(code, reason) from None
-            if frame is not None:
-                return frame
 
     def update_target(self, hand: str, target: Sequence[float]) -> None:
         core = self._core
