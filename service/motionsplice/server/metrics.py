@@ -89,7 +89,7 @@ class Metrics:
         )
         self.send_latency = Histogram(
             "motionsplice_ws_send_latency_seconds",
-            "Time from a frame being due (realtime) or queued (asap) to the websocket accepting it",
+            "Time from a frame message being due (realtime: its first frame) or queued (asap) to the socket taking it",
             buckets=LATENCY_BUCKETS_S,
             registry=r,
         )
