@@ -3,11 +3,14 @@
 The server runs in its own process (`motionsplice serve`), the clients in separate
 processes. For each N: frames delivered per second, frame lateness against each frame's
 schedule (p50/p99, relative to the stream's own first frame), dropped/missing frames, server
-CPU and RSS. Reports the largest N with p99 lateness under one frame interval (16.7 ms) and
-no drops. Then REST `POST /v1/splices` throughput with 1 and 2 workers.
+CPU and RSS. Reports the largest N with p99 lateness under one frame interval (16.7 ms), and
+within 5 ms of the idle loop's p99, with no drops. Each series runs once per
+--frames-per-message value, side by side on one server: one frame per message, and several
+(a client that buffers; each message costs both ends far more than its frames' bytes). Then
+REST `POST /v1/splices` throughput with 1 and 2 workers.
 
-    .venv/bin/python bench/load.py                 # N = 50, 100, 200, 400 (stops past failure)
-    .venv/bin/python bench/load.py --n 25 50 --stream-s 8 --quick
+    .venv/bin/python bench/load.py            # N = 50 ... 800 (stops past failure), 1 and 4 frames a message
+    .venv/bin/python bench/load.py --n 25 50 --stream-s 8 --quick --frames-per-message 1
 Writes bench/out/load.json and bench/out/load.png.
 """
 
@@ -45,24 +48,30 @@ def set_stream_duration(duration_s: float) -> None:
     STREAM_REQUEST["left"]["target"] = [0.5, 1.25, round(0.6 * duration_s, 3)]
 
 
-async def _one_stream(ws_url: str, start_delay_s: float, results: list) -> None:
+async def _one_stream(ws_url: str, start_delay_s: float, frames_per_message: int, results: list) -> None:
     await asyncio.sleep(start_delay_s)
-    arrivals, seqs, times = [], [], []
+    arrivals, seqs, times, starts = [], [], [], []  # starts: where each message's frames begin
     dropped = None
+    frame_bytes = 0
+    start = {"type": "start", "request": STREAM_REQUEST, "encoding": "binary", "pace": "realtime"}
+    if frames_per_message > 1:
+        start["frames_per_message"] = frames_per_message
     try:
         async with websockets.connect(ws_url, max_size=None, open_timeout=30) as ws:
-            await ws.send(
-                json.dumps({"type": "start", "request": STREAM_REQUEST, "encoding": "binary", "pace": "realtime"})
-            )
+            await ws.send(json.dumps(start))
             async for msg in ws:
                 now = time.monotonic()
                 if isinstance(msg, bytes):
-                    seq, t = struct.unpack_from("<If", msg, 0)
-                    arrivals.append(now)
-                    seqs.append(seq)
-                    times.append(t)
+                    starts.append(len(arrivals))
+                    for offset in range(0, len(msg), frame_bytes):  # the message's frames, back to back
+                        seq, t = struct.unpack_from("<If", msg, offset)
+                        arrivals.append(now)
+                        seqs.append(seq)
+                        times.append(t)
                 else:
                     data = json.loads(msg)
+                    if data.get("type") == "header":
+                        frame_bytes = data["layout"]["frame_bytes"]
                     if data.get("type") == "end":
                         dropped = data.get("frames_dropped", 0)
                         break
@@ -71,15 +80,18 @@ async def _one_stream(ws_url: str, start_delay_s: float, results: list) -> None:
                         break
     except (OSError, websockets.WebSocketException):
         pass
-    results.append({"arrivals": arrivals, "seqs": seqs, "times": times, "dropped": dropped})
+    results.append({"arrivals": arrivals, "seqs": seqs, "times": times, "starts": starts, "dropped": dropped})
 
 
-def _client_process(ws_url: str, count: int, ramp_s: float, seed: int, queue: mp.Queue) -> None:
+def _client_process(
+    ws_url: str, count: int, ramp_s: float, frames_per_message: int, seed: int, queue: mp.Queue
+) -> None:
     rng = np.random.default_rng(seed)
 
     async def main() -> list:
         results: list = []
-        await asyncio.gather(*(_one_stream(ws_url, float(rng.uniform(0, ramp_s)), results) for _ in range(count)))
+        starts = [float(rng.uniform(0, ramp_s)) for _ in range(count)]
+        await asyncio.gather(*(_one_stream(ws_url, delay, frames_per_message, results) for delay in starts))
         return results
 
     streams = asyncio.run(main())
@@ -141,13 +153,17 @@ def bucket_quantile(before: dict[float, float], after: dict[float, float], q: fl
     return float("inf")
 
 
-def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
+def run_streams(server: Server, n: int, processes: int, ramp_s: float, frames_per_message: int = 1) -> dict:
     ws_url = server.url.replace("http", "ws") + "/v1/stream"
     queue: mp.Queue = mp.Queue()
     per = [n // processes + (1 if i < n % processes else 0) for i in range(processes)]
     cpu0, wall0 = server.cpu_seconds(), time.monotonic()
     hist0 = send_latency_buckets(server.url)
-    procs = [mp.Process(target=_client_process, args=(ws_url, c, ramp_s, i, queue)) for i, c in enumerate(per) if c]
+    procs = [
+        mp.Process(target=_client_process, args=(ws_url, c, ramp_s, frames_per_message, i, queue))
+        for i, c in enumerate(per)
+        if c
+    ]
     for p in procs:
         p.start()
     rss_samples = []
@@ -171,28 +187,37 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float) -> dict:
         if not s["arrivals"] or s["dropped"] is None:
             failed += 1
             continue
-        ok.append((np.asarray(s["arrivals"]), np.asarray(s["times"])))
+        ok.append((np.asarray(s["arrivals"]), np.asarray(s["times"]), np.asarray(s["starts"])))
         frames += len(s["arrivals"])
         missing += expected - len(set(s["seqs"]))
         dropped += s["dropped"]
     # Lateness of a frame: how much later than its schedule (the stream's first frame + t) it came.
-    lateness = [((arr - arr[0]) - (t - t[0])) * 1000.0 for arr, t in ok]
-    first = [arr[0] for arr, _ in ok]
-    last = [arr[-1] for arr, _ in ok]
+    lateness = [((arr - arr[0]) - (t - t[0])) * 1000.0 for arr, t, _ in ok]
+    first = [arr[0] for arr, _, _ in ok]
+    last = [arr[-1] for arr, _, _ in ok]
     late = np.concatenate(lateness) if lateness else np.array([np.nan])
     # Steady state: all N streams running (after the ramp's last start, before the first end).
     # Stream starts cost a splice each; that is REST's cost, measured separately below.
-    steady = []
+    # A message's lateness is its first frame's (the others in it come early): with one frame per
+    # message the two are the same; with several, the messages' is the figure to judge by.
+    steady, steady_messages = [], []
     if ok:
         window = (max(first) + 0.5, min(last))
-        steady = [lat[(arr > window[0]) & (arr < window[1])] for (arr, _), lat in zip(ok, lateness, strict=True)]
+        for (arr, _, starts), lat in zip(ok, lateness, strict=True):
+            inside = (arr > window[0]) & (arr < window[1])
+            steady.append(lat[inside])
+            steady_messages.append(lat[starts][inside[starts]])
     steady_late = np.concatenate(steady) if steady and sum(map(len, steady)) else np.array([np.nan])
+    steady_message_late = np.concatenate(steady_messages) if sum(map(len, steady_messages)) else np.array([np.nan])
     span = (max(last) - min(first)) if first else float("nan")
     return {
         "steady_lateness_ms_p50": float(np.percentile(steady_late, 50)),
         "steady_lateness_ms_p99": float(np.percentile(steady_late, 99)),
         "steady_frames": int(sum(map(len, steady))),
+        "steady_message_lateness_ms_p50": float(np.percentile(steady_message_late, 50)),
+        "steady_message_lateness_ms_p99": float(np.percentile(steady_message_late, 99)),
         "n": n,
+        "frames_per_message": frames_per_message,
         "streams_ok": len(streams) - failed,
         "streams_failed": failed,
         "frames": frames,
@@ -259,29 +284,28 @@ def rest_throughput(workers: int, seconds: float, concurrency: int) -> dict:
         server.stop()
 
 
-def plot(rows: list[dict], path: Path, baseline: dict | None = None) -> None:
+def plot(series: dict[int, list[dict]], path: Path, baseline: dict | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in rows if np.isfinite(r["steady_lateness_ms_p99"])]
-    if not rows:
-        return
-    ns = [r["n"] for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(ns, [r["steady_lateness_ms_p50"] for r in rows], "o-", label="p50 (steady state)")
-    ax.plot(ns, [r["steady_lateness_ms_p99"] for r in rows], "s-", label="p99 (steady state)")
-    ax.plot(ns, [r["lateness_ms_p99"] for r in rows], "^:", label="p99 (whole run, incl. start-up splices)")
+    for per, rows in series.items():
+        rows = [r for r in rows if np.isfinite(r["steady_message_lateness_ms_p99"])]
+        ns = [r["n"] for r in rows]
+        label = f"{per} frame{'s' if per > 1 else ''}/message"
+        ax.plot(ns, [r["steady_message_lateness_ms_p50"] for r in rows], "o-", label=f"p50, {label}")
+        ax.plot(ns, [r["steady_message_lateness_ms_p99"] for r in rows], "s-", label=f"p99, {label}")
     ax.axhline(FRAME_INTERVAL_MS, color="r", ls="--", label="one frame (16.7 ms)")
     if baseline:
         ax.axhline(baseline["lateness_ms_p99"], color="gray", ls="-.", label="idle asyncio loop p99 (machine floor)")
     ax.set_xlabel("concurrent realtime streams (N)")
-    ax.set_ylabel("frame lateness vs schedule (ms)")
+    ax.set_ylabel("steady message lateness (ms)")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_ylim(bottom=0.05)
-    ax.legend()
+    ax.legend(fontsize=7)
     ax.set_title("motionsplice websocket load (loopback, 2 cores)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -289,12 +313,13 @@ def plot(rows: list[dict], path: Path, baseline: dict | None = None) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", type=int, nargs="+", default=[50, 100, 200, 400, 800])
+    ap.add_argument("--n", type=int, nargs="+", default=[50, 100, 200, 400, 500, 800])
     ap.add_argument("--stream-s", type=float, default=12.0)
     ap.add_argument("--ramp-s", type=float, default=3.0)
     ap.add_argument("--client-processes", type=int, default=2)
     ap.add_argument("--rest-s", type=float, default=10.0)
     ap.add_argument("--quick", action="store_true", help="short REST phase")
+    ap.add_argument("--frames-per-message", type=int, nargs="+", default=[1, 4])
     args = ap.parse_args()
     set_stream_duration(args.stream_s)
     OUT.mkdir(exist_ok=True)
@@ -305,50 +330,60 @@ def main() -> None:
         f"p99={baseline['lateness_ms_p99']:.2f} ms max={baseline['lateness_ms_max']:.1f} ms",
         flush=True,
     )
-    rows = []
+    series: dict[int, list[dict]] = {}
     server = Server(workers=1, max_streams=2000)
     try:
-        for n in args.n:
-            row = run_streams(server, n, args.client_processes, args.ramp_s)
-            rows.append(row)
-            print(
-                f"N={n:4d}  frames/s={row['frames_per_s']:8.0f}  steady lateness p50="
-                f"{row['steady_lateness_ms_p50']:7.2f} ms p99={row['steady_lateness_ms_p99']:8.2f} ms "
-                f"(whole run p99={row['lateness_ms_p99']:7.1f} ms)  dropped={row['frames_dropped']} "
-                f"missing={row['frames_missing']} failed={row['streams_failed']}  "
-                f"server cpu={row['server_cpu_percent']:4.0f}% (clients {row['clients_cpu_percent']:4.0f}%) "
-                f"send p99<={row['server_send_latency_ms_p99_le']:g} ms  rss={row['server_rss_mb_max']:.0f} MB  "
-                f"frames per server CPU-second={row['frames_per_server_cpu_s']:.0f}",
-                flush=True,
-            )
-            if row["steady_lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS or row["streams_failed"] > n // 2:
-                break  # far past saturation; larger N only takes longer
+        for per in args.frames_per_message:
+            rows = series[per] = []
+            for n in args.n:
+                row = run_streams(server, n, args.client_processes, args.ramp_s, per)
+                rows.append(row)
+                print(
+                    f"{per} frame(s)/message N={n:4d}  frames/s={row['frames_per_s']:8.0f}  steady message lateness"
+                    f" p50={row['steady_message_lateness_ms_p50']:7.2f} ms"
+                    f" p99={row['steady_message_lateness_ms_p99']:8.2f} ms "
+                    f"(whole run p99={row['lateness_ms_p99']:7.1f} ms)  dropped={row['frames_dropped']} "
+                    f"missing={row['frames_missing']} failed={row['streams_failed']}  "
+                    f"server cpu={row['server_cpu_percent']:4.0f}% (clients {row['clients_cpu_percent']:4.0f}%) "
+                    f"send p99<={row['server_send_latency_ms_p99_le']:g} ms  rss={row['server_rss_mb_max']:.0f} MB  "
+                    f"frames per server CPU-second={row['frames_per_server_cpu_s']:.0f}",
+                    flush=True,
+                )
+                if row["steady_message_lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS or row["streams_failed"] > n // 2:
+                    break  # far past saturation; larger N only takes longer
     finally:
         server.stop()
-    ok = [
-        r["n"]
-        for r in rows
-        if r["steady_lateness_ms_p99"] < FRAME_INTERVAL_MS
-        and r["frames_dropped"] == 0
-        and r["frames_missing"] == 0
-        and r["streams_failed"] == 0
-    ]
-    best = max(ok) if ok else 0
-    print(f"largest N with steady-state p99 lateness < {FRAME_INTERVAL_MS:.1f} ms and no drops: {best}")
+
+    def largest(rows: list[dict], bound_ms: float) -> int:
+        """The largest N with steady-state p99 message lateness under bound_ms, nothing dropped or lost."""
+        ok = [
+            r["n"]
+            for r in rows
+            if r["steady_message_lateness_ms_p99"] < bound_ms
+            and r["frames_dropped"] == 0
+            and r["frames_missing"] == 0
+            and r["streams_failed"] == 0
+        ]
+        return max(ok) if ok else 0
+
     # Where the machine itself wakes late (a VM's scheduling), judge the server by what it adds.
-    ok_vs_baseline = [
-        r["n"]
-        for r in rows
-        if r["steady_lateness_ms_p99"] < baseline["lateness_ms_p99"] + FRAME_INTERVAL_MS
-        and r["frames_dropped"] == 0
-        and r["frames_missing"] == 0
-        and r["streams_failed"] == 0
-    ]
-    best_vs_baseline = max(ok_vs_baseline) if ok_vs_baseline else 0
-    print(
-        f"largest N with steady-state p99 lateness < idle baseline p99 + {FRAME_INTERVAL_MS:.1f} ms and no drops: "
-        f"{best_vs_baseline}"
-    )
+    floor_ms = baseline["lateness_ms_p99"]
+    summary = {
+        per: {
+            "largest_n_within_one_frame": largest(rows, FRAME_INTERVAL_MS),
+            "largest_n_within_one_frame_of_idle_baseline": largest(rows, floor_ms + FRAME_INTERVAL_MS),
+            "largest_n_within_5ms_of_idle_baseline": largest(rows, floor_ms + 5.0),
+        }
+        for per, rows in series.items()
+    }
+    for per, best in summary.items():
+        print(
+            f"{per} frame(s)/message, largest N with no drops and steady p99 message lateness under "
+            f"{FRAME_INTERVAL_MS:.1f} ms: {best['largest_n_within_one_frame']}; under idle p99 + "
+            f"{FRAME_INTERVAL_MS:.1f} ms: {best['largest_n_within_one_frame_of_idle_baseline']}; "
+            f"under idle p99 + 5 ms: {best['largest_n_within_5ms_of_idle_baseline']}"
+        )
+    first = args.frames_per_message[0]
 
     rest = [rest_throughput(w, 3.0 if args.quick else args.rest_s, concurrency=8) for w in (1, 2)]
     for r in rest:
@@ -361,15 +396,16 @@ def main() -> None:
     result = {
         "machine": {"cpus": os.cpu_count()},
         "stream_request": STREAM_REQUEST,
-        "streams": rows,
+        "frames_per_message": first,  # of "streams" and the largest-N figures beside it
+        "streams": series[first],
         "idle_baseline": baseline,
-        "largest_n_within_one_frame": best,
-        "largest_n_within_one_frame_of_idle_baseline": best_vs_baseline,
+        **summary[first],
+        "by_frames_per_message": {str(per): {"streams": rows, **summary[per]} for per, rows in series.items()},
         "rest": rest,
         "rest_ratio_2w_1w": ratio,
     }
     (OUT / "load.json").write_text(json.dumps(result, indent=2))
-    plot(rows, OUT / "load.png", baseline)
+    plot(series, OUT / "load.png", baseline)
     print(f"wrote {OUT / 'load.json'} and {OUT / 'load.png'}")
 
 
