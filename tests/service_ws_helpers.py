@@ -45,6 +45,7 @@ class StreamRecord:
     close_reason: str = ""
     binary_sizes: set = field(default_factory=set)
     frames_per_message: list[int] = field(default_factory=list)  # frames in each frame message
+    json_frame_types: set = field(default_factory=set)  # "frame" / "frames": the JSON frame messages' types
 
     @property
     def end(self) -> dict | None:
@@ -91,8 +92,10 @@ async def run_stream(url: str, first, on_frame=None, raw_first: bool = False, **
                         record.header = data
                     elif data["type"] == "frame":
                         frames = [as_arrays(data)]
+                        record.json_frame_types.add("frame")
                     elif data["type"] == "frames":
                         frames = [as_arrays(f) for f in data["frames"]]
+                        record.json_frame_types.add("frames")
                     else:
                         record.controls.append(data)
                         continue

@@ -79,12 +79,16 @@ def message_starts(rec) -> np.ndarray:
 def test_frames_per_message_sends_the_same_frames_in_fewer_messages(live_server, encoding, pace):
     one = stream(live_server, start_message(REQUEST, encoding=encoding, pace="asap", positions=True))
     rec = stream(
-        live_server, start_message(REQUEST, encoding=encoding, pace=pace, positions=True, frames_per_message=7)
+        live_server, start_message(REQUEST, encoding=encoding, pace=pace, positions=True, frames_per_message=8)
     )
     count = rec.header["frame_count"]
-    assert rec.header["frames_per_message"] == 7 and one.header["frames_per_message"] == 1
-    assert rec.frames_per_message == [7] * (count // 7) + ([count % 7] if count % 7 else [])
+    assert count % 8 == 1  # the last message holds one frame
+    assert rec.end["frames_dropped"] == 0  # (realtime on a starved machine could drop; then the layout differs)
+    assert rec.header["frames_per_message"] == 8 and one.header["frames_per_message"] == 1
+    assert rec.frames_per_message == [8] * (count // 8) + [1]
     assert one.frames_per_message == [1] * count and rec.seqs() == one.seqs() == list(range(count))
+    if encoding == "json":  # a stream that asked for several a message gets "frames" messages only
+        assert rec.json_frame_types == {"frames"} and one.json_frame_types == {"frame"}
     for key in ("t", "root", "rot", "pos"):  # the very same values: slices of one encoding
         np.testing.assert_array_equal(np.array([f[key] for f in rec.frames]), np.array([f[key] for f in one.frames]))
     assert rec.end["frames_sent"] == count and rec.end["frames_dropped"] == 0 and rec.close_code == 1000
@@ -96,8 +100,8 @@ def test_realtime_sends_a_message_when_its_first_frame_is_due(live_server):
     assert set(rec.frames_per_message[:-1]) == {6}
     arrivals = np.array(rec.arrivals)[first] - rec.arrivals[0]
     lateness = arrivals - np.array(rec.seqs())[first] / rec.header["fps"]
-    assert lateness.min() > -0.02  # a message never leaves before its first frame is due
-    assert np.percentile(lateness, 90) < 0.05
+    assert lateness.min() > -0.005  # a message never leaves before its first frame is due
+    assert np.percentile(lateness, 50) < 0.02 and np.percentile(lateness, 90) < 0.05
     assert arrivals[-1] == pytest.approx(rec.seqs()[first[-1]] / rec.header["fps"], abs=0.15)
 
 
@@ -113,6 +117,17 @@ def test_an_update_with_several_frames_per_message_resplices_from_its_ack(live_s
     reference = stream(live_server, start_message(LONG, pace="asap", resume={"from_seq": 0, "updates": updates}))
     assert_same_frames(rec.frames, reference.frames, atol=0)  # old frames before the ack, new ones from it
     assert rec.end["updates_applied"] == 1 and rec.end["frames_sent"] == rec.header["frame_count"]
+
+
+def test_a_stop_ends_a_stream_of_long_messages_at_once(live_server):
+    async def stop_at_once(ws, record):
+        if len(record.frames) == 1:
+            await ws.send(json.dumps({"type": "stop"}))
+
+    rec = stream(live_server, start_message(LONG, pace="realtime", frames_per_message=30), on_frame=stop_at_once)
+    closed = time.monotonic()
+    assert rec.end["reason"] == "stopped" and rec.end["frames_sent"] == 30 and rec.close_code == 1000
+    assert closed - rec.arrivals[0] < 0.3  # not when the next message (0.5 s of frames later) is due
 
 
 def test_realtime_paces_frames_at_their_times(live_server):

@@ -168,3 +168,66 @@ def test_single_flight_is_cancelled_only_when_everyone_waiting_has_left():
 
     stayed, left, lone_left, finished = asyncio.run(main())
     assert stayed == "done" and left and lone_left and finished == [1]
+
+
+def _versioned_frames(version: int, count: int, first: int = 0):
+    """A one-joint clip's JSON frames whose root x is `version` (which splice a frame is from)."""
+    import numpy as np
+    from motionsplice.core.clip import Clip
+    from motionsplice.core.skeleton import Skeleton
+    from motionsplice.server.frames import FrameData
+
+    skeleton = Skeleton(("Hips",), np.array([-1]), np.zeros((1, 3)))
+    root = np.zeros((count, 3))
+    root[:, 0] = version
+    rot = np.tile([0.0, 0.0, 0.0, 1.0], (count, 1, 1))
+    return FrameData(Clip(skeleton, root, rot, 600.0), positions=False, first=first)
+
+
+def test_an_update_resplices_after_the_frames_a_waiting_message_took():
+    """asap, 30 frames a message, its queue full: the producer waits holding the frames of its next
+    message; an update arriving then starts after them (from_frame = next_seq + lead), so every
+    frame from the update's seq on is the new splice's and no message mixes two splices."""
+    import json
+    from types import SimpleNamespace
+
+    from motionsplice.server.models import Pace
+    from motionsplice.server.streaming import StreamSession
+
+    count, lead = 150, 3
+
+    async def scenario():
+        session = SimpleNamespace(
+            start=SimpleNamespace(pace=Pace.asap, frames_per_message=30),
+            from_seq=0,
+            next_seq=0,
+            frames=_versioned_frames(0, count),
+            loop=asyncio.get_running_loop(),
+            stop_event=asyncio.Event(),
+            installed=asyncio.Event(),
+            pending_from=None,
+            out=OutboundQueue(capacity=2),
+            metrics=None,
+            frames_dropped=0,
+        )
+        producer = asyncio.create_task(StreamSession.produce(session))
+        await asyncio.sleep(0.05)  # the queue is full: the producer waits with frames 60-89 taken
+        from_frame = session.next_seq + lead  # what update_loop computes
+        session.pending_from = from_frame
+        new = _versioned_frames(1, count, first=from_frame)
+        new.before = session.frames
+        session.frames = new
+        session.pending_from = None
+        session.installed.set()
+        messages = []
+        while (item := await session.out.get()).kind != "end":
+            messages.append([(f["seq"], f["root"][0]) for f in json.loads(item.payload)["frames"]])
+        await producer
+        return from_frame, messages
+
+    from_frame, messages = asyncio.run(scenario())
+    assert from_frame == 90 + lead
+    seqs = [seq for message in messages for seq, _ in message]
+    assert seqs == list(range(count))
+    assert all(version == (1 if seq >= from_frame else 0) for message in messages for seq, version in message)
+    assert all(len({version for _, version in message}) == 1 for message in messages)

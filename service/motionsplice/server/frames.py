@@ -50,17 +50,18 @@ class FrameData:
             self._json = _json_frames(seqs, seqs / self.fps, root, rot, pos, "frame")
         self.frame_bytes = self.binary_layout()["frame_bytes"]
 
-    def encoded(self, seq: int, count: int = 1) -> str | bytes:
+    def encoded(self, seq: int, count: int = 1, listed: bool = False) -> str | bytes:
         """Frames seq .. seq + count - 1 as one message. Binary: their records back to back (one
-        slice). JSON: one frame's own message, or {"type": "frames", "frames": [those messages]}.
-        A run lies on one side of `first` (all from `before`, or none)."""
+        slice). JSON: a frame's own message, or (several, or `listed`: a stream that asked for
+        several a message) {"type": "frames", "frames": [those messages]}. A run lies on one
+        side of `first` (all from `before`, or none)."""
         if seq < self.first:
             if self.before is None or seq + count > self.first:
                 raise IndexError(f"frames {seq}..{seq + count - 1} do not all precede the first encoded, {self.first}")
-            return self.before.encoded(seq, count)
+            return self.before.encoded(seq, count, listed)
         i = seq - self.first
         if self._json is not None:
-            if count == 1:
+            if count == 1 and not listed:
                 return self._json[i]
             return '{"type":"frames","frames":[' + ",".join(self._json[i : i + count]) + "]}"
         return self._binary[i * self.frame_bytes : (i + count) * self.frame_bytes]

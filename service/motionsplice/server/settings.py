@@ -96,7 +96,7 @@ class Settings(BaseSettings):
 
     # -- streaming -----------------------------------------------------------------------
     stream_queue_frames: int = Field(
-        default=32, ge=2, description="Per-stream outbound buffer, in messages (asap waits on it)."
+        default=32, ge=2, description="Per-stream outbound buffer (asap waits on it; realtime drops oldest)."
     )
     max_lag_s: float = Field(
         default=5.0, gt=0, description="A client that accepts no message for this long is closed with 1013."

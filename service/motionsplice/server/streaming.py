@@ -296,7 +296,10 @@ class StreamSession:
         self.frames_sent = 0
         self.frames_dropped = 0
         realtime = self.start.pace == Pace.realtime
-        self.out = OutboundQueue(REALTIME_QUEUE_MESSAGES if realtime else settings.stream_queue_frames)
+        per_message = self.start.frames_per_message
+        # asap's bound is in frames (what the memory limits were measured with), held as messages
+        asap_messages = max(2, math.ceil(settings.stream_queue_frames / per_message))
+        self.out = OutboundQueue(REALTIME_QUEUE_MESSAGES if realtime else asap_messages)
         self.stop_event = asyncio.Event()
         self.installed = asyncio.Event()
         self.pending_from: int | None = None  # frame a computing update starts at; producer waits
@@ -435,9 +438,14 @@ class StreamSession:
             due = t0 + (seq - self.from_seq) / self.frames.fps
             if realtime:
                 # one yield per message lets the sender take the last one: drops must mean a slow
-                # client, not a busy producer (a stop is noticed within one message below)
+                # client, not a busy producer; a message of several frames waits for a stop too
+                # (up to half a second apart), one frame a message notices it within a frame below
                 delay = due - self.loop.time()
-                await asyncio.sleep(delay if delay > 0 else 0)
+                if per_message == 1 or delay <= 0:
+                    await asyncio.sleep(delay if delay > 0 else 0)
+                else:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(self.stop_event.wait(), delay)
             while self.pending_from is not None and seq >= self.pending_from:
                 await self.installed.wait()
             if self.stop_event.is_set():
@@ -450,7 +458,8 @@ class StreamSession:
             if self.pending_from is not None:
                 stop = min(stop, self.pending_from)
             count = stop - seq
-            item = Outgoing("frame", frames.encoded(seq, count), seq, due if realtime else self.loop.time(), count)
+            payload = frames.encoded(seq, count, listed=per_message > 1)
+            item = Outgoing("frame", payload, seq, due if realtime else self.loop.time(), count)
             self.next_seq = stop  # these frames are taken: an update re-splices after them
             if realtime:
                 dropped = self.out.put_frame_dropping_oldest(item)
