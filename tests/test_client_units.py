@@ -330,6 +330,34 @@ def test_player_caps_the_delay_and_flags_extrapolation_under_heavy_jitter():
     assert player.samples_extrapolated == sum(p.extrapolated for _, p in poses)
 
 
+@pytest.mark.parametrize("per_message", [2, 4, 8])
+def test_player_times_a_message_of_several_frames_by_its_first(per_message):
+    """Frames of one message arrive together, the later ones early: the player anchors on when
+    the message was sent (its first frame's time), so a late first message is caught up with as
+    with one frame a message, and the buffer does not run dry between messages."""
+    n = 480
+    first = np.arange(n) // per_message * per_message  # each frame's message's first frame
+    arrivals = first * DT + np.where(first == 0, 0.03, 0.0)  # the first message 30 ms late
+    arrivals += np.random.default_rng(per_message).uniform(0.0, 0.002, n)[first]  # jitter per message
+    player = PosePlayer(FPS)
+    order = np.argsort(arrivals, kind="stable")
+    poses, k = [], 0
+    for now in np.arange(0.0, float(arrivals.max()), 1.0 / 144.0):
+        while k < n and arrivals[order[k]] <= now:
+            seq = int(order[k])
+            frame = true_frame(seq)
+            frame.message_t = float(first[seq] * DT)
+            player.push(frame, float(arrivals[seq]))
+            k += 1
+        pose = player.sample(float(now))
+        if pose is not None:
+            poses.append((float(now), pose))
+    steady = [(now, p) for now, p in poses if now > 6.0]
+    lag = np.array([now - p.t for now, p in steady])
+    assert lag.max() < 2.0 * DT + 0.003  # caught up: the first message's 30 ms are gone
+    assert not any(p.extrapolated or p.held for _, p in steady)
+
+
 def test_player_drops_stale_and_duplicate_frames():
     player = PosePlayer(FPS)
     for seq in range(10):
@@ -461,8 +489,8 @@ def test_resume_start_message_replays_acknowledged_updates():
     core.pending.append(("left", [0.1, 1.0, 0.5]))
     core.on_message(json.dumps({"type": "ack", "seq": 6, "hand": "left", "target": [0.1, 1.0, 0.5]}))
     core.pending.append(("right", [0.2, 1.1, 0.4]))  # sent, never acknowledged
-    assert core.on_message(json.dumps({"type": "frame", "seq": 2, "t": 0, "root": [0, 0, 0], "rot": []})) == []
-    assert core.duplicates_skipped == 1
+    core.on_message(json.dumps({"type": "frame", "seq": 2, "t": 0, "root": [0, 0, 0], "rot": []}))
+    assert core.duplicates_skipped == 1 and [f.seq for f in core.ready] == [0, 1, 2, 3]
     start = json.loads(core.start_message())
     assert start["resume"] == {
         "from_seq": 4,
@@ -487,17 +515,21 @@ def test_a_message_of_several_frames_hands_out_each_once_in_order():
     assert json.loads(core.start_message())["frames_per_message"] == 3
     assert "frames_per_message" not in json.loads(_StreamCore({}, StreamOptions()).start_message())
     core.on_message(json.dumps(header))
-    assert [f.seq for f in core.on_message(b"".join(_binary_record(s, 0) for s in (0, 1, 2)))] == [0, 1, 2]
+    core.on_message(b"".join(_binary_record(s, 0) for s in (0, 1, 2)))
     frames = [{"type": "frame", "seq": s, "t": s / 60, "root": [0, 0, 0], "rot": []} for s in (1, 2, 3, 4)]
-    assert [f.seq for f in core.on_message(json.dumps({"type": "frames", "frames": frames}))] == [3, 4]
-    assert core.duplicates_skipped == 2 and [f.seq for f in core.ready] == [0, 1, 2, 3, 4]
+    core.on_message(json.dumps({"type": "frames", "frames": frames}))
+    core.on_message(json.dumps({"type": "frames", "frames": [dict(frames[-1], seq=5, t=5 / 60)]}))
+    assert core.duplicates_skipped == 2 and [f.seq for f in core.ready] == [0, 1, 2, 3, 4, 5]
+    # each frame knows when its message was sent (its first frame's time; one frame: its own)
+    assert [f.message_t for f in core.ready] == [0.0, 0.0, 0.0, 1 / 60, 1 / 60, None]
     with pytest.raises(StreamProtocolError):
         core.on_message(_binary_record(5, 0)[:-4])  # not a whole number of records
     with pytest.raises(StreamProtocolError):
         core.on_message(json.dumps({"type": "frames", "frames": "nope"}))
-    for bad in (0, 31, 2.0, True):
+    for bad in (0, 31, 2.0, True, "4"):
         with pytest.raises(InvalidInputError):
             StreamOptions(frames_per_message=bad)
+    assert StreamOptions(frames_per_message=np.int64(4)).frames_per_message == 4
 
 
 def test_an_unacknowledged_update_past_the_end_is_not_replayed():

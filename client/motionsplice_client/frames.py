@@ -33,6 +33,9 @@ class Frame:
     root_pos: Any  # (3,)
     local_rot: Any  # (J, 4)
     positions: Any = None  # (J, 3) world joint positions, when the stream was asked for them
+    # t of the first frame of the message this frame came in (a realtime server sends a message
+    # when that frame is due); None: the frame's own t (one frame a message)
+    message_t: float | None = None
 
     @property
     def joint_count(self) -> int:

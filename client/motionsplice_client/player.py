@@ -1,7 +1,8 @@
 """PosePlayer: turn frames arriving over a network into poses at the game's own tick rate.
 
 Timeline: the player maps stream time to the caller's clock with an anchor ``offset`` (arrival
-time minus stream time of the earliest-arriving recent frames; an asap burst, whose frames
+time minus stream time of the earliest-arriving recent frames, a frame's stream time being its
+message's, ``Frame.message_t``, when messages carry several; an asap burst, whose frames
 arrive far ahead of their time, does not move it, so a burst plays at the stream's rate) plus a playback ``delay``
 that absorbs arrival jitter. The delay adapts to the observed jitter (95th percentile of how
 late frames arrive relative to the anchor, plus one frame interval) and stays within
@@ -118,7 +119,9 @@ class PosePlayer:
         i = bisect.bisect_right(self._times, t)
         self._times.insert(i, t)
         self._buffer.insert(i, item)
-        self._observe_arrival(float(arrival_time) - t)
+        # a message of several frames arrives when its first is due: time it by that frame
+        sent_t = t if frame.message_t is None else float(frame.message_t)
+        self._observe_arrival(float(arrival_time) - sent_t)
         return True
 
     def finish(self) -> None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import operator
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -69,8 +70,13 @@ class StreamOptions:
         if self.pace not in PACES:
             raise InvalidInputError(f"pace must be one of {PACES}, got {self.pace!r}")
         per = self.frames_per_message
-        if isinstance(per, bool) or not isinstance(per, int) or not 1 <= per <= MAX_FRAMES_PER_MESSAGE:
+        try:
+            count = operator.index(per)  # an integer (numpy's too), not a float
+        except TypeError:
+            count = None
+        if isinstance(per, bool) or count is None or not 1 <= count <= MAX_FRAMES_PER_MESSAGE:
             raise InvalidInputError(f"frames_per_message must be an int in 1..{MAX_FRAMES_PER_MESSAGE}, got {per!r}")
+        self.frames_per_message = count
 
 
 @dataclass
@@ -148,13 +154,13 @@ class _StreamCore:
         xyz = _vec3(target, "target")
         return json.dumps({"type": "update", "hand": hand, "target": xyz}), xyz
 
-    def on_message(self, msg: str | bytes) -> list[Frame]:
-        """Digest one server message; returns its new frames (none for control messages), which
-        also join `ready`."""
+    def on_message(self, msg: str | bytes) -> None:
+        """Digest one server message: its new frames (none for control messages) join `ready`."""
         if isinstance(msg, bytes | bytearray | memoryview):
             if self.header is None:
                 raise StreamProtocolError("binary frame before the header", code="protocol")
-            return self._accept(decode_binary_frames(bytes(msg), len(self.skeleton.joints), self._positions()))
+            self._accept(decode_binary_frames(bytes(msg), len(self.skeleton.joints), self._positions()))
+            return
         try:
             data = json.loads(msg)
         except ValueError:
@@ -168,7 +174,8 @@ class _StreamCore:
             frames = data.get("frames") if kind == "frames" else [data]
             if not isinstance(frames, list) or not all(isinstance(f, dict) for f in frames):
                 raise StreamProtocolError(f"malformed frames message: {msg[:200]!r}", code="protocol")
-            return self._accept([frame_from_json(f) for f in frames])
+            self._accept([frame_from_json(f) for f in frames])
+            return
         if kind == "header":
             self._on_header(data)
         elif kind == "ack":
@@ -178,7 +185,6 @@ class _StreamCore:
         elif kind == "error":
             self.error = (str(data.get("code", "stream_error")), str(data.get("message", "")))
         # Unknown message types are ignored: the server may add informational messages.
-        return []
 
     def _positions(self) -> bool:
         assert self.header is not None
@@ -223,8 +229,10 @@ class _StreamCore:
                 return  # a replayed update acknowledged again
         (self.updates if update.applied else self.rejected_updates).append(update)
 
-    def _accept(self, frames: list[Frame]) -> list[Frame]:
-        accepted = []
+    def _accept(self, frames: list[Frame]) -> None:
+        if len(frames) > 1:  # a message of several: when it was sent is its first frame's time
+            for frame in frames:
+                frame.message_t = frames[0].t
         for frame in frames:
             if frame.seq <= self.last_seq:
                 self.duplicates_skipped += 1
@@ -233,9 +241,7 @@ class _StreamCore:
                 self.gaps.append((self.last_seq + 1, frame.seq))  # realtime pacing may drop frames
             self.last_seq = frame.seq
             self.frames_received += 1
-            accepted.append(frame)
-        self.ready.extend(accepted)
-        return accepted
+            self.ready.append(frame)
 
     def closed_error(self, close_code: int | None, reason: str) -> SpliceClientError:
         if self.error is not None:
@@ -392,12 +398,13 @@ class AsyncSpliceStream(_StreamBase):
         with contextlib.suppress(ConnectionClosed):
             await self._ws.send(core.start_message())
         core.connected_once = True
+        handed = len(core.ready)  # frames of the last connection not yet handed out
         while core.headers_seen == seen:
             try:
-                frames = await self._recv_one()
+                await self._recv_one()
             except _Closed as e:
                 raise core.closed_error(e.code_, e.reason) from None
-            if frames:
+            if len(core.ready) > handed:
                 raise StreamProtocolError("frame before the header", code="protocol")
 
     async def _reconnect(self) -> None:
@@ -418,8 +425,9 @@ class AsyncSpliceStream(_StreamBase):
             delay = clock.next_delay_s()
         raise self._resume_failed(clock, last_exc)
 
-    async def _recv_one(self) -> list[Frame]:
-        """Receive and digest one message (its new frames); raises on close (after deciding about resume)."""
+    async def _recv_one(self) -> None:
+        """Receive and digest one message (its frames join core.ready); raises on close (after
+        deciding about resume)."""
         core = self._core
         try:
             msg = await asyncio.wait_for(self._ws.recv(), core.options.timeout_s)
@@ -429,10 +437,9 @@ class AsyncSpliceStream(_StreamBase):
         except ConnectionClosed as e:
             code, reason = _close_code(e)
             raise _Closed(code, reason) from None
-        frames = core.on_message(msg)
+        core.on_message(msg)
         if core.error is not None:  # an error message: the close code follows
             raise _Closed(*await self._wait_close())
-        return frames
 
     async def _wait_close(self) -> tuple[int | None, str]:
         try:
@@ -536,12 +543,13 @@ class SpliceStream(_StreamBase):
         with contextlib.suppress(ConnectionClosed):
             self._ws.send(core.start_message())
         core.connected_once = True
+        handed = len(core.ready)  # frames of the last connection not yet handed out
         while core.headers_seen == seen:
             try:
-                frames = self._recv_one()
+                self._recv_one()
             except _Closed as e:
                 raise core.closed_error(e.code_, e.reason) from None
-            if frames:
+            if len(core.ready) > handed:
                 raise StreamProtocolError("frame before the header", code="protocol")
 
     def _reconnect(self) -> None:
@@ -562,7 +570,7 @@ class SpliceStream(_StreamBase):
             delay = clock.next_delay_s()
         raise self._resume_failed(clock, last_exc)
 
-    def _recv_one(self) -> list[Frame]:
+    def _recv_one(self) -> None:
         core = self._core
         try:
             msg = self._ws.recv(timeout=core.options.timeout_s)
@@ -572,10 +580,9 @@ class SpliceStream(_StreamBase):
         except ConnectionClosed as e:
             code, reason = _close_code(e)
             raise _Closed(code, reason) from None
-        frames = core.on_message(msg)
+        core.on_message(msg)
         if core.error is not None:  # an error message: the close code follows
             raise _Closed(*self._wait_close())
-        return frames
 
     def _wait_close(self) -> tuple[int | None, str]:
         with contextlib.suppress(ConnectionClosed, TimeoutError):
