@@ -1,13 +1,13 @@
 """Load benchmark: N concurrent realtime 60 fps websocket streams, and REST splice throughput.
 
 The server runs in its own process (`motionsplice serve`), the clients in separate
-processes. For each N: frames delivered per second, frame lateness against each frame's
-schedule (p50/p99, relative to the stream's own first frame), dropped/missing frames, server
-CPU and RSS. Reports the largest N with p99 lateness under one frame interval (16.7 ms), and
-within 5 ms of the idle loop's p99, with no drops. Each series runs once per
---frames-per-message value, side by side on one server: one frame per message, and several
-(a client that buffers; each message costs both ends far more than its frames' bytes). Then
-REST `POST /v1/splices` throughput with 1 and 2 workers.
+processes. For each N: frames delivered per second, lateness against each frame's schedule
+(p50/p99, relative to the stream's most punctual message; a message is judged by its first
+frame), dropped/missing frames, server CPU and RSS. Reports the largest N with p99 message
+lateness under one frame interval (16.7 ms), and within 5 ms of the idle loop's p99, with no
+drops. Each N runs once per --frames-per-message value, one after the other on one server:
+one frame per message, and several (a client that buffers; each message costs both ends far
+more than its frames' bytes). Then REST `POST /v1/splices` throughput with 1 and 2 workers.
 
     .venv/bin/python bench/load.py            # N = 50 ... 800 (stops past failure), 1 and 4 frames a message
     .venv/bin/python bench/load.py --n 25 50 --stream-s 8 --quick --frames-per-message 1
@@ -191,8 +191,13 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float, frames_pe
         frames += len(s["arrivals"])
         missing += expected - len(set(s["seqs"]))
         dropped += s["dropped"]
-    # Lateness of a frame: how much later than its schedule (the stream's first frame + t) it came.
-    lateness = [((arr - arr[0]) - (t - t[0])) * 1000.0 for arr, t, _ in ok]
+    # Lateness of a frame: how much later than its schedule it came, the schedule being the
+    # stream's t against its most punctual message (not its first: that one may come late, and
+    # everything measured from it would look early). A message is judged by its first frame.
+    lateness = []
+    for arr, t, starts in ok:
+        offset = arr - t
+        lateness.append((offset - offset[starts].min()) * 1000.0)
     first = [arr[0] for arr, _, _ in ok]
     last = [arr[-1] for arr, _, _ in ok]
     late = np.concatenate(lateness) if lateness else np.array([np.nan])
@@ -290,13 +295,16 @@ def plot(series: dict[int, list[dict]], path: Path, baseline: dict | None = None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    finite = {k: [r for r in rows if np.isfinite(r["steady_message_lateness_ms_p99"])] for k, rows in series.items()}
+    if not any(finite.values()):
+        return  # no steady state (streams shorter than the ramp)
     fig, ax = plt.subplots(figsize=(6, 4))
-    for per, rows in series.items():
-        rows = [r for r in rows if np.isfinite(r["steady_message_lateness_ms_p99"])]
+    for per, rows in finite.items():
         ns = [r["n"] for r in rows]
         label = f"{per} frame{'s' if per > 1 else ''}/message"
-        ax.plot(ns, [r["steady_message_lateness_ms_p50"] for r in rows], "o-", label=f"p50, {label}")
-        ax.plot(ns, [r["steady_message_lateness_ms_p99"] for r in rows], "s-", label=f"p99, {label}")
+        for q, marker in (("p50", "o-"), ("p99", "s-")):  # at least 0.05 ms: a log axis
+            values = [max(r[f"steady_message_lateness_ms_{q}"], 0.05) for r in rows]
+            ax.plot(ns, values, marker, label=f"{q}, {label}")
     ax.axhline(FRAME_INTERVAL_MS, color="r", ls="--", label="one frame (16.7 ms)")
     if baseline:
         ax.axhline(baseline["lateness_ms_p99"], color="gray", ls="-.", label="idle asyncio loop p99 (machine floor)")
@@ -330,12 +338,16 @@ def main() -> None:
         f"p99={baseline['lateness_ms_p99']:.2f} ms max={baseline['lateness_ms_max']:.1f} ms",
         flush=True,
     )
-    series: dict[int, list[dict]] = {}
+    series: dict[int, list[dict]] = {per: [] for per in args.frames_per_message}
     server = Server(workers=1, max_streams=2000)
     try:
-        for per in args.frames_per_message:
-            rows = series[per] = []
-            for n in args.n:
+        for n in args.n:  # each N for every frames-per-message in turn: the series side by side
+            for per, rows in series.items():
+                if rows and (
+                    rows[-1]["steady_message_lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS
+                    or rows[-1]["streams_failed"] > rows[-1]["n"] // 2
+                ):
+                    continue  # far past saturation; larger N only takes longer
                 row = run_streams(server, n, args.client_processes, args.ramp_s, per)
                 rows.append(row)
                 print(
@@ -349,8 +361,6 @@ def main() -> None:
                     f"frames per server CPU-second={row['frames_per_server_cpu_s']:.0f}",
                     flush=True,
                 )
-                if row["steady_message_lateness_ms_p99"] > 10 * FRAME_INTERVAL_MS or row["streams_failed"] > n // 2:
-                    break  # far past saturation; larger N only takes longer
     finally:
         server.stop()
 
