@@ -781,3 +781,25 @@ def test_the_cmu_run_loops_without_a_hitch(cmu):
     assert len(seams) >= 3
     at_seams = max(acc[s - 2 : s + 2].max() for s in seams)
     assert at_seams <= 3.0 * np.median(acc), (at_seams, np.median(acc))
+
+
+def test_composing_at_some_frames_gives_the_whole_clips_poses_there(builtin, monkeypatch):
+    """The transitions' gaps read the composed arm at a few frames, composed there only: the same
+    poses as composing the whole clip (to rounding), in both trunk modes, two hands acting."""
+    for splicer in (builtin, Splicer(builtin.db, modes=PAPER_MODES)):
+        captured = {}
+        compose_all = Splicer._layered_composition
+
+        def capture(self, base, tracks, compose_all=compose_all, captured=captured):
+            captured.update(base=base, tracks=tracks)
+            return compose_all(self, base, tracks)
+
+        monkeypatch.setattr(Splicer, "_layered_composition", capture)
+        left = _inside_target(splicer, "left", "reach", "walk", 1.5, 3, other_action="drink")
+        splicer.splice(SpliceRequest("walk", 3.0, left=HandTask("reach", tuple(left)), right=HandTask("drink")))
+        monkeypatch.undo()
+        base, tracks = captured["base"], captured["tracks"]
+        actives = {hand: track.active for hand, track in tracks.items()}
+        frames = np.array([0, 1, 40, 41, 90, 150, base.clip.num_frames - 1])
+        whole = splicer._compose(base, tracks, actives)
+        np.testing.assert_allclose(splicer._compose_at(base, tracks, actives, frames), whole[frames], atol=1e-12)

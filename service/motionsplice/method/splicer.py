@@ -1291,21 +1291,27 @@ class Splicer:
         if not tracks:
             return loco, {}
         actives = {hand: track.active for hand, track in tracks.items()}
-        raw = self._compose(base, tracks, actives)
         if self.modes.transitions == "crossfade":
-            return loco.with_(local_rot=raw), {}
-        transitions: dict[str, Transition] = {}
+            return loco.with_(local_rot=self._compose(base, tracks, actives)), {}
+        edges = {}  # hand -> its first and last active frame
         for hand, track in tracks.items():
             inside = np.nonzero(track.active > 0)[0]
-            if not len(inside):
-                continue
+            if len(inside):
+                edges[hand] = (int(inside[0]), int(inside[-1]))
+        # the gaps below read the composed arm at each edge and the frame before it: composed
+        # there only (composition works frame by frame), the whole clip once, with the entries
+        gap_frames = sorted({f for edge in edges.values() for e in edge for f in self._gap_frames(loco, e)})
+        at_gaps = dict(zip(gap_frames, self._compose_at(base, tracks, actives, np.array(gap_frames)), strict=True))
+        transitions: dict[str, Transition] = {}
+        for hand, (enter, exit_) in edges.items():
+            track = tracks[hand]
             arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
-            enter, exit_ = int(inside[0]), int(inside[-1])
             # an entry overlaps the action's own start, which takes up the velocity gap: distance only
-            enter_s = self._transition_s(self._arm_gap(loco, raw, enter, arm, track.effector)[0], 0.0, track.pace_mps)
+            enter_gap = self._arm_gap(loco, at_gaps, enter, arm, track.effector)[0]
+            enter_s = self._transition_s(enter_gap, 0.0, track.pace_mps)
             # the offset is gone by the time the hand arrives: half the entry runs before the motion
             enter_s = max(min(enter_s, 2.0 * track.reach_s), TRANSITION_MIN_S)
-            exit_s = self._transition_s(*self._arm_gap(loco, raw, exit_, arm, track.effector), track.pace_mps)
+            exit_s = self._transition_s(*self._arm_gap(loco, at_gaps, exit_, arm, track.effector), track.pace_mps)
             prep = min(round(0.5 * enter_s * loco.fps), enter)
             actives[hand] = track.active.copy()
             actives[hand][enter - prep : enter] = 1.0
@@ -1369,14 +1375,49 @@ class Splicer:
                 raw[np.ix_(inside, arm)] = action_arm[inside]
         return raw
 
+    def _compose_at(
+        self, base: Placement, tracks: dict[str, ActionTrack], actives: dict[str, np.ndarray], frames: np.ndarray
+    ) -> np.ndarray:
+        """`_compose` at some frames only, (n, J, 4): it works frame by frame, so these are its
+        poses there (to rounding: numpy takes other paths on small arrays)."""
+        loco = base.clip
+        lt = loco.local_translation
+        clip = loco.with_(
+            root_pos=loco.root_pos[frames],
+            local_rot=loco.local_rot[frames],
+            local_translation=None if lt is None else lt[frames],
+        )
+        placed = Placement(clip, base.origins[frames], base.headings[frames], base.facings[frames])
+        picked = {
+            hand: replace(
+                track,
+                rotations=track.rotations[frames],
+                trunk_delta=track.trunk_delta[frames],
+                pelvis_delta=track.pelvis_delta[frames],
+                source_clavicle=track.source_clavicle[frames],
+                active=track.active[frames],
+            )
+            for hand, track in tracks.items()
+        }
+        return self._compose(placed, picked, {hand: active[frames] for hand, active in actives.items()})
+
     @staticmethod
-    def _arm_gap(loco: Clip, raw: np.ndarray, frame: int, arm: np.ndarray, effector: Effector) -> tuple[float, float]:
-        """(distance m, speed difference m/s) of the effector between the locomotion's arm and the
-        action's at a frame: what a transition there has to close."""
+    def _gap_frames(loco: Clip, frame: int) -> tuple[int, int]:
+        """The two frames `_arm_gap` compares at a frame: it and the one before (inside the clip)."""
         frame = int(np.clip(frame, 1, loco.num_frames - 1))
-        plain = loco.slice(frame - 1, frame + 1)
+        return frame - 1, frame
+
+    @classmethod
+    def _arm_gap(
+        cls, loco: Clip, composed: dict[int, np.ndarray], frame: int, arm: np.ndarray, effector: Effector
+    ) -> tuple[float, float]:
+        """(distance m, speed difference m/s) of the effector between the locomotion's arm and the
+        action's (`composed`: frame -> (J, 4) composed pose, at least at `_gap_frames`) at a frame:
+        what a transition there has to close."""
+        before, frame = cls._gap_frames(loco, frame)
+        plain = loco.slice(before, frame + 1)
         acting = plain.local_rot.copy()
-        acting[:, arm] = raw[frame - 1 : frame + 1, arm]
+        acting[:, arm] = np.stack([composed[before][arm], composed[frame][arm]])
         # both poses in one FK call (frames are independent): plain's two frames, then acting's
         lt = plain.local_translation
         both = plain.with_(
