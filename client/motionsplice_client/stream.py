@@ -144,7 +144,7 @@ class _StreamCore:
             "positions": bool(self.options.positions),
             "resume": resume,
         }
-        if self.options.frames_per_message != 1:  # only when asked: a server before 2026-12 refuses the field
+        if self.options.frames_per_message != 1:  # only when asked: a server without the option refuses it
             start["frames_per_message"] = self.options.frames_per_message
         return json.dumps(start)
 
