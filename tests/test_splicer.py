@@ -786,7 +786,12 @@ def test_the_cmu_run_loops_without_a_hitch(cmu):
 def test_composing_at_some_frames_gives_the_whole_clips_poses_there(builtin, monkeypatch):
     """The transitions' gaps read the composed arm at a few frames, composed there only: the same
     poses as composing the whole clip (to rounding), in both trunk modes, two hands acting."""
-    for splicer in (builtin, Splicer(builtin.db, modes=PAPER_MODES)):
+    # (the paper's modes cross-fade, which needs no gaps: its trunk with inertialized arms does)
+    for splicer in (
+        builtin,
+        Splicer(builtin.db, modes=PAPER_MODES),
+        Splicer(builtin.db, modes=SpliceModes(trunk="replace")),
+    ):
         captured = {}
         compose_all = Splicer._layered_composition
 
@@ -803,3 +808,13 @@ def test_composing_at_some_frames_gives_the_whole_clips_poses_there(builtin, mon
         frames = np.array([0, 1, 40, 41, 90, 150, base.clip.num_frames - 1])
         whole = splicer._compose(base, tracks, actives)
         np.testing.assert_allclose(splicer._compose_at(base, tracks, actives, frames), whole[frames], atol=1e-12)
+
+
+@pytest.mark.parametrize("duration_s", [2.99, 3.0])
+def test_an_action_that_starts_as_the_clip_ends_is_no_error(builtin, duration_s):
+    """A gesture may start at the duration (the request allows it): it is on at no frame, so
+    nothing is inertialized, and the splice is the plain locomotion (to rounding: the layering
+    still adds its zero layer)."""
+    result = builtin.splice(SpliceRequest("walk", duration_s, right=HandTask("drink", start_time_s=duration_s)))
+    plain = builtin.splice(SpliceRequest("walk", duration_s))
+    np.testing.assert_allclose(result.clip.local_rot, plain.clip.local_rot, atol=1e-12)

@@ -1298,10 +1298,13 @@ class Splicer:
             inside = np.nonzero(track.active > 0)[0]
             if len(inside):
                 edges[hand] = (int(inside[0]), int(inside[-1]))
-        # the gaps below read the composed arm at each edge and the frame before it: composed
-        # there only (composition works frame by frame), the whole clip once, with the entries
-        gap_frames = sorted({f for edge in edges.values() for e in edge for f in self._gap_frames(loco, e)})
-        at_gaps = dict(zip(gap_frames, self._compose_at(base, tracks, actives, np.array(gap_frames)), strict=True))
+        # the gaps below read the composed arm at each edge and the frame before it, so those
+        # frames are composed alone (composition works frame by frame); the whole clip is
+        # composed once, below, with the entries' lead-ins
+        gap_frames = np.array(sorted({f for edge in edges.values() for e in edge for f in self._gap_frames(loco, e)}))
+        at_gaps = {}
+        if len(gap_frames):  # (no action is on inside the clip: no gaps, no transitions)
+            at_gaps = dict(zip(gap_frames.tolist(), self._compose_at(base, tracks, actives, gap_frames), strict=True))
         transitions: dict[str, Transition] = {}
         for hand, (enter, exit_) in edges.items():
             track = tracks[hand]
