@@ -46,6 +46,7 @@ class StreamRecord:
     binary_sizes: set = field(default_factory=set)
     frames_per_message: list[int] = field(default_factory=list)  # frames in each frame message
     json_frame_types: set = field(default_factory=set)  # "frame" / "frames": the JSON frame messages' types
+    header_arrival: float | None = None  # monotonic seconds
 
     @property
     def end(self) -> dict | None:
@@ -89,7 +90,7 @@ async def run_stream(url: str, first, on_frame=None, raw_first: bool = False, **
                 else:
                     data = json.loads(message)
                     if data["type"] == "header":
-                        record.header = data
+                        record.header, record.header_arrival = data, now
                     elif data["type"] == "frame":
                         frames = [as_arrays(data)]
                         record.json_frame_types.add("frame")

@@ -98,10 +98,14 @@ def test_realtime_sends_a_message_when_its_first_frame_is_due(live_server):
     rec = stream(live_server, start_message(LONG, encoding="binary", pace="realtime", frames_per_message=6))
     first = message_starts(rec)
     assert set(rec.frames_per_message[:-1]) == {6}
+    # each message's arrival against its first frame's time, from the header (the stream's start)
+    # and from the typical message (a late first one would make the rest look early): sent when
+    # that frame is due, not when its last one is (83 ms later)
+    offsets = np.array(rec.arrivals)[first] - np.array(rec.seqs())[first] / rec.header["fps"]
+    assert np.median(offsets) - rec.header_arrival < 0.04
+    lateness = offsets - np.median(offsets)
+    assert lateness.min() > -0.01 and np.percentile(lateness, 90) < 0.05
     arrivals = np.array(rec.arrivals)[first] - rec.arrivals[0]
-    lateness = arrivals - np.array(rec.seqs())[first] / rec.header["fps"]
-    assert lateness.min() > -0.005  # a message never leaves before its first frame is due
-    assert np.percentile(lateness, 50) < 0.02 and np.percentile(lateness, 90) < 0.05
     assert arrivals[-1] == pytest.approx(rec.seqs()[first[-1]] / rec.header["fps"], abs=0.15)
 
 

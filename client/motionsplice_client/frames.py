@@ -84,7 +84,16 @@ def decode_binary_frames(data: bytes, joint_count: int, positions: bool) -> list
             f"{' with positions' if positions else ''}",
             code="protocol",
         )
-    return [decode_binary_frame(data[i : i + size], joint_count, positions) for i in range(0, len(data), size)]
+    frames = [decode_binary_frame(data[i : i + size], joint_count, positions) for i in range(0, len(data), size)]
+    return stamp_message_t(frames)
+
+
+def stamp_message_t(frames: list[Frame]) -> list[Frame]:
+    """The frames of one message, each told its message's time (its first frame's t) if several."""
+    if len(frames) > 1:
+        for frame in frames:
+            frame.message_t = frames[0].t
+    return frames
 
 
 def encode_binary_frame(frame: Frame) -> bytes:

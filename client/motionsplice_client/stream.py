@@ -38,7 +38,7 @@ from .errors import (
     api_error_from_response,
     stream_error_from_close,
 )
-from .frames import Frame, binary_frame_size, decode_binary_frames, frame_from_json
+from .frames import Frame, binary_frame_size, decode_binary_frames, frame_from_json, stamp_message_t
 from .models import HANDS, Skeleton, SpliceReport, _vec3
 from .retry import RetryClock, RetryPolicy
 
@@ -174,7 +174,7 @@ class _StreamCore:
             frames = data.get("frames") if kind == "frames" else [data]
             if not isinstance(frames, list) or not all(isinstance(f, dict) for f in frames):
                 raise StreamProtocolError(f"malformed frames message: {msg[:200]!r}", code="protocol")
-            self._accept([frame_from_json(f) for f in frames])
+            self._accept(stamp_message_t([frame_from_json(f) for f in frames]))
             return
         if kind == "header":
             self._on_header(data)
@@ -230,9 +230,6 @@ class _StreamCore:
         (self.updates if update.applied else self.rejected_updates).append(update)
 
     def _accept(self, frames: list[Frame]) -> None:
-        if len(frames) > 1:  # a message of several: when it was sent is its first frame's time
-            for frame in frames:
-                frame.message_t = frames[0].t
         for frame in frames:
             if frame.seq <= self.last_seq:
                 self.duplicates_skipped += 1
@@ -398,13 +395,13 @@ class AsyncSpliceStream(_StreamBase):
         with contextlib.suppress(ConnectionClosed):
             await self._ws.send(core.start_message())
         core.connected_once = True
-        handed = len(core.ready)  # frames of the last connection not yet handed out
+        queued = len(core.ready)  # frames of the last connection not yet handed out
         while core.headers_seen == seen:
             try:
                 await self._recv_one()
             except _Closed as e:
                 raise core.closed_error(e.code_, e.reason) from None
-            if len(core.ready) > handed:
+            if len(core.ready) > queued:
                 raise StreamProtocolError("frame before the header", code="protocol")
 
     async def _reconnect(self) -> None:
@@ -543,13 +540,13 @@ class SpliceStream(_StreamBase):
         with contextlib.suppress(ConnectionClosed):
             self._ws.send(core.start_message())
         core.connected_once = True
-        handed = len(core.ready)  # frames of the last connection not yet handed out
+        queued = len(core.ready)  # frames of the last connection not yet handed out
         while core.headers_seen == seen:
             try:
                 self._recv_one()
             except _Closed as e:
                 raise core.closed_error(e.code_, e.reason) from None
-            if len(core.ready) > handed:
+            if len(core.ready) > queued:
                 raise StreamProtocolError("frame before the header", code="protocol")
 
     def _reconnect(self) -> None:

@@ -96,7 +96,7 @@ class Settings(BaseSettings):
 
     # -- streaming -----------------------------------------------------------------------
     stream_queue_frames: int = Field(
-        default=32, ge=2, description="Per-stream outbound buffer (asap waits on it; realtime drops oldest)."
+        default=32, ge=2, description="A stream's asap outbound queue, in frames (at least 2 messages)."
     )
     max_lag_s: float = Field(
         default=5.0, gt=0, description="A client that accepts no message for this long is closed with 1013."

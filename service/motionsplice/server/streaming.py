@@ -301,6 +301,7 @@ class StreamSession:
         asap_messages = max(2, math.ceil(settings.stream_queue_frames / per_message))
         self.out = OutboundQueue(REALTIME_QUEUE_MESSAGES if realtime else asap_messages)
         self.stop_event = asyncio.Event()
+        self.nap: asyncio.Future | None = None  # the producer's wait for its next message; a stop ends it
         self.installed = asyncio.Event()
         self.pending_from: int | None = None  # frame a computing update starts at; producer waits
         self.sending_since: float | None = None
@@ -329,6 +330,7 @@ class StreamSession:
             kind = data["type"]
             if kind == "stop":
                 self.stop_event.set()
+                _wake(self.nap)
             elif kind == "update":
                 try:
                     update = UpdateMessage.model_validate(data)
@@ -443,9 +445,14 @@ class StreamSession:
                 delay = due - self.loop.time()
                 if per_message == 1 or delay <= 0:
                     await asyncio.sleep(delay if delay > 0 else 0)
-                else:
-                    with contextlib.suppress(TimeoutError):
-                        await asyncio.wait_for(self.stop_event.wait(), delay)
+                else:  # a timer a stop can cut short (wait_for's task per message cost 3x a sleep)
+                    self.nap = self.loop.create_future()
+                    timer = self.loop.call_later(delay, _wake, self.nap)
+                    try:
+                        await self.nap
+                    finally:
+                        timer.cancel()
+                        self.nap = None
             while self.pending_from is not None and seq >= self.pending_from:
                 await self.installed.wait()
             if self.stop_event.is_set():
@@ -563,6 +570,11 @@ class StreamSession:
             return CLOSE_NORMAL
         finally:
             await _cancel(tasks)
+
+
+def _wake(nap: asyncio.Future | None) -> None:
+    if nap is not None and not nap.done():
+        nap.set_result(None)
 
 
 async def _cancel(tasks: list[asyncio.Task]) -> None:
