@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import multiprocessing as mp
 import os
 import resource
@@ -113,20 +114,23 @@ def _idle_baseline_process(seconds: float, queue: mp.Queue) -> None:
 
 
 def idle_baseline(seconds: float) -> dict:
-    """The machine's own floor: a bare asyncio loop waking at 60 fps, lateness vs its schedule.
+    """The machine's own floor: a bare asyncio loop waking at 60 fps, lateness vs its schedule,
+    from its most punctual wake-up as the streams' is from their most punctual message.
 
     The peer for the streams' numbers: no server, no network, same scheduler.
     """
     queue: mp.Queue = mp.Queue()
     proc = mp.Process(target=_idle_baseline_process, args=(seconds, queue))
     proc.start()
-    late = np.asarray(queue.get())
+    absolute = np.asarray(queue.get())
     proc.join()
+    late = absolute - absolute.min()
     return {
         "seconds": seconds,
         "lateness_ms_p50": float(np.percentile(late, 50)),
         "lateness_ms_p99": float(np.percentile(late, 99)),
         "lateness_ms_max": float(late.max()),
+        "absolute_lateness_ms_p99": float(np.percentile(absolute, 99)),  # against the schedule itself
     }
 
 
@@ -153,7 +157,11 @@ def bucket_quantile(before: dict[float, float], after: dict[float, float], q: fl
     return float("inf")
 
 
-def run_streams(server: Server, n: int, processes: int, ramp_s: float, frames_per_message: int = 1) -> dict:
+def run_streams(
+    server: Server, n: int, processes: int, ramp_s: float, frames_per_message: int = 1, reference_every: int = 1
+) -> dict:
+    """reference_every: the messages starting at a multiple of it are the ones a stream's most
+    punctual is taken from (the same frames, so the same sample size, for every series)."""
     ws_url = server.url.replace("http", "ws") + "/v1/stream"
     queue: mp.Queue = mp.Queue()
     per = [n // processes + (1 if i < n % processes else 0) for i in range(processes)]
@@ -187,7 +195,7 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float, frames_pe
         if not s["arrivals"] or s["dropped"] is None:
             failed += 1
             continue
-        ok.append((np.asarray(s["arrivals"]), np.asarray(s["times"]), np.asarray(s["starts"])))
+        ok.append((np.asarray(s["arrivals"]), np.asarray(s["times"]), np.asarray(s["starts"]), np.asarray(s["seqs"])))
         frames += len(s["arrivals"])
         missing += expected - len(set(s["seqs"]))
         dropped += s["dropped"]
@@ -195,11 +203,12 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float, frames_pe
     # stream's t against its most punctual message (not its first: that one may come late, and
     # everything measured from it would look early). A message is judged by its first frame.
     lateness = []
-    for arr, t, starts in ok:
+    for arr, t, starts, seqs in ok:
         offset = arr - t
-        lateness.append((offset - offset[starts].min()) * 1000.0)
-    first = [arr[0] for arr, _, _ in ok]
-    last = [arr[-1] for arr, _, _ in ok]
+        reference = starts[seqs[starts] % reference_every == 0]
+        lateness.append((offset - offset[reference if len(reference) else starts].min()) * 1000.0)
+    first = [arr[0] for arr, *_ in ok]
+    last = [arr[-1] for arr, *_ in ok]
     late = np.concatenate(lateness) if lateness else np.array([np.nan])
     # Steady state: all N streams running (after the ramp's last start, before the first end).
     # Stream starts cost a splice each; that is REST's cost, measured separately below.
@@ -208,7 +217,7 @@ def run_streams(server: Server, n: int, processes: int, ramp_s: float, frames_pe
     steady, steady_messages = [], []
     if ok:
         window = (max(first) + 0.5, min(last))
-        for (arr, _, starts), lat in zip(ok, lateness, strict=True):
+        for (arr, _, starts, _), lat in zip(ok, lateness, strict=True):
             inside = (arr > window[0]) & (arr < window[1])
             steady.append(lat[inside])
             steady_messages.append(lat[starts][inside[starts]])
@@ -299,18 +308,20 @@ def plot(series: dict[int, list[dict]], path: Path, baseline: dict | None = None
     if not any(finite.values()):
         return  # no steady state (streams shorter than the ramp)
     fig, ax = plt.subplots(figsize=(6, 4))
-    for per, rows in finite.items():
+    for (per, rows), colour in zip(finite.items(), ("tab:blue", "tab:green", "tab:purple", "tab:brown"), strict=False):
         ns = [r["n"] for r in rows]
         label = f"{per} frame{'s' if per > 1 else ''}/message"
-        for q, marker in (("p50", "o-"), ("p99", "s-")):  # at least 0.05 ms: a log axis
+        for q, style in (("p50", "o:"), ("p99", "s-")):  # at least 0.05 ms: a log axis
             values = [max(r[f"steady_message_lateness_ms_{q}"], 0.05) for r in rows]
-            ax.plot(ns, values, marker, label=f"{q}, {label}")
-    ax.axhline(FRAME_INTERVAL_MS, color="r", ls="--", label="one frame (16.7 ms)")
+            ax.plot(ns, values, style, color=colour, label=f"{q}, {label}")
+    ax.axhline(FRAME_INTERVAL_MS, color="black", ls="--", label="one frame (16.7 ms)")
     if baseline:
         ax.axhline(baseline["lateness_ms_p99"], color="gray", ls="-.", label="idle asyncio loop p99 (machine floor)")
     ax.set_xlabel("concurrent realtime streams (N)")
     ax.set_ylabel("steady message lateness (ms)")
     ax.set_xscale("log", base=2)
+    all_n = sorted({r["n"] for rows in finite.values() for r in rows})
+    ax.set_xticks(all_n, [str(n) for n in all_n])
     ax.set_yscale("log")
     ax.set_ylim(bottom=0.05)
     ax.legend(fontsize=7)
@@ -348,13 +359,13 @@ def main() -> None:
                     or rows[-1]["streams_failed"] > rows[-1]["n"] // 2
                 ):
                     continue  # far past saturation; larger N only takes longer
-                row = run_streams(server, n, args.client_processes, args.ramp_s, per)
+                row = run_streams(server, n, args.client_processes, args.ramp_s, per, math.lcm(*series))
                 rows.append(row)
                 print(
                     f"{per} frame(s)/message N={n:4d}  frames/s={row['frames_per_s']:8.0f}  steady message lateness"
                     f" p50={row['steady_message_lateness_ms_p50']:7.2f} ms"
                     f" p99={row['steady_message_lateness_ms_p99']:8.2f} ms "
-                    f"(whole run p99={row['lateness_ms_p99']:7.1f} ms)  dropped={row['frames_dropped']} "
+                    f"(whole run, every frame, p99={row['lateness_ms_p99']:7.1f} ms)  dropped={row['frames_dropped']} "
                     f"missing={row['frames_missing']} failed={row['streams_failed']}  "
                     f"server cpu={row['server_cpu_percent']:4.0f}% (clients {row['clients_cpu_percent']:4.0f}%) "
                     f"send p99<={row['server_send_latency_ms_p99_le']:g} ms  rss={row['server_rss_mb_max']:.0f} MB  "
