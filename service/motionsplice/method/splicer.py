@@ -1291,20 +1291,18 @@ class Splicer:
         if not tracks:
             return loco, {}
         actives = {hand: track.active for hand, track in tracks.items()}
-        if self.modes.transitions == "crossfade":
-            return loco.with_(local_rot=self._compose(base, tracks, actives)), {}
         edges = {}  # hand -> its first and last active frame
         for hand, track in tracks.items():
             inside = np.nonzero(track.active > 0)[0]
             if len(inside):
                 edges[hand] = (int(inside[0]), int(inside[-1]))
+        if self.modes.transitions == "crossfade" or not edges:  # nothing to inertialize
+            return loco.with_(local_rot=self._compose(base, tracks, actives)), {}
         # the gaps below read the composed arm at each edge and the frame before it, so those
         # frames are composed alone (composition works frame by frame); the whole clip is
         # composed once, below, with the entries' lead-ins
         gap_frames = np.array(sorted({f for edge in edges.values() for e in edge for f in self._gap_frames(loco, e)}))
-        at_gaps = {}
-        if len(gap_frames):  # (no action is on inside the clip: no gaps, no transitions)
-            at_gaps = dict(zip(gap_frames.tolist(), self._compose_at(base, tracks, actives, gap_frames), strict=True))
+        at_gaps = dict(zip(gap_frames.tolist(), self._compose_at(base, tracks, actives, gap_frames), strict=True))
         transitions: dict[str, Transition] = {}
         for hand, (enter, exit_) in edges.items():
             track = tracks[hand]
