@@ -1014,19 +1014,20 @@ class Splicer:
     def _reach(
         self, view: _View, base: Placement, req: SpliceRequest, plan: HandPlan, layer: OtherLayer | None, final=True
     ) -> Reach:
-        """final=False: only the weights are used (solved again later): no in-context hull centroid."""
+        """final=False: only the weights are used (solved again later): no hull centroid."""
         model = plan.model
         if plan.target is None:
             return Reach(self._gesture_weights(model), None, None, True, 0.0, None)
         frame = base.frame_at(plan.schedule.contact_time_s)
         origin, heading = base.origins[frame], base.headings[frame]
         context = self._context(base.clip, origin, heading, base.facings[frame], frame, plan.hand, plan.pairing, layer)
-        vertices = self._context_vertices(model, context) if final else None
-        centroid = None if vertices is None else quat.rotate(heading, vertices.mean(axis=0)) + origin
         other_action = None if layer is None else req.task(layer.hand).action
         hull = self._splice_hull(view, req.locomotion, plan.hand, plan.task.action, other_action)
-        if hull is None and vertices is None:  # the context's own hull stands in: its vertices after all
-            vertices = self._context_vertices(model, context)
+        # without a splice hull the context's own hull stands in (the examples' effectors here)
+        vertices = None if hull is not None else self._context_vertices(model, context)
+        centroid = None
+        if final:  # the centre of the hull the target is tested against: a point the hand reaches
+            centroid = quat.rotate(heading, (hull.vertices if vertices is None else vertices).mean(axis=0)) + origin
         local = to_character_frame(plan.target, origin, heading)
         aimed_local, distance = self._aim(plan.hand, hull, local, vertices)
         aimed = quat.rotate(heading, aimed_local) + origin
@@ -1041,7 +1042,9 @@ class Splicer:
         return Reach(result.weights, result, aimed, distance == 0, distance, centroid)
 
     @staticmethod
-    def _aim(hand: str, hull: ActionSpace | None, local: np.ndarray, vertices: np.ndarray) -> tuple[np.ndarray, float]:
+    def _aim(
+        hand: str, hull: ActionSpace | None, local: np.ndarray, vertices: np.ndarray | None
+    ) -> tuple[np.ndarray, float]:
         """(point to aim at, distance the target lies outside): the target, or the nearest point of
         the splice's hull pulled a little inside it (on the surface a blend has no room to spare)."""
         if hull is None:  # no hull holds at every phase: this context's own
