@@ -9,10 +9,12 @@ Cases (4 s, 60 fps unless said; every target sampled inside the hull the splice 
   resplice        walk_both re-spliced toward a new left target from frame 60
   cmu_walk_drink  CMU walk (16_21) with the right drink, if the CMU clips are present
 
-Accuracy sweep: 30 seeded targets sampled inside the walk's left-reach hull (contact at 2.0 s,
-GET /v1/action-spaces/left?locomotion=walk): blending error before the IK touch-up
-(IPB final error), iterations, converged share, touch-up limited share, and the finished motion's
-contact error (share under 2 cm); unreachable targets are counted, not splices.
+Accuracy sweeps, for the walk, the run and idle: 30 seeded targets sampled inside the
+locomotion's left-reach hull (contact at 2.0 s, GET /v1/action-spaces/left?locomotion=):
+blending error before the IK touch-up (IPB final error), iterations, converged share, the
+touch-up's largest joint turn (median) and limited share, the largest hand-target distance
+through the hold, and the finished motion's contact error (share under 2 cm); unreachable
+targets are counted, not splices.
 
 Each case runs once to warm caches (placed locomotion, height views), then `--runs` times;
 we report the median wall time and CPU time (time.process_time: steadier on a shared busy
@@ -232,16 +234,18 @@ def compare(other: Path, runs: int, rounds: int, heights: int) -> dict:
     return result
 
 
-def accuracy_sweep(splicer: Splicer, count: int = 30, seed: int = 5) -> dict:
-    space = splicer.action_space("left", "reach", 1.75, locomotion="walk")
-    plain = splicer.splice(SpliceRequest("walk", 4.0)).clip
+def accuracy_sweep(splicer: Splicer, locomotion: str = "walk", count: int = 30, seed: int = 5) -> dict:
+    """Left reaches at 2.0 s to seeded targets inside the locomotion's splice hull: what the blend
+    in context leaves (IPB), what the hold's IK does about it, and the finished contact."""
+    space = splicer.action_space("left", "reach", 1.75, locomotion=locomotion)
+    plain = splicer.splice(SpliceRequest(locomotion, 4.0)).clip
     origins, headings = character_frame(plain, splicer.partition)
     f = round(2.0 * plain.fps)
     rows, unreachable = [], 0
     for point in space.sample_interior(count, seed):
         target = from_character_frame(point, origins[f], headings[f])
         try:
-            report = splicer.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", tuple(target), 2.0))).report
+            report = splicer.splice(SpliceRequest(locomotion, 4.0, left=HandTask("reach", tuple(target), 2.0))).report
         except UnreachableTargetError:
             unreachable += 1
             continue
@@ -253,6 +257,8 @@ def accuracy_sweep(splicer: Splicer, count: int = 30, seed: int = 5) -> dict:
                 info["ipb"]["converged"],
                 info["touch_up"]["limited"],
                 info["contact_error_m"],
+                info["touch_up"]["max_deg"],
+                info["touch_up"]["max_error_m"],
             )
         )
     arr = np.array(rows, dtype=float)
@@ -264,6 +270,8 @@ def accuracy_sweep(splicer: Splicer, count: int = 30, seed: int = 5) -> dict:
         "ipb_iterations_mean": float(arr[:, 1].mean()),
         "ipb_converged_share": float(arr[:, 2].mean()),
         "touch_up_limited_share": float(arr[:, 3].mean()),
+        "touch_up_max_deg_median": float(np.median(arr[:, 5])),
+        "hold_error_m_max": float(arr[:, 6].max()),
         "contact_error_m_median": float(np.median(arr[:, 4])),
         "contact_error_m_max": float(arr[:, 4].max()),
         "contact_under_2cm_share": float(np.mean(arr[:, 4] < 0.02)),
@@ -300,7 +308,8 @@ def main() -> None:
     }
     for name, fn in _cases(splicer).items():
         out["cases"][name] = _measure(fn, args.runs)
-    out["accuracy_walk_left_reach"] = acc = accuracy_sweep(splicer)
+    for locomotion in ("walk", "run", "idle"):
+        out[f"accuracy_{locomotion}_left_reach"] = accuracy_sweep(splicer, locomotion)
     out["height_cycle"] = hc = height_cycle(db, HEIGHTS[: args.heights])
     cmu = _cmu_dir()
     if (cmu / "16_21.bvh").is_file():
@@ -356,13 +365,17 @@ def main() -> None:
             f"{cmp['walk_both_cpu_speedup_of_minima']:.2f}x), first splice at a new height "
             f"{cmp['height_cycle_speedup']:.2f}x ({cmp['rounds']} alternating rounds)"
         )
-    print(
-        f"accuracy ({acc['targets']} targets beside the walk, {acc['unreachable']} unreachable): IPB error median "
-        f"{acc['ipb_final_error_m_median'] * 100:.2f} cm, max {acc['ipb_final_error_m_max'] * 100:.2f} cm, "
-        f"{acc['ipb_iterations_mean']:.1f} iterations, converged {acc['ipb_converged_share']:.0%}; touch-up "
-        f"limited {acc['touch_up_limited_share']:.0%}; contact error median {acc['contact_error_m_median'] * 100:.3f} "
-        f"cm, max {acc['contact_error_m_max'] * 100:.2f} cm, under 2 cm {acc['contact_under_2cm_share']:.0%}"
-    )
+    for locomotion in ("walk", "run", "idle"):
+        acc = out[f"accuracy_{locomotion}_left_reach"]
+        print(
+            f"accuracy, {locomotion} ({acc['targets']} targets, {acc['unreachable']} unreachable): IPB error median "
+            f"{acc['ipb_final_error_m_median'] * 100:.2f} cm, max {acc['ipb_final_error_m_max'] * 100:.2f} cm, "
+            f"{acc['ipb_iterations_mean']:.1f} iterations, converged {acc['ipb_converged_share']:.0%}; touch-up "
+            f"median {acc['touch_up_max_deg_median']:.1f} deg, limited {acc['touch_up_limited_share']:.0%}, hold "
+            f"error max {acc['hold_error_m_max'] * 100:.1f} cm; contact error median "
+            f"{acc['contact_error_m_median'] * 100:.3f} cm, max {acc['contact_error_m_max'] * 100:.2f} cm, under 2 cm "
+            f"{acc['contact_under_2cm_share']:.0%}"
+        )
     path = ROOT / "bench" / "out" / "splicer.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))

@@ -414,3 +414,26 @@ def test_builtin_reach_space_converges_on_uniform_interior_targets(builtin_reach
         runs = [pb.solve_blend(space, evaluator, t) for t in targets]
         assert sum(r.converged for r in runs) >= 19, (hand, [round(r.final_error_m * 1e3, 2) for r in runs])
         assert np.mean([r.iterations for r in runs]) < 7.0, hand
+
+
+def test_the_secant_stops_where_it_stalls_on_a_target_no_blend_reaches(builtin_reach):
+    """Beyond the blends' reach the secant stops once STALL_EVALUATIONS evaluations have lowered
+    its best error by less than STALL_GAIN, instead of spending every iteration (what is left is
+    the hold IK's); it returns the best blend it found, unconverged."""
+    spaces = {hand: (space, evaluator) for hand, space, evaluator in builtin_reach}
+    # beyond the top of each hull: one search that stalls at once, one that gains for a while first
+    for hand, top_count, beyond_m in (("left", 8, 0.12), ("right", 8, 0.12), ("right", 5, 0.05)):
+        space, evaluator = spaces[hand]
+        centre = space.vertices.mean(axis=0)
+        top = space.vertices[np.argsort(space.vertices[:, 1])[-top_count:]].mean(axis=0)
+        target = top + beyond_m * (top - centre) / np.linalg.norm(top - centre)
+        stopped = pb.solve_blend(space, evaluator, target, max_iterations=12)
+        full = pb.solve_blend(space, evaluator, target, max_iterations=12, stall_evaluations=0)
+        assert not stopped.converged and not full.converged
+        assert full.evaluations == 13 and stopped.evaluations < full.evaluations, hand
+        best = np.minimum.accumulate(stopped.history_m)
+        n = pb.STALL_EVALUATIONS
+        first_stall = next(i for i in range(n, len(best)) if best[i] > (1 - pb.STALL_GAIN) * best[i - n])
+        assert stopped.evaluations == first_stall + 1  # at the first stall, not before or after
+        assert stopped.history_m == full.history_m[: stopped.evaluations]  # the same search, cut short
+        assert stopped.final_error_m == best[-1] < stopped.initial_error_m

@@ -67,6 +67,11 @@ METHODS = ("pseudo", "ipb", "shift", "secant", "inverse")
 DEFAULT_TOLERANCE = 0.01  # the paper's 1% displacement ratio
 DEFAULT_MIN_ERROR_M = 1e-4
 DEFAULT_MAX_ITERATIONS = 30
+# The secant stops when its last STALL_EVALUATIONS evaluations lowered the best error by less
+# than STALL_GAIN of it: such a target lies beyond what the blends reach here, and what is left
+# is the hold's bounded IK's (bench/ipb.py and bench/splicer.py measure what the stop costs).
+STALL_EVALUATIONS = 3
+STALL_GAIN = 0.25
 
 
 class BlendingError(MotionspliceError):
@@ -482,11 +487,21 @@ def _query_weights(
 class _Tracker:
     """Error history and convergence test shared by the solvers."""
 
-    def __init__(self, target: np.ndarray, tolerance: float, min_error_m: float):
+    def __init__(
+        self,
+        target: np.ndarray,
+        tolerance: float,
+        min_error_m: float,
+        stall_evaluations: int = 0,
+        stall_gain: float = 0.0,
+    ):
         self.target = target
         self.tolerance = tolerance
         self.min_error_m = min_error_m
+        self.stall_evaluations = stall_evaluations  # 0: no stall stop
+        self.stall_gain = stall_gain
         self.history: list[float] = []
+        self.best_history: list[float] = []  # the best error after each evaluation
         self.best = (np.inf, None, None, None)  # error, weights, verts, point
 
     def record(self, point: np.ndarray, weights: np.ndarray, verts: np.ndarray) -> float:
@@ -494,11 +509,18 @@ class _Tracker:
         self.history.append(err)
         if err < self.best[0]:
             self.best = (err, weights.copy(), np.asarray(verts).copy(), point.copy())
+        self.best_history.append(self.best[0])
         return err
 
     def done(self) -> bool:
         err = self.history[-1]
-        return err <= self.min_error_m or err <= self.tolerance * self.history[0]
+        return err <= self.min_error_m or err <= self.tolerance * self.history[0] or self.stalled()
+
+    def stalled(self) -> bool:
+        """The last stall_evaluations evaluations lowered the best error by less than stall_gain of it."""
+        n = self.stall_evaluations
+        best = self.best_history
+        return 0 < n < len(best) and best[-1] > (1.0 - self.stall_gain) * best[-1 - n]
 
     def result(self, method: str, evaluations: int, started: float, iterations: int | None = None) -> IPBResult:
         err, w, verts, point = self.best
@@ -619,6 +641,8 @@ def _solve_query(
     max_step_ratio: float,
     backtrack: bool,
     reset_after: int = 0,
+    stall_evaluations: int = 0,
+    stall_gain: float = 0.0,
 ) -> IPBResult:
     """Iterate on the query point q whose barycentric weights are blended (shared by shift/secant).
 
@@ -629,11 +653,13 @@ def _solve_query(
     built-in reach spaces: no better than "query", so not the default). |dq| is capped at
     max_step_ratio * |P_G - P'_G| (a trust region: the map is close to the identity); with
     backtrack, a step that raises the error is halved and retried (each retry is an evaluation,
-    counted as an iteration); reset_after > 0 consecutive rejections restart the model at J = I.
+    counted as an iteration); reset_after > 0 consecutive rejections restart the model at J = I;
+    stall_evaluations > 0 stops early when those last evaluations lowered the best error by less
+    than stall_gain of it (`_Tracker.stalled`).
     """
     started = time.perf_counter()
     target, count = _prepare(space, evaluator, target)
-    track = _Tracker(target, tolerance, min_error_m)
+    track = _Tracker(target, tolerance, min_error_m, stall_evaluations, stall_gain)
     jac = np.eye(3)
     blend_jac = space.vertices.T.copy()  # (3, K): d P'_G / d w, linear blending to start with
     verts, local, q = _query_weights(space, target, extrapolation)
@@ -721,6 +747,8 @@ def ipb_secant(
     backtrack: bool = True,
     model: str = "query",
     reset_after: int = 2,
+    stall_evaluations: int = STALL_EVALUATIONS,
+    stall_gain: float = STALL_GAIN,
 ) -> IPBResult:
     """Query shift with a Broyden ("good") secant model J of q -> P'_G, starting from J = I.
 
@@ -730,10 +758,11 @@ def ipb_secant(
     several times the residual (bench/ipb.py compares caps).
     After reset_after consecutive rejected steps the model restarts from J = I (a model learnt
     in one tetrahedron can mislead in the next; bench/ipb.py measures both).
+    It stops early when it stalls (STALL_EVALUATIONS, STALL_GAIN; stall_evaluations=0: never).
     """
     return _solve_query(
         space, evaluator, target, "secant", model, tolerance, max_iterations, min_error_m,
-        damping, extrapolation, max_step_ratio, backtrack, reset_after,
+        damping, extrapolation, max_step_ratio, backtrack, reset_after, stall_evaluations, stall_gain,
     )  # fmt: skip
 
 
