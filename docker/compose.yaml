@@ -14,7 +14,7 @@ services:
       MOTIONSPLICE_API_KEY: ${MOTIONSPLICE_API_KEY:-}  # empty: no key
       # Only nginx reaches the replicas (no published ports): its X-Forwarded-For names the client.
       MOTIONSPLICE_FORWARDED_ALLOW_IPS: "*"
-      # 1 worker: ~275 MB idle + ~11 MB per open 60 s stream (bench/stream_memory.py); 48 streams fit 1g.
+      # 1 worker: ~270 MB idle + ~12 MB per open 60 s stream (bench/stream_memory.py); 48 streams fit 1g.
       MOTIONSPLICE_MAX_STREAMS: "48"
     deploy:
       replicas: 3

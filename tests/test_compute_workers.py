@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
 import os
 import pickle
 import socket
@@ -20,6 +21,7 @@ import motionsplice.method.pseudo_blending  # noqa: F401  (registers their error
 import numpy as np
 import pytest
 from motionsplice.errors import MotionspliceError, RequestError, UnreachableTargetError
+from motionsplice.server import compute
 from motionsplice.server.compute import ComputeGate, FairSlots
 from motionsplice.server.errors import ServiceError
 
@@ -159,6 +161,52 @@ def test_a_killed_worker_costs_its_job_a_503_and_the_next_job_runs():
     assert pid != victim and admitted == 0
 
 
+_HEAP_HELD: list[int] = []
+MB = 2**20
+
+
+def leave_free_heap(mb: int) -> int:
+    """Touch 2 mb MB of heap in 64 KB blocks (below glibc's mmap threshold) and free every other
+    one: the held ones keep the freed mb MB from merging into the heap's top, so those pages stay
+    resident until malloc_trim. The resident bytes then."""
+    libc = ctypes.CDLL(None)
+    libc.malloc.restype = ctypes.c_void_p
+    libc.malloc.argtypes = [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    blocks = [libc.malloc(64 * 1024) for _ in range(2 * 16 * mb)]
+    for block in blocks:
+        ctypes.memset(block, 1, 64 * 1024)
+    for block in blocks[::2]:
+        libc.free(block)
+    _HEAP_HELD.extend(blocks[1::2])
+    return compute._resident_bytes()
+
+
+def test_a_worker_trims_its_heap_only_when_a_job_left_much_of_it():
+    """After a job, a worker hands free heap pages back once its resident set grew by
+    TRIM_GROWTH_BYTES since its last trim: a small job's leftovers stay (trimming after every
+    splice cost it a quarter of its time), a large one's go back at once."""
+
+    async def main():
+        g = gate()
+        g.attach(FakeBackend())
+        try:
+            await g.run("a", compute._resident_bytes)  # the first job sets the worker's baseline
+            before = await g.run("a", compute._resident_bytes)
+            small = await g.run("a", leave_free_heap, 3)  # 6 MB more resident, 3 of them free
+            after_small = await g.run("a", compute._resident_bytes)
+            large = await g.run("a", leave_free_heap, 32)  # 64 MB more, 32 free
+            after_large = await g.run("a", compute._resident_bytes)
+            return before, small, after_small, large, after_large
+        finally:
+            g.shutdown()
+
+    before, small, after_small, large, after_large = asyncio.run(main())
+    assert compute.TRIM_GROWTH_BYTES == 16 * MB
+    assert small > before + 5 * MB and after_small > small - MB  # kept: under the growth bound
+    assert large > after_small + 60 * MB and after_large < large - 24 * MB  # handed back: most of its 32 free MB
+
+
 def test_workers_hold_none_of_the_servers_sockets():
     listener = socket.create_server(("127.0.0.1", 0))
     port = listener.getsockname()[1]
@@ -180,6 +228,7 @@ def test_workers_hold_none_of_the_servers_sockets():
 
 WORKER_PARENT = """
 import asyncio, os, sys, time
+from motionsplice.server import compute
 from motionsplice.server.compute import ComputeGate, FairSlots
 async def main():
     gate = ComputeGate(2, 4, 4, 0, processes=True)

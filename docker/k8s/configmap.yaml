@@ -6,9 +6,9 @@ metadata:
     app.kubernetes.io/name: motionsplice
 data:
   MOTIONSPLICE_LOG_LEVEL: "info"
-  # Per worker process. Measured (bench/stream_memory.py): a worker idles at ~275 MB with its
-  # compute workers and each open 60 s stream adds ~11 MB (frames plus its cached splice).
-  # 2 workers x (275 + 48 x 11) MB = 1.6 GB: within 85% of the Deployment's 2Gi limit. Raise both together.
+  # Per worker process. Measured (bench/stream_memory.py): a worker idles at ~270 MB with its
+  # compute workers and each open 60 s stream adds ~12 MB (frames plus its cached splice).
+  # 2 workers x (270 + 48 x 12) MB = 1.7 GB: within 85% of the Deployment's 2Gi limit. Raise both together.
   MOTIONSPLICE_MAX_STREAMS: "48"
   # Behind an Ingress (or a Service that rewrites client addresses) every connection comes from a
   # few proxy addresses: no per-address connection cap here; cap clients at the Ingress instead.

@@ -74,6 +74,13 @@ def worker_lost() -> ServiceError:
 # -- in the worker process -----------------------------------------------------------------------
 _inherited_backend: Any = None  # the parent's backend, as it was when the workers were forked
 _malloc_trim: Callable[[int], int] | None = None  # set in a worker process
+# A worker hands its heap's free pages back to the OS (malloc_trim) once its resident set has
+# grown this much since the last time: a 4 s splice leaves about 5 MB, and trimming after each
+# one cost it 4 ms of its 17 (the next job faults the pages back in); a long stream's job leaves
+# tens of MB, which go back at once.
+TRIM_GROWTH_BYTES = 16 * 2**20
+_trimmed_resident_bytes = 0
+_PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
 
 class _Backend:
@@ -139,11 +146,29 @@ def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
     args = tuple(_inherited_backend if isinstance(a, _Backend) else a for a in args)
     result = fn(*args)
     cpu_s = time.thread_time() - started
-    if _malloc_trim is not None:
-        # Hand the job's freed temporaries back to the OS: a worker's heap would otherwise stay
-        # at its largest job's working set (about 75 MB each, bench/stream_memory.py).
-        _malloc_trim(0)
+    _trim_if_grown()
     return result, cpu_s
+
+
+def _resident_bytes() -> int:
+    with open("/proc/self/statm", "rb") as statm:
+        return int(statm.read().split()[1]) * _PAGE_BYTES
+
+
+def _trim_if_grown() -> None:
+    """Without trimming, a worker's heap would stay at its largest job's working set (about
+    75 MB each for long streams, bench/stream_memory.py); trimming after every job costs small
+    ones a quarter of their time (TRIM_GROWTH_BYTES)."""
+    global _trimmed_resident_bytes
+    if _malloc_trim is None:
+        return
+    try:
+        if _resident_bytes() <= _trimmed_resident_bytes + TRIM_GROWTH_BYTES:
+            return
+        _malloc_trim(0)
+        _trimmed_resident_bytes = _resident_bytes()
+    except OSError:  # no procfs: trim every time
+        _malloc_trim(0)
 
 
 class FairSlots:
