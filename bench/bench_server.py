@@ -24,8 +24,11 @@ def free_port() -> int:
 class Server:
     """`motionsplice serve` in a subprocess, with process-tree CPU and RSS readings."""
 
-    def __init__(self, workers: int = 1, ready_timeout_s: float = 300.0, **settings: object):
-        """settings: MOTIONSPLICE_<NAME> values by lower-case name (max_streams=2000, ...)."""
+    def __init__(
+        self, workers: int = 1, ready_timeout_s: float = 300.0, service_path: Path | None = None, **settings: object
+    ):
+        """settings: MOTIONSPLICE_<NAME> values by lower-case name (max_streams=2000, ...);
+        service_path: another checkout's `service/` to serve (a side-by-side comparison)."""
         self.port = free_port()
         # Benchmarks load from one address: no per-client limits unless asked (bench/abuse.py does).
         unlimited = {
@@ -37,6 +40,8 @@ class Server:
         }
         settings = {"rate_limit_per_s": 0, "log_level": "warning", **unlimited, **settings}
         env = dict(os.environ, **{f"MOTIONSPLICE_{k.upper()}": str(v) for k, v in settings.items()})
+        if service_path is not None:
+            env["PYTHONPATH"] = str(service_path)
         exe = Path(sys.executable).with_name("motionsplice")
         self.proc = subprocess.Popen(
             [str(exe), "serve", "--host", "127.0.0.1", "--port", str(self.port), "--workers", str(workers)],

@@ -11,6 +11,7 @@ more than its frames' bytes). Then REST `POST /v1/splices` throughput with 1 and
 
     .venv/bin/python bench/load.py            # N = 50 ... 800 (stops past failure), 1 and 4 frames a message
     .venv/bin/python bench/load.py --n 25 50 --stream-s 8 --quick --frames-per-message 1
+    .venv/bin/python bench/load.py --compare /tmp/main   # and REST side by side with another checkout
 Writes bench/out/load.json and bench/out/load.png.
 """
 
@@ -254,8 +255,8 @@ def run_streams(
     }
 
 
-def rest_throughput(workers: int, seconds: float, concurrency: int) -> dict:
-    server = Server(workers=workers, max_streams=2000)
+def rest_throughput(workers: int, seconds: float, concurrency: int, service_path: Path | None = None) -> dict:
+    server = Server(workers=workers, max_streams=2000, service_path=service_path)
     try:
         latencies: list[float] = []
         errors = 0
@@ -330,6 +331,23 @@ def plot(series: dict[int, list[dict]], path: Path, baseline: dict | None = None
     fig.savefig(path, dpi=120)
 
 
+def rest_compare(other: Path, rounds: int, seconds: float) -> dict:
+    """One-worker REST throughput of this checkout and `other`'s service/, in alternating runs."""
+    sides = {"this": Path(__file__).resolve().parents[1] / "service", "other": other / "service"}
+    runs: dict[str, list[float]] = {name: [] for name in sides}
+    for _ in range(rounds):
+        for name, service in sides.items():
+            runs[name].append(rest_throughput(1, seconds, concurrency=8, service_path=service)["requests_per_s"])
+    medians = {name: float(np.median(values)) for name, values in runs.items()}
+    out = {"other_path": str(other), "rounds": rounds, "requests_per_s": runs, "median_requests_per_s": medians}
+    out["ratio"] = medians["this"] / medians["other"] if medians["other"] else float("nan")
+    print(
+        f"REST, one worker, side by side ({rounds} alternating rounds): this {medians['this']:.1f} req/s against "
+        f"{medians['other']:.1f} ({other}): {out['ratio']:.2f}x"
+    )
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, nargs="+", default=[50, 100, 200, 400, 500, 800])
@@ -339,6 +357,8 @@ def main() -> None:
     ap.add_argument("--rest-s", type=float, default=10.0)
     ap.add_argument("--quick", action="store_true", help="short REST phase")
     ap.add_argument("--frames-per-message", type=int, nargs="+", default=[1, 4])
+    ap.add_argument("--compare", type=Path, help="another checkout's service/ to run REST against, side by side")
+    ap.add_argument("--rounds", type=int, default=3, help="--compare: alternating pairs of one-worker REST runs")
     args = ap.parse_args()
     set_stream_duration(args.stream_s)
     OUT.mkdir(exist_ok=True)
@@ -414,6 +434,8 @@ def main() -> None:
         )
     ratio = rest[1]["requests_per_s"] / rest[0]["requests_per_s"] if rest[0]["requests_per_s"] else float("nan")
     print(f"REST throughput ratio 2 workers / 1 worker: {ratio:.2f}")
+    rest_s = 3.0 if args.quick else args.rest_s
+    compared = None if args.compare is None else rest_compare(args.compare, args.rounds, rest_s)
     result = {
         "machine": {"cpus": os.cpu_count()},
         "stream_request": STREAM_REQUEST,
@@ -424,6 +446,7 @@ def main() -> None:
         "by_frames_per_message": {str(per): {"streams": rows, **summary[per]} for per, rows in series.items()},
         "rest": rest,
         "rest_ratio_2w_1w": ratio,
+        **({} if compared is None else {"rest_compare": compared}),
     }
     (OUT / "load.json").write_text(json.dumps(result, indent=2))
     plot(series, OUT / "load.png", baseline)
