@@ -83,8 +83,8 @@ def rotation_offsets(prev: np.ndarray, new: np.ndarray, fps: float) -> tuple[np.
     new = np.asarray(new, dtype=float)
     zero = np.zeros((*new.shape[1:-1], 3))
 
-    def log_from(seq: np.ndarray, anchor: np.ndarray) -> list[np.ndarray]:  # rotvecs of seq relative to anchor
-        return [_rotvec(quat.mul(q, quat.conj(anchor))) for q in seq]
+    def log_from(seq: np.ndarray, anchor: np.ndarray) -> np.ndarray:  # rotvecs of seq relative to anchor
+        return _rotvec(quat.mul(seq, quat.conj(anchor)))
 
     # A: u(tau) = c1 tau + c2 tau^2 about its last frame (tau in frames, 0 = last, 1 = the switch)
     a_last = prev[-1]
