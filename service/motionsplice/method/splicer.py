@@ -1622,11 +1622,9 @@ def _vec(value) -> list[float] | None:
 
 
 def _longest_run(mask: np.ndarray) -> int:
-    best = run = 0
-    for inside in mask:
-        run = run + 1 if inside else 0
-        best = max(best, run)
-    return best
+    """The most consecutive True entries of a 1-D mask."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]])))
+    return int((edges[1::2] - edges[::2]).max(initial=0))
 
 
 __all__ = [
