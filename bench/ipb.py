@@ -23,7 +23,8 @@ iteration for every target and the mean, with the 1 % line (the best error so fa
 a solver stopped there returns; the secant's rejected, backtracked trials are not drawn).
 
 Robustness (extra evidence, built-in only): the default solver on the interior sets of seeds
-1..N (--robustness-seeds, default 20), each miss with its distance from the shoulder and best blend.
+1..N (--robustness-seeds, default 20), each miss with its distance from the shoulder and best blend,
+and the same solver without its stall stop beside it (converged, evaluations, mean error).
 
 Run: .venv/bin/python bench/ipb.py [--targets 20] [--seed 11] [--robustness-seeds 20]
      -> bench/out/ipb.json, ipb.png
@@ -125,17 +126,20 @@ def run_space(space: ActionSpace, evaluator, targets: np.ndarray, with_best: boo
 def robustness(space, evaluator, example, partition, hand: str, count: int, seeds: range) -> dict:
     """The default solver on `count` uniform interior targets for each of several seeds (extra
     evidence beside the fixed seed): per seed converged and mean iterations, and every miss with
-    its distance from the shoulder (example 0's rest pose, character frame) and the best blend."""
+    its distance from the shoulder (example 0's rest pose, character frame) and the best blend;
+    beside it the same solver without its stall stop (evaluations it saves, what they cost)."""
     from motionsplice.core.clip import to_character_frame
     from motionsplice.method.action_space import clip_character_frame
 
     origin, heading = clip_character_frame(example.clip, 0, partition)
     upper_arm = int(example.clip.skeleton.parents[example.clip.skeleton.parents[partition.hand(hand)]])
     shoulder = to_character_frame(example.clip.global_positions()[0, upper_arm], origin, heading)
-    per_seed, misses = [], []
+    per_seed, misses, stopped, unstopped = [], [], [], []
     for seed in seeds:
         targets = space.sample_interior(count, seed, INTERIOR_MARGIN_M)
         runs = [pb.solve_blend(space, evaluator, t) for t in targets]
+        stopped += runs
+        unstopped += [pb.solve_blend(space, evaluator, t, stall_evaluations=0) for t in targets]
         converged = sum(r.converged for r in runs)
         mean_it = float(np.mean([r.iterations for r in runs]))
         per_seed.append({"seed": seed, "converged": converged, "mean_iterations": mean_it})
@@ -161,6 +165,13 @@ def robustness(space, evaluator, example, partition, hand: str, count: int, seed
         "of": count * len(per_seed),
         "per_seed": per_seed,
         "misses": misses,
+        "evaluations": int(sum(r.evaluations for r in stopped)),
+        "final_error_m_mean": float(np.mean([r.final_error_m for r in stopped])),
+        "without_stall_stop": {
+            "converged": int(sum(r.converged for r in unstopped)),
+            "evaluations": int(sum(r.evaluations for r in unstopped)),
+            "final_error_m_mean": float(np.mean([r.final_error_m for r in unstopped])),
+        },
     }
 
 
@@ -377,6 +388,13 @@ def main() -> None:
                 f"converged and mean < {PAPER_MEAN_ITERATIONS:.0f} it; converged {rb['converged']}/{rb['of']}; "
                 "misses (shoulder distance m / best blend mm): "
                 + ", ".join(f"{m['shoulder_distance_m']:.2f}/{m['best_blend_m'] * 1e3:.1f}" for m in rb["misses"])
+            )
+            off = rb["without_stall_stop"]
+            print(
+                f"{'':24s} robustness: {rb['evaluations']} evaluations, mean error "
+                f"{rb['final_error_m_mean'] * 1e3:.2f} mm; without the stall stop converged "
+                f"{off['converged']}/{rb['of']}, {off['evaluations']} "
+                f"evaluations, mean error {off['final_error_m_mean'] * 1e3:.2f} mm"
             )
         print(f"{key:24s} evaluator {entry['evaluator_us']:.0f} us/call, {entry['examples']} examples")
     for s in skipped:

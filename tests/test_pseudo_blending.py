@@ -416,10 +416,26 @@ def test_builtin_reach_space_converges_on_uniform_interior_targets(builtin_reach
         assert np.mean([r.iterations for r in runs]) < 7.0, hand
 
 
+def _first_stall(history: list[float], window: int, gain: float) -> int | None:
+    """Where the stall rule stops a search with this error history: the first evaluation after
+    `window` evaluations that lowered the best error by less than `gain` of it, that is a step
+    taken (not above the error of the point it came from: the secant backs off those) or ends
+    `window` trials backed off in a row."""
+    best = np.minimum.accumulate(history)
+    current, taken = history[0], [True]
+    for i in range(1, len(history)):
+        taken.append(history[i] <= current)
+        current = history[i] if taken[-1] else current
+        if i >= window and best[i] > (1 - gain) * best[i - window] and (taken[-1] or not any(taken[-window:])):
+            return i
+    return None
+
+
 def test_the_secant_stops_where_it_stalls_on_a_target_no_blend_reaches(builtin_reach):
     """Beyond the blends' reach the secant stops once STALL_EVALUATIONS evaluations have lowered
-    its best error by less than STALL_GAIN, instead of spending every iteration (what is left is
-    the hold IK's); it returns the best blend it found, unconverged."""
+    its best error by less than STALL_GAIN (at a step taken, or after as many trials backed off),
+    instead of spending every iteration (what is left is the hold IK's); it returns the best
+    blend it found, unconverged."""
     spaces = {hand: (space, evaluator) for hand, space, evaluator in builtin_reach}
     # beyond the top of each hull: one search that stalls at once, one that gains for a while first
     for hand, top_count, beyond_m in (("left", 8, 0.12), ("right", 8, 0.12), ("right", 5, 0.05)):
@@ -431,9 +447,18 @@ def test_the_secant_stops_where_it_stalls_on_a_target_no_blend_reaches(builtin_r
         full = pb.solve_blend(space, evaluator, target, max_iterations=12, stall_evaluations=0)
         assert not stopped.converged and not full.converged
         assert full.evaluations == 13 and stopped.evaluations < full.evaluations, hand
-        best = np.minimum.accumulate(stopped.history_m)
-        n = pb.STALL_EVALUATIONS
-        first_stall = next(i for i in range(n, len(best)) if best[i] > (1 - pb.STALL_GAIN) * best[i - n])
-        assert stopped.evaluations == first_stall + 1  # at the first stall, not before or after
-        assert stopped.history_m == full.history_m[: stopped.evaluations]  # the same search, cut short
-        assert stopped.final_error_m == best[-1] < stopped.initial_error_m
+        # at the first stall, not before or after; the same search, cut short
+        assert stopped.evaluations == _first_stall(full.history_m, pb.STALL_EVALUATIONS, pb.STALL_GAIN) + 1
+        assert stopped.history_m == full.history_m[: stopped.evaluations]
+        assert stopped.final_error_m == min(stopped.history_m) < stopped.initial_error_m
+
+
+def test_a_search_backing_off_a_trial_step_is_not_a_stall(builtin_reach):
+    """A target the blends reach, where the secant's third evaluation is a trial it backs off
+    from: counting that trial as no progress would stop it at 4.9 mm; it converges."""
+    space, evaluator = {hand: (space, ev) for hand, space, ev in builtin_reach}["right"]
+    target = space.sample_interior(20, 6, INTERIOR_MARGIN_M)[6]
+    result = pb.solve_blend(space, evaluator, target, max_iterations=12)
+    history = result.history_m
+    assert history[2] > history[1] and history[3] < history[1]  # a trial backed off, then progress
+    assert result.converged and result.final_error_m < 1e-3, np.round(np.array(history) * 1e3, 2)

@@ -68,8 +68,10 @@ DEFAULT_TOLERANCE = 0.01  # the paper's 1% displacement ratio
 DEFAULT_MIN_ERROR_M = 1e-4
 DEFAULT_MAX_ITERATIONS = 30
 # The secant stops when its last STALL_EVALUATIONS evaluations lowered the best error by less
-# than STALL_GAIN of it: such a target lies beyond what the blends reach here, and what is left
-# is the hold's bounded IK's (bench/ipb.py and bench/splicer.py measure what the stop costs).
+# than STALL_GAIN of it, judged at a step it takes or after that many trials it backed off from
+# (not in between: a search backing off is still looking): such a target usually lies beyond
+# what the blends reach here, and what is left is the hold's bounded IK's (bench/ipb.py measures
+# the default with and without the stop).
 STALL_EVALUATIONS = 3
 STALL_GAIN = 0.25
 
@@ -500,6 +502,7 @@ class _Tracker:
         self.min_error_m = min_error_m
         self.stall_evaluations = stall_evaluations  # 0: no stall stop
         self.stall_gain = stall_gain
+        self.taken: list[bool] = []  # per evaluation: a step the solver took (False: a trial it backed off)
         self.history: list[float] = []
         self.best_history: list[float] = []  # the best error after each evaluation
         self.best = (np.inf, None, None, None)  # error, weights, verts, point
@@ -510,17 +513,26 @@ class _Tracker:
         if err < self.best[0]:
             self.best = (err, weights.copy(), np.asarray(verts).copy(), point.copy())
         self.best_history.append(self.best[0])
+        self.taken.append(True)
         return err
+
+    def backed_off(self) -> None:
+        """The last evaluation was a trial step the solver rejected (it stays where it was)."""
+        self.taken[-1] = False
 
     def done(self) -> bool:
         err = self.history[-1]
         return err <= self.min_error_m or err <= self.tolerance * self.history[0] or self.stalled()
 
     def stalled(self) -> bool:
-        """The last stall_evaluations evaluations lowered the best error by less than stall_gain of it."""
+        """The last stall_evaluations evaluations lowered the best error by less than stall_gain of
+        it, judged at a step taken or after as many trials backed off (see STALL_EVALUATIONS)."""
         n = self.stall_evaluations
         best = self.best_history
-        return 0 < n < len(best) and best[-1] > (1.0 - self.stall_gain) * best[-1 - n]
+        if not 0 < n < len(best) or best[-1] <= (1.0 - self.stall_gain) * best[-1 - n]:
+            return False
+        recent = self.taken[-n:]
+        return recent[-1] or not any(recent)
 
     def result(self, method: str, evaluations: int, started: float, iterations: int | None = None) -> IPBResult:
         err, w, verts, point = self.best
@@ -700,6 +712,7 @@ def _solve_query(
             if norm2 > 1e-20:
                 blend_jac += np.outer(new_point - point - blend_jac @ dw, dw) / norm2
         if backtrack and new_err > err:
+            track.backed_off()
             shrink *= 0.5  # stay at q, try a shorter step with the updated model
             rejected += 1
             if reset_after and rejected >= reset_after:
