@@ -163,29 +163,41 @@ def test_a_killed_worker_costs_its_job_a_503_and_the_next_job_runs():
 
 _HEAP_HELD: list[int] = []
 MB = 2**20
+BLOCK_BYTES = 64 * 1024
+M_MMAP_THRESHOLD = -3  # mallopt's parameter (glibc malloc.h)
 
 
-def leave_free_heap(mb: int) -> int:
-    """Touch 2 mb MB of heap in 64 KB blocks (below glibc's mmap threshold) and free every other
-    one: the held ones keep the freed mb MB from merging into the heap's top, so those pages stay
-    resident until malloc_trim. The resident bytes then."""
+def _libc() -> ctypes.CDLL:
     libc = ctypes.CDLL(None)
     libc.malloc.restype = ctypes.c_void_p
     libc.malloc.argtypes = [ctypes.c_size_t]
     libc.free.argtypes = [ctypes.c_void_p]
-    blocks = [libc.malloc(64 * 1024) for _ in range(2 * 16 * mb)]
+    return libc
+
+
+def leave_free_heap(free_bytes: int) -> int:
+    """Touch twice free_bytes of heap in 64 KB blocks (the mmap threshold pinned above them, so
+    they come from the heap whatever glibc's tunables) and free every other one: the held ones
+    keep the freed ones from merging into the heap's top, so those pages stay resident until
+    malloc_trim. The resident bytes then."""
+    libc = _libc()
+    libc.mallopt(M_MMAP_THRESHOLD, 4 * MB)
+    blocks = [libc.malloc(BLOCK_BYTES) for _ in range(2 * free_bytes // BLOCK_BYTES)]
     for block in blocks:
-        ctypes.memset(block, 1, 64 * 1024)
+        ctypes.memset(block, 1, BLOCK_BYTES)
     for block in blocks[::2]:
         libc.free(block)
     _HEAP_HELD.extend(blocks[1::2])
     return compute._resident_bytes()
 
 
+@pytest.mark.skipif(not hasattr(ctypes.CDLL(None), "malloc_trim"), reason="needs glibc's malloc_trim")
 def test_a_worker_trims_its_heap_only_when_a_job_left_much_of_it():
     """After a job, a worker hands free heap pages back once its resident set grew by
     TRIM_GROWTH_BYTES since its last trim: a small job's leftovers stay (trimming after every
     splice cost it a quarter of its time), a large one's go back at once."""
+    bound = compute.TRIM_GROWTH_BYTES
+    small_free, large_free = bound // 5, 2 * bound  # resident growth 0.4x and 4x the bound
 
     async def main():
         g = gate()
@@ -193,18 +205,18 @@ def test_a_worker_trims_its_heap_only_when_a_job_left_much_of_it():
         try:
             await g.run("a", compute._resident_bytes)  # the first job sets the worker's baseline
             before = await g.run("a", compute._resident_bytes)
-            small = await g.run("a", leave_free_heap, 3)  # 6 MB more resident, 3 of them free
+            small = await g.run("a", leave_free_heap, small_free)
             after_small = await g.run("a", compute._resident_bytes)
-            large = await g.run("a", leave_free_heap, 32)  # 64 MB more, 32 free
+            large = await g.run("a", leave_free_heap, large_free)
             after_large = await g.run("a", compute._resident_bytes)
             return before, small, after_small, large, after_large
         finally:
             g.shutdown()
 
     before, small, after_small, large, after_large = asyncio.run(main())
-    assert compute.TRIM_GROWTH_BYTES == 16 * MB
-    assert small > before + 5 * MB and after_small > small - MB  # kept: under the growth bound
-    assert large > after_small + 60 * MB and after_large < large - 24 * MB  # handed back: most of its 32 free MB
+    assert small > before + 1.5 * small_free and after_small > small - MB  # kept: under the bound
+    # handed back: most of the large job's free heap (it reuses some of the small one's)
+    assert large > after_small + 3 * large_free // 2 and after_large < large - 3 * large_free // 4
 
 
 def test_workers_hold_none_of_the_servers_sockets():
@@ -228,7 +240,6 @@ def test_workers_hold_none_of_the_servers_sockets():
 
 WORKER_PARENT = """
 import asyncio, os, sys, time
-from motionsplice.server import compute
 from motionsplice.server.compute import ComputeGate, FairSlots
 async def main():
     gate = ComputeGate(2, 4, 4, 0, processes=True)
