@@ -40,8 +40,8 @@ class Server:
         }
         settings = {"rate_limit_per_s": 0, "log_level": "warning", **unlimited, **settings}
         env = dict(os.environ, **{f"MOTIONSPLICE_{k.upper()}": str(v) for k, v in settings.items()})
-        if service_path is not None:
-            env["PYTHONPATH"] = str(service_path)
+        if service_path is not None:  # first on the path, before whatever the caller had there
+            env["PYTHONPATH"] = os.pathsep.join(p for p in (str(service_path), env.get("PYTHONPATH")) if p)
         exe = Path(sys.executable).with_name("motionsplice")
         self.proc = subprocess.Popen(
             [str(exe), "serve", "--host", "127.0.0.1", "--port", str(self.port), "--workers", str(workers)],

@@ -332,12 +332,14 @@ def plot(series: dict[int, list[dict]], path: Path, baseline: dict | None = None
 
 
 def rest_compare(other: Path, rounds: int, seconds: float) -> dict:
-    """One-worker REST throughput of this checkout and `other`'s service/, in alternating runs."""
+    """One-worker REST throughput of this checkout and `other`'s service/, in alternating runs
+    (ABBA: neither side always goes first while the machine's load drifts)."""
     sides = {"this": Path(__file__).resolve().parents[1] / "service", "other": other / "service"}
     runs: dict[str, list[float]] = {name: [] for name in sides}
-    for _ in range(rounds):
-        for name, service in sides.items():
-            runs[name].append(rest_throughput(1, seconds, concurrency=8, service_path=service)["requests_per_s"])
+    for round_ in range(rounds):
+        for name in ("this", "other") if round_ % 2 == 0 else ("other", "this"):
+            rate = rest_throughput(1, seconds, concurrency=8, service_path=sides[name])["requests_per_s"]
+            runs[name].append(rate)
     medians = {name: float(np.median(values)) for name, values in runs.items()}
     out = {"other_path": str(other), "rounds": rounds, "requests_per_s": runs, "median_requests_per_s": medians}
     out["ratio"] = medians["this"] / medians["other"] if medians["other"] else float("nan")
@@ -357,7 +359,7 @@ def main() -> None:
     ap.add_argument("--rest-s", type=float, default=10.0)
     ap.add_argument("--quick", action="store_true", help="short REST phase")
     ap.add_argument("--frames-per-message", type=int, nargs="+", default=[1, 4])
-    ap.add_argument("--compare", type=Path, help="another checkout's service/ to run REST against, side by side")
+    ap.add_argument("--compare", type=Path, help="another checkout (its root) to run REST against, side by side")
     ap.add_argument("--rounds", type=int, default=3, help="--compare: alternating pairs of one-worker REST runs")
     args = ap.parse_args()
     set_stream_duration(args.stream_s)
@@ -426,7 +428,8 @@ def main() -> None:
         )
     first = args.frames_per_message[0]
 
-    rest = [rest_throughput(w, 3.0 if args.quick else args.rest_s, concurrency=8) for w in (1, 2)]
+    rest_s = 3.0 if args.quick else args.rest_s
+    rest = [rest_throughput(w, rest_s, concurrency=8) for w in (1, 2)]
     for r in rest:
         print(
             f"REST workers={r['workers']}: {r['requests_per_s']:.1f} req/s  p50={r['latency_ms_p50']:.1f} ms  "
@@ -434,7 +437,6 @@ def main() -> None:
         )
     ratio = rest[1]["requests_per_s"] / rest[0]["requests_per_s"] if rest[0]["requests_per_s"] else float("nan")
     print(f"REST throughput ratio 2 workers / 1 worker: {ratio:.2f}")
-    rest_s = 3.0 if args.quick else args.rest_s
     compared = None if args.compare is None else rest_compare(args.compare, args.rounds, rest_s)
     result = {
         "machine": {"cpus": os.cpu_count()},

@@ -37,12 +37,19 @@ BASE = {"locomotion": "walk", "duration_s": 3.0}
 CLIENTS_PER_PROCESS = 8
 
 
+# A left reach inside the walk's hull (its centre at contact on the built-in database), fixed so
+# that two versions of the server splice the same requests side by side
+# (PYTHONPATH=<other checkout>/service .venv/bin/python bench/service.py).
+TARGET = [0.3834, 1.4171, 2.1174]
+
+
 def reachable_request(url: str) -> dict:
-    """BASE with a left-hand reach at the centre of its hull (asked from the server itself)."""
-    probe = dict(BASE, left={"action": "reach", "target": [0.4, 1.2, 2.0]}, on_unreachable="clamp")
-    info = httpx.post(url + "/v1/splices", json=probe, timeout=120).json()["report"]["hands"]["left"]
-    target = info.get("hull_centroid") or info["aimed_target"]
-    return dict(BASE, left={"action": "reach", "target": [round(v, 4) for v in target]})
+    """BASE with the left-hand reach at TARGET, checked reachable on this server."""
+    request = dict(BASE, left={"action": "reach", "target": TARGET})
+    response = httpx.post(url + "/v1/splices", json=request, timeout=120)
+    if response.status_code != 200 or not response.json()["report"]["hands"]["left"]["reachable"]:
+        raise SystemExit(f"bench/service.py: {TARGET} is not reachable on this server: {response.text[:300]}")
+    return request
 
 
 def shifted(request: dict, i: int) -> dict:
