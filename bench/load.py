@@ -360,7 +360,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="short REST phase")
     ap.add_argument("--frames-per-message", type=int, nargs="+", default=[1, 4])
     ap.add_argument("--compare", type=Path, help="another checkout (its root) to run REST against, side by side")
-    ap.add_argument("--rounds", type=int, default=3, help="--compare: alternating pairs of one-worker REST runs")
+    ap.add_argument("--rounds", type=int, default=4, help="--compare: alternating pairs of one-worker REST runs")
     args = ap.parse_args()
     set_stream_duration(args.stream_s)
     OUT.mkdir(exist_ok=True)

@@ -20,7 +20,7 @@ Each case runs once to warm caches (placed locomotion, height views), then `--ru
 we report the median wall time and CPU time (time.process_time: steadier on a shared busy
 machine), the median per-stage split from the report's timing_ms (time_alignment, layered,
 blending; "other" = placement, composition, touch-up bookkeeping, report), and the share of
-each of the three paper stages (the paper: 12% / 52% / 36%). Goal: walk_both well under 100 ms.
+each of the three paper stages (the paper: 12% / 52% / 36%). Goal (issue 15): walk_both in 10 ms.
 
 Heights (issue 15): a client cycling through 100 character heights (1.45-2.44 m, each new to a
 fresh Splicer: its first splice at that height) against the same request repeated at one height;
@@ -54,7 +54,7 @@ from motionsplice.method.request import Character
 from motionsplice.method.splicer import HandTask, Splicer, SpliceRequest
 
 ROOT = Path(__file__).resolve().parents[1]
-GOAL_MS = 100.0
+GOAL_MS = 10.0  # issue 15: a splice inside a game frame or two
 PAPER_SHARE = {"time_alignment": 0.12, "layered": 0.52, "blending": 0.36}  # the paper's split of its stages
 HEIGHTS = [round(1.45 + 0.01 * i, 2) for i in range(100)]
 

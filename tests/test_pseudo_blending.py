@@ -437,20 +437,31 @@ def test_the_secant_stops_where_it_stalls_on_a_target_no_blend_reaches(builtin_r
     instead of spending every iteration (what is left is the hold IK's); it returns the best
     blend it found, unconverged."""
     spaces = {hand: (space, evaluator) for hand, space, evaluator in builtin_reach}
-    # beyond the top of each hull: one search that stalls at once, one that gains for a while first
-    for hand, top_count, beyond_m in (("left", 8, 0.12), ("right", 8, 0.12), ("right", 5, 0.05)):
+    # beyond the mean of the hull's `count` vertices furthest along `direction`: searches that
+    # stall after trials backed off in a row, one that gains for a while first, and one that
+    # stalls at a step taken with a trial backed off in its window
+    cases = (
+        ("left", (0, 1, 0), 8, 0.12, "backed off"),
+        ("right", (0, 1, 0), 8, 0.12, "backed off"),
+        ("right", (0, 1, 0), 5, 0.05, "backed off"),
+        ("left", (-1, 0, 0), 3, 0.02, "taken"),
+    )
+    for hand, direction, count, beyond_m, stop_kind in cases:
         space, evaluator = spaces[hand]
         centre = space.vertices.mean(axis=0)
-        top = space.vertices[np.argsort(space.vertices[:, 1])[-top_count:]].mean(axis=0)
-        target = top + beyond_m * (top - centre) / np.linalg.norm(top - centre)
+        edge = space.vertices[np.argsort(space.vertices @ np.array(direction))[-count:]].mean(axis=0)
+        target = edge + beyond_m * (edge - centre) / np.linalg.norm(edge - centre)
         stopped = pb.solve_blend(space, evaluator, target, max_iterations=12)
         full = pb.solve_blend(space, evaluator, target, max_iterations=12, stall_evaluations=0)
         assert not stopped.converged and not full.converged
         assert full.evaluations == 13 and stopped.evaluations < full.evaluations, hand
         # at the first stall, not before or after; the same search, cut short
-        assert stopped.evaluations == _first_stall(full.history_m, pb.STALL_EVALUATIONS, pb.STALL_GAIN) + 1
+        stall = _first_stall(full.history_m, pb.STALL_EVALUATIONS, pb.STALL_GAIN)
+        assert stall is not None and stopped.evaluations == stall + 1, (hand, direction)
         assert stopped.history_m == full.history_m[: stopped.evaluations]
         assert stopped.final_error_m == min(stopped.history_m) < stopped.initial_error_m
+        taken = stopped.history_m[-1] == min(stopped.history_m)  # a step taken is the best so far
+        assert ("taken" if taken else "backed off") == stop_kind, (hand, direction, stopped.history_m)
 
 
 def test_a_search_backing_off_a_trial_step_is_not_a_stall(builtin_reach):

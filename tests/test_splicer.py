@@ -325,6 +325,8 @@ def test_the_reported_hull_centroid_is_the_tested_hulls_centre(builtin):
     )
     centroid = np.array(builtin.splice(request).report["hands"]["left"]["hull_centroid"])
     assert to_character_frame(centroid, origin[f], heading[f]) == pytest.approx(space.vertices.mean(axis=0), abs=1e-9)
+    aimed = replace(request, left=HandTask("reach", tuple(centroid), contact_time_s=2.0))
+    assert builtin.splice(aimed).report["hands"]["left"]["reachable"]
 
 
 def test_a_requested_hold_keeps_the_hand_on_the_target(builtin):
@@ -833,3 +835,14 @@ def test_an_action_that_starts_as_the_clip_ends_is_no_error(builtin, duration_s)
     result = builtin.splice(SpliceRequest("walk", duration_s, right=HandTask("drink", start_time_s=duration_s)))
     plain = builtin.splice(SpliceRequest("walk", duration_s))
     np.testing.assert_allclose(result.clip.local_rot, plain.clip.local_rot, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "mask, longest",
+    [([], 0), ([True] * 5, 5), ([False] * 4, 0), ([True, False, True, True, False, True, True, True, False], 3)],
+)
+def test_the_longest_run_of_frames_within_reach(mask, longest):
+    """within_2cm_s's count: the most consecutive True frames (the splice test checks it on frames)."""
+    from motionsplice.method.splicer import _longest_run
+
+    assert _longest_run(np.array(mask, dtype=bool)) == longest

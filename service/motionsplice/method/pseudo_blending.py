@@ -68,10 +68,11 @@ DEFAULT_TOLERANCE = 0.01  # the paper's 1% displacement ratio
 DEFAULT_MIN_ERROR_M = 1e-4
 DEFAULT_MAX_ITERATIONS = 30
 # The secant stops when its last STALL_EVALUATIONS evaluations lowered the best error by less
-# than STALL_GAIN of it, judged at a step it takes or after that many trials it backed off from
-# (not in between: a search backing off is still looking): such a target usually lies beyond
-# what the blends reach here, and what is left is the hold's bounded IK's (bench/ipb.py measures
-# the default with and without the stop).
+# than STALL_GAIN of it, judged at a step it takes or after that many trials in a row it backed
+# off from (not in between: a search backing off is still looking): such a target usually lies
+# beyond what the blends reach here, and what is left is the hold's bounded IK's (bench/ipb.py
+# measures the default with and without the stop). With the secant's reset after 2 rejections,
+# a reset model gets one trial before that stop.
 STALL_EVALUATIONS = 3
 STALL_GAIN = 0.25
 

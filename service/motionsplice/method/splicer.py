@@ -1026,7 +1026,7 @@ class Splicer:
         # without a splice hull the context's own hull stands in (the examples' effectors here)
         vertices = None if hull is not None else self._context_vertices(model, context)
         centroid = None
-        if final:  # the centre of the hull the target is tested against: a point the hand reaches
+        if final:  # the centre of the hull the target is tested against: inside it, so never clamped
             centroid = quat.rotate(heading, (hull.vertices if vertices is None else vertices).mean(axis=0)) + origin
         local = to_character_frame(plan.target, origin, heading)
         aimed_local, distance = self._aim(plan.hand, hull, local, vertices)

@@ -74,11 +74,11 @@ def worker_lost() -> ServiceError:
 # -- in the worker process -----------------------------------------------------------------------
 _inherited_backend: Any = None  # the parent's backend, as it was when the workers were forked
 _malloc_trim: Callable[[int], int] | None = None  # set in a worker process
-# After a job, a worker hands its heap's free pages back to the OS (malloc_trim) once its
-# resident set has grown this much since it last did: a 4 s splice leaves about 5 MB, and
-# trimming after each one cost it 4 ms of its 17 (the next job faults the pages back in); a long
-# stream's job leaves tens of MB, which go back at once. So a worker keeps at most about this
-# much free heap, plus the result of the job it last trimmed after (alive while it trims).
+# After a job that returns, a worker hands its heap's free pages back to the OS (malloc_trim)
+# once its resident set has grown this much since it last did: a 4 s splice leaves about 5 MB,
+# and trimming after each one cost it 4 ms of its 17 (the next job faults the pages back in); a
+# long stream's job leaves tens of MB, which go back at once. So a worker keeps at most about
+# this much free heap, plus the result of the job it last trimmed after (alive while it trims).
 TRIM_GROWTH_BYTES = 16 * 2**20
 _trimmed_resident_bytes = 0  # 0: the first job trims what the fork inherited
 _PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
@@ -145,12 +145,10 @@ def _close_inherited_sockets() -> None:
 def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
     started = time.thread_time()  # this thread's CPU time: waits are not the client's cost
     args = tuple(_inherited_backend if isinstance(a, _Backend) else a for a in args)
-    try:
-        result = fn(*args)
-        cpu_s = time.thread_time() - started
-    finally:  # a failed job's garbage too; housekeeping never costs a job its result or its error
-        with contextlib.suppress(Exception):
-            _trim_if_grown()
+    result = fn(*args)
+    cpu_s = time.thread_time() - started
+    with contextlib.suppress(Exception):  # housekeeping never costs a job its result
+        _trim_if_grown()
     return result, cpu_s
 
 
@@ -172,8 +170,7 @@ def _trim_if_grown() -> None:
         grown = True
     if grown:
         _malloc_trim(0)
-        with contextlib.suppress(OSError):
-            _trimmed_resident_bytes = _resident_bytes()
+        _trimmed_resident_bytes = _resident_bytes()
 
 
 class FairSlots:
