@@ -124,9 +124,9 @@ def _hysteresis(enter: np.ndarray, stay: np.ndarray) -> np.ndarray:
     return np.where(last >= 0, enter[np.maximum(last, 0)], False)
 
 
-def _intervals(mask: np.ndarray) -> np.ndarray:
-    """(N, 2) inclusive [first, last] runs of True."""
-    padded = np.concatenate([[False], mask, [False]])
+def true_runs(mask: np.ndarray) -> np.ndarray:
+    """(N, 2) inclusive [first, last] runs of True in a 1-D mask."""
+    padded = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
     return edges.reshape(-1, 2) - np.array([0, 1])
 
@@ -196,7 +196,7 @@ def detect_foot_contacts(
             rise = height - floor_height(height, speed < th.speed_on * legs, th.floor_percentile)
             enter |= (rise < th.height_on * legs) & (speed < th.speed_on * legs)
             stay |= (rise < th.height_off * legs) & (speed < th.speed_off * legs)
-        result[side] = _clean(_intervals(_hysteresis(enter, stay)), min_len, min_gap)
+        result[side] = _clean(true_runs(_hysteresis(enter, stay)), min_len, min_gap)
     return FootContacts(result["left"], result["right"], clip.fps)
 
 

@@ -70,6 +70,7 @@ from motionsplice.core.clip import (
     to_character_frame,
     transformed,
 )
+from motionsplice.core.footsteps import true_runs
 from motionsplice.core.kinematics import chain_transforms
 from motionsplice.data.archive import database_digest
 from motionsplice.data.database import MotionDatabase
@@ -1623,8 +1624,8 @@ def _vec(value) -> list[float] | None:
 
 def _longest_run(mask: np.ndarray) -> int:
     """The most consecutive True entries of a 1-D mask."""
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]])))
-    return int((edges[1::2] - edges[::2]).max(initial=0))
+    runs = true_runs(mask)
+    return int((runs[:, 1] - runs[:, 0] + 1).max(initial=0))
 
 
 __all__ = [

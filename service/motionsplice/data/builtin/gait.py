@@ -36,7 +36,7 @@ from scipy.interpolate import PchipInterpolator
 
 from motionsplice.core import quat
 from motionsplice.core.clip import Clip
-from motionsplice.core.footsteps import FootContacts
+from motionsplice.core.footsteps import FootContacts, true_runs
 from motionsplice.data.builtin.body import (
     X_AXIS,
     Z_AXIS,
@@ -538,9 +538,7 @@ def _contact_intervals(mask: np.ndarray) -> np.ndarray:
     [0, b], and a one-frame stub at either end (the neighbouring repetition's contact touching
     the seam) is left out; its footstrike is listed in the strikes.
     """
-    padded = np.concatenate([[False], mask, [False]])
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    intervals = (edges.reshape(-1, 2) - np.array([0, 1])).astype(np.int64)
+    intervals = true_runs(mask).astype(np.int64)
     last = mask.size - 1
     stub = (intervals[:, 0] == intervals[:, 1]) & ((intervals[:, 0] == 0) | (intervals[:, 0] == last))
     return intervals[~stub]
