@@ -28,9 +28,11 @@ Statistics (per case, per mode):
   (the splice's contact frame, the example's apex frame) in the character frame, elevation and
   azimuth, spliced minus source, and the fist's height over the head's.
 - contact: time the effector spends within 2 cm of the requested target (ms), its world speed at
-  contact, the fingertip's distance to the target, and the report's contact_error_m minus the
-  distance measured from the frames (must be 0: the report tells the truth); an unreachable target
-  40 cm out with on_unreachable=clamp must report about 0.4 m, not 0.
+  contact, its largest world acceleration within 0.4 s of the contact (arrival and release) and
+  that over the 95th percentile of the rest of the action's, the fingertip's distance to the
+  target, and the report's contact_error_m minus the distance measured from the frames (must be
+  0: the report tells the truth); an unreachable target 40 cm out with on_unreachable=clamp must
+  report about 0.4 m, not 0.
 - hull: targets sampled inside GET /v1/action-spaces/{hand}?locomotion=... (the library call
   behind it) and reached in the splice (contact error < 2 cm), as a fraction.
 - update: a mid-stream target update; the effector's acceleration step at the switch frame over
@@ -85,6 +87,10 @@ CASES: dict[str, dict] = {
             "right": {"action": "punch", "start_time_s": 1.0},
         },
     },
+    "run_reach": {
+        "db": "builtin",
+        "request": {"locomotion": "run", "left": {"action": "reach", "target": [0.5, 1.3, 6.0]}},
+    },
     "run_punch": {"db": "builtin", "request": {"locomotion": "run", "right": {"action": "punch", "start_time_s": 1.0}}},
     "run_drink": {"db": "builtin", "request": {"locomotion": "run", "left": {"action": "drink", "start_time_s": 0.8}}},
     "idle_drink_knock": {
@@ -107,6 +113,7 @@ CASES: dict[str, dict] = {
     "cmu_run_punch": {"db": "cmu", "request": {"locomotion": "run", "left": {"action": "punch", "start_time_s": 0.8}}},
 }
 MODES = ("default", "paper")
+CONTACT_WINDOW_S = 0.4  # arrival and release: this long either side of the contact
 TWIST_WINDOW_PAD_S = 0.0
 TRANSITION_WINDOW_S = 0.3
 
@@ -415,8 +422,18 @@ def contact_stats(clip, splicer, hand: str, info: dict) -> dict:
         run = run + 1 if inside else 0
         runs.append(run)
     tip = effector_path(clip, splicer, hand, "fingertip")
+    # arrival and release: the effector's world acceleration near the contact against the rest
+    # of the action's (a hand pinned and let go at once jumps by the gait's speed in a frame)
+    acceleration = np.linalg.norm(np.diff(eff, 2, axis=0), axis=1) * clip.fps**2
+    t = (np.arange(len(acceleration)) + 1) / clip.fps
+    near = np.abs(t - info["contact_time_s"]) <= CONTACT_WINDOW_S
+    rest = (t >= info["start_time_s"]) & (t <= info["end_time_s"]) & ~near
     return {
         "within_2cm_ms": 1000.0 * max(runs) / clip.fps,
+        "acc_near_contact_max_mps2": float(acceleration[near].max()),
+        "acc_near_contact_over_action_p95": float(acceleration[near].max() / np.percentile(acceleration[rest], 95))
+        if rest.sum() >= 4
+        else float("nan"),
         "speed_at_contact_mps": float(speed(eff, clip.fps)[frame]),
         "measured_error_m": float(distance[frame]),
         "reported_minus_measured_m": float(info["contact_error_m"] - distance[frame]),
@@ -665,6 +682,8 @@ def print_table(results: dict) -> None:
             if pick("contact")[MODES[0]] is not None:
                 row("  within 2 cm of the target (ms)", pick("contact", "within_2cm_ms"))
                 row("  effector speed at contact (m/s)", pick("contact", "speed_at_contact_mps"))
+                row("  largest acc within 0.4 s of contact (m/s2)", pick("contact", "acc_near_contact_max_mps2"))
+                row("  ... over the action's p95", pick("contact", "acc_near_contact_over_action_p95"))
                 row("  fingertip to target at contact (m)", pick("contact", "fingertip_to_target_m"))
                 row("  report - frames contact error (m)", pick("contact", "reported_minus_measured_m"))
     for name, per_mode in results["hull"].items():

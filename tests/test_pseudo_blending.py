@@ -349,8 +349,11 @@ def test_track_target_closes_a_small_residual_within_bounds(reach, partition):
     apex = blended.apex_frame
     clip, report = track_target(blended.clip, partition, hand, wrist, world_target, (apex, apex), 12, 10.0)
     assert 1e-3 < report.contact_before_m < 0.05
-    assert report.max_error_m < 1e-4
-    assert not report.limited and report.max_shoulder_deg <= 10 and report.max_elbow_deg <= 10
+    assert report.max_error_m < 1e-4  # what blending left at the contact is closed in full
+    assert report.max_shoulder_deg <= 10 + 1e-9 and report.max_elbow_deg <= 10 + 1e-9
+    # holding the hand still through the ramps while the reach moves on is what the bound limits:
+    # the dwell is scaled down as a whole, and the report says so
+    assert 0.0 < report.dwell <= 1.0 and report.limited == (report.dwell < 1.0)
     changed = np.nonzero(np.any(np.abs(clip.local_rot - blended.clip.local_rot) > 1e-12, axis=(0, 2)))[0]
     hand_j = partition.hand(hand)
     assert set(changed) <= {

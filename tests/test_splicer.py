@@ -189,6 +189,60 @@ def test_walk_and_left_reach_beside_the_path_holds_the_target(builtin):
     _assert_lower_body_identical(builtin, result, _plain(builtin, "walk"))
 
 
+@pytest.mark.parametrize(("locomotion", "ahead_m"), [("walk", 2.0), ("run", 6.0)])
+def test_the_hand_slows_into_the_target_and_speeds_away_without_a_snap(builtin, locomotion, ahead_m):
+    """Holding a world point while the body moves on changes the hand's velocity by the gait's
+    speed; pinned and let go at once, that is a snap (6.9x / 5.9x the action's own accelerations
+    here before the eased dwell, 2.0x / 2.2x with it). From the frames: within 0.4 s of the
+    contact the palm's largest acceleration stays within 3x the 95th percentile of the rest of the
+    action's. Where the bound makes the dwell shallower (the run), the report says by how much."""
+    target = (0.5, _shoulder_height(builtin, locomotion) - 0.05, ahead_m)
+    result = builtin.splice(SpliceRequest(locomotion, 4.0, left=HandTask("reach", target)))
+    info = result.report["hands"]["left"]
+    assert info["reachable"] and info["contact_error_m"] < CONTACT_TOL_M
+    fps = result.clip.fps
+    acceleration = np.linalg.norm(np.diff(_effector(result.clip, info), 2, axis=0), axis=1) * fps**2
+    t = (np.arange(len(acceleration)) + 1) / fps
+    near = np.abs(t - info["contact_time_s"]) <= 0.4
+    rest = (t >= info["start_time_s"]) & (t <= info["end_time_s"]) & ~near
+    assert acceleration[near].max() < 3.0 * np.percentile(acceleration[rest], 95), locomotion
+    touch_up = info["touch_up"]
+    assert touch_up["max_deg"] <= 25.0 + 1e-9
+    if locomotion == "walk":
+        assert touch_up["dwell"] == 1.0 and info["within_2cm_s"] >= 0.1  # the hand stops on the target
+    else:  # 3 m/s: the bound lets the hand slow only part of the way, and the report says so
+        assert 0.0 < touch_up["dwell"] < 1.0 and touch_up["limited"]
+
+
+def test_no_hold_lets_the_hand_pass_through_the_target(builtin):
+    """hold_s 0 (as in the paper's splice): only what blending left is corrected, and the hand
+    keeps its speed through the contact instead of stopping on the target."""
+    target = (0.5, _shoulder_height(builtin) - 0.05, 2.0)
+    speeds = {}
+    for hold in (None, 0.0):
+        result = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target, hold_s=hold)))
+        info = result.report["hands"]["left"]
+        palm, frame = _effector(result.clip, info), _at(result.clip, info["contact_time_s"])
+        speeds[hold] = float(np.linalg.norm(palm[frame + 1] - palm[frame - 1])) * result.clip.fps / 2
+        assert info["touch_up"]["dwell"] == (1.0 if hold is None else 0.0)
+        assert info["contact_error_m"] < CONTACT_TOL_M
+    assert speeds[None] < 0.1 < 1.0 < speeds[0.0], speeds
+
+
+def test_a_default_hold_is_shorter_the_faster_the_body_moves_on(builtin):
+    """Standing, a reach holds 0.15 s; walking, only while the body travels 4 cm (the eased dwell
+    around it keeps the hand within 2 cm for longer: the test above)."""
+    holds = {}
+    for locomotion in ("idle", "walk", "run"):
+        target = _inside_target(builtin, "left", "reach", locomotion, 2.0, 1)
+        task = HandTask("reach", tuple(target), contact_time_s=2.0)
+        holds[locomotion] = builtin.splice(SpliceRequest(locomotion, 4.0, left=task)).report["hands"]["left"]["hold"]
+    assert holds["idle"]["duration_s"] == pytest.approx(0.15)
+    for locomotion in ("walk", "run"):
+        speed = builtin.db.locomotion[locomotion].speed_mps
+        assert holds[locomotion]["duration_s"] == pytest.approx(0.04 / speed, rel=0.05), locomotion
+
+
 def test_ipb_reaches_the_target_before_the_touch_up_and_the_touch_up_is_bounded(builtin, cmu):
     """IPB's own error in the real context is small; the hold's IK only finishes the job."""
     cases = [(builtin, "left", "reach", "walk", s, 0.02) for s in (1, 2, 3)] + [(cmu, "right", "punch", "walk", 4, 0.0)]

@@ -6,9 +6,11 @@
   the fingertip is the index chain's end site. Clients compute the same point from the frames:
   ``position(joint) + rotate(world_rotation(joint), offset_m)``.
 - `track_target`: while the character walks past, the arm keeps the effector on the target by a
-  bounded two-bone IK (`core.kinematics.two_bone_ik`, shoulder and elbow only) frame by frame,
-  eased in and out, so the hand holds at the target and then lets go smoothly; every
-  correction is bounded (it finishes what blending started, it does not invent a pose).
+  bounded two-bone IK (`core.kinematics.two_bone_ik`, shoulder and elbow only) frame by frame.
+  The effector's goal eases from its own path onto the target and off it again with no step in
+  velocity or acceleration, so the hand slows into the target, holds, and speeds away; every
+  correction is bounded (it finishes what blending started, it does not invent a pose): where
+  the bound would cut it, the dwell is made shallower as a whole, not cut frame by frame.
 """
 
 from __future__ import annotations
@@ -104,6 +106,7 @@ class Tracking:
     max_error_m: float  # largest effector-target distance through the hold, after
     before_m: float  # the same before the correction: what blending alone left
     contact_before_m: float  # the effector-target distance at the hold's middle (the contact), before
+    dwell: float = 1.0  # share of the dwell (the stop at the target) done: 1 = the hand stops there
 
     def to_dict(self) -> dict:
         return {
@@ -115,7 +118,24 @@ class Tracking:
             "max_error_m": float(self.max_error_m),
             "before_m": float(self.before_m),
             "contact_before_m": float(self.contact_before_m),
+            "dwell": float(self.dwell),
         }
+
+
+DWELL_STEPS = 2  # IK solves searching the largest dwell within the bound
+
+
+def _largest_dwell(residual: np.ndarray, travel: np.ndarray, over: np.ndarray) -> float:
+    """The largest a in [0, 1] with |residual + a travel| <= |residual + travel| / over at every
+    frame where over > 1 (travel (n, 3); over: each frame's turn over the bound at a = 1)."""
+    tight = over > 1.0
+    m, c2 = travel[tight], (np.linalg.norm(residual + travel[tight], axis=1) / over[tight]) ** 2
+    mm, rm, rr = np.sum(m * m, axis=1), m @ residual, residual @ residual
+    disc = rm * rm - mm * (rr - c2)
+    if np.any(disc < 0) or np.any(rr > c2):
+        return 0.0  # what blending left alone needs more than the bound at some frame
+    roots = (-rm + np.sqrt(disc)) / np.maximum(mm, 1e-300)
+    return float(np.clip(roots.min(), 0.0, 1.0))
 
 
 def _limit(q: np.ndarray, max_rad: float) -> tuple[np.ndarray, np.ndarray]:
@@ -135,19 +155,27 @@ def track_target(
     ramp_frames: int,
     max_angle_deg: float,
     passes: int = 2,
+    max_dwell: float = 1.0,
 ) -> tuple[Clip, Tracking]:
     """The arm's upper arm and forearm turned so the effector stays on `target` (world) through the hold.
 
-    hold: [first, last] frames the effector holds at the target, each solved by bounded two-bone
-    IK (at most max_angle_deg per joint); for ramp_frames before and after, the first and last
-    frame's correction (as a local rotation of each joint) eases in and out (smoothstep), so the
-    arm arrives and leaves on its own path and only the residual is corrected. `passes` re-solves
-    on the corrected pose (the effector hangs off the wrist: one analytic step is not exact).
+    hold: [first, last] frames the effector holds at the target. For ramp_frames before and
+    after, its goal eases (`smoother_ramp`) from its own path onto the target and back off it:
+    goal = path + ease * (target - path). Holding a world point while the body moves on is a
+    change of velocity by the gait's speed: pinned at once (and let go at once) it is a snap;
+    eased, the hand slows into the target and speeds away with no step in velocity or
+    acceleration. Every frame of the hold and its ramps is solved by two-bone IK of at most
+    max_angle_deg per joint. The goal's offset is what blending left at the contact (always
+    corrected) plus the path's travel since the contact (the dwell): where the turns would pass
+    the bound, the dwell is scaled down as a whole (`Tracking.dwell`: the hand slows less), not
+    cut frame by frame, which would kink the hand's path; max_dwell 0 corrects only what
+    blending left (the hand passes through the target). `passes` re-solves on the corrected
+    pose (the effector hangs off the wrist: one analytic step is not exact).
     """
     frames = clip.num_frames
     first, last = max(int(hold[0]), 0), min(int(hold[1]), frames - 1)
     if last < first:
-        return clip, Tracking((0, 0), 0.0, 0.0, False, 0.0, 0.0, 0.0)
+        return clip, Tracking((0, 0), 0.0, 0.0, False, 0.0, 0.0, 0.0, dwell=0.0)
     sk = clip.skeleton
     end_j = partition.hand(hand)
     # the elbow and shoulder as the partition found them: roll bones may sit between them
@@ -155,8 +183,10 @@ def track_target(
     upper_j = partition.shoulder(hand) if partition.shoulder(hand) >= 0 else int(sk.parents[fore_j])
     parent_j = int(sk.parents[upper_j])
     fore_parent_j = int(sk.parents[fore_j])  # upper_j, or a roll bone below it
-    window = clip.slice(first, last + 1)
+    lo, hi = max(first - ramp_frames, 0), min(last + ramp_frames, frames - 1)
+    window = clip.slice(lo, hi + 1)
     base = window.local_rot
+    held = slice(first - lo, last - lo + 1)  # the hold's frames in the window
     # FK of the joints read here only (their chains: a quarter of the rig), slots as in `joints`
     joints = [parent_j, upper_j, fore_j, effector.joint, fore_parent_j]
 
@@ -165,10 +195,22 @@ def track_target(
         end = pos[:, 3] + quat.rotate(rot[:, 3], effector.offset_m)
         return pos[:, 1], pos[:, 2], end, rot[:, 0], rot[:, 4]
 
-    _, _, base_end, g_parent, g_fore_parent = arm(window)
-    goal = np.broadcast_to(np.asarray(target, dtype=float), (last - first + 1, 3))
+    _, _, path, g_parent, g_fore_parent = arm(window)
+    target = np.asarray(target, dtype=float)
+    frame = np.arange(lo, hi + 1)
+    ease = smoother_ramp(
+        np.minimum(
+            (frame - (first - ramp_frames - 1)) / (ramp_frames + 1),
+            ((last + ramp_frames + 1) - frame) / (ramp_frames + 1),
+        )
+    )
     limit = np.radians(max_angle_deg)
-    residual = np.linalg.norm(base_end - goal, axis=-1)
+    residual = np.linalg.norm(path[held] - target, axis=-1)
+    contact = first - lo + (last - first + 1) // 2
+    # target - path = what blending left at the contact + how far the path has moved since:
+    # the first is always corrected; the second (the dwell) is scaled down to fit the bound
+    left_at_contact = target - path[contact]
+    travel = path[contact] - path
 
     def corrected(d_shoulder: np.ndarray, d_elbow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # world deltas about the shoulder, then about the elbow after the shoulder's turn:
@@ -178,52 +220,69 @@ def track_target(
         fore = quat.mul(quat.conj(g_above_new), quat.mul(d_elbow, quat.mul(g_above_new, base[:, fore_j])))
         return upper, fore
 
-    d_s = np.broadcast_to(quat.IDENTITY, (last - first + 1, 4)).copy()
-    d_e = d_s.copy()
-    cut = np.zeros(len(d_s), dtype=bool)
-    local = base.copy()
-    for _ in range(passes):
-        local[:, upper_j], local[:, fore_j] = corrected(d_s, d_e)
-        upper_pos, fore_pos, end, _, _ = arm(window.with_(local_rot=local))
-        step_s, step_e = two_bone_ik(upper_pos, fore_pos, end, goal)
-        # the IK's convention (forearm' = s e forearm) in corrected()'s: D_s' = s D_s, D_e' = s e D_e s^-1
-        d_e = quat.mul(step_s, quat.mul(step_e, quat.mul(d_e, quat.conj(step_s))))
-        d_s = quat.mul(step_s, d_s)
-        d_s, cut_s = _limit(d_s, limit)
-        d_e, cut_e = _limit(d_e, limit)
-        cut = cut_s | cut_e
-    upper, fore = corrected(d_s, d_e)
+    def solve(dwell: float, bounded: bool, passes: int = passes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        goal = path + ease[:, None] * (left_at_contact + dwell * travel)
+        d_s = np.broadcast_to(quat.IDENTITY, (len(frame), 4)).copy()
+        d_e = d_s.copy()
+        cut = np.zeros(len(d_s), dtype=bool)
+        local = base.copy()
+        for _ in range(passes):
+            local[:, upper_j], local[:, fore_j] = corrected(d_s, d_e)
+            upper_pos, fore_pos, end, _, _ = arm(window.with_(local_rot=local))
+            step_s, step_e = two_bone_ik(upper_pos, fore_pos, end, goal)
+            # the IK's convention (forearm' = s e forearm) in corrected()'s: D_s' = s D_s, D_e' = s e D_e s^-1
+            d_e = quat.mul(step_s, quat.mul(step_e, quat.mul(d_e, quat.conj(step_s))))
+            d_s = quat.mul(step_s, d_s)
+            if bounded:
+                d_s, cut_s = _limit(d_s, limit)
+                d_e, cut_e = _limit(d_e, limit)
+                cut = cut_s | cut_e
+        return d_s, d_e, cut
+
+    def turns(d_s: np.ndarray, d_e: np.ndarray) -> np.ndarray:
+        return np.maximum(quat.angle_between(d_s, quat.IDENTITY), quat.angle_between(d_e, quat.IDENTITY))
+
+    dwell = float(np.clip(max_dwell, 0.0, 1.0))
+    d_s, d_e, cut = solve(dwell, bounded=False)
+    turn = turns(d_s, d_e)
+    if turn.max() > limit:
+        # the dwell scaled down until the largest turn fits the bound (the hand slows less into
+        # the target), rather than cut frame by frame, which kinks the hand's path. First guess:
+        # each frame's turn in proportion to how far its goal moves off the path; then secant
+        # steps on the largest turn (one IK pass each: the second refines millimetres)
+        high, high_turn = dwell, float(turn.max())
+        low, low_turn = 0.0, None  # the largest dwell found within the bound, and its turn
+        trial = dwell * _largest_dwell(left_at_contact, dwell * travel, turn / limit)
+        for _ in range(DWELL_STEPS):
+            trial_turn = float(turns(*solve(trial, bounded=False, passes=1)[:2]).max())
+            if trial_turn <= limit:
+                low, low_turn = trial, trial_turn
+            else:
+                high, high_turn = trial, trial_turn
+            if low_turn is None:  # nothing within the bound yet: shrink in proportion
+                trial = trial * limit / trial_turn
+            elif high_turn - low_turn > 1e-9:
+                trial = low + (high - low) * (limit - low_turn) / (high_turn - low_turn)
+        # nothing found within: the last guess, and the bound cuts what is left frame by frame
+        dwell = trial if low_turn is None else low
+        d_s, d_e, cut = solve(dwell, bounded=True)
     out_rot = clip.local_rot.copy()
-    out_rot[first : last + 1, upper_j] = upper
-    out_rot[first : last + 1, fore_j] = fore
-    # the edges' corrections as local rotations (new = C * old), faded over the ramps
-    for edge, side in ((0, -1), (len(d_s) - 1, 1)):
-        frame = first + edge
-        ramp = np.arange(1, ramp_frames + 1)
-        where = frame + side * ramp
-        keep = (where >= 0) & (where < frames)
-        where, ramp = where[keep], ramp[keep]
-        if not len(where):
-            continue
-        fade = 1.0 - smooth_ramp(ramp / (ramp_frames + 1))
-        for joint, new in ((upper_j, upper[edge]), (fore_j, fore[edge])):
-            correction = quat.mul(new, quat.conj(clip.local_rot[frame, joint]))
-            partial = quat.slerp(np.broadcast_to(quat.IDENTITY, (len(where), 4)), correction, fade)
-            out_rot[where, joint] = quat.mul(partial, clip.local_rot[where, joint])
+    out_rot[lo : hi + 1, upper_j], out_rot[lo : hi + 1, fore_j] = corrected(d_s, d_e)
     out = clip.with_(local_rot=out_rot)
-    error = np.linalg.norm(arm(out.slice(first, last + 1))[2] - goal, axis=-1)
+    error = np.linalg.norm(arm(out.slice(first, last + 1))[2] - target, axis=-1)
     return out, Tracking(
         (first, last),
         float(np.degrees(quat.angle_between(d_s, quat.IDENTITY).max())),
         float(np.degrees(quat.angle_between(d_e, quat.IDENTITY).max())),
-        bool(np.any(cut)),
+        bool(dwell < max_dwell or np.any(cut)),
         float(error.max()),
         float(residual.max()),
         float(residual[len(residual) // 2]),
+        dwell,
     )
 
 
-def smooth_ramp(x: np.ndarray) -> np.ndarray:
-    """3x^2 - 2x^3 on [0, 1]."""
+def smoother_ramp(x: np.ndarray) -> np.ndarray:
+    """6x^5 - 15x^4 + 10x^3 on [0, 1]: flat to the second derivative at both ends (no step in acceleration)."""
     x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)

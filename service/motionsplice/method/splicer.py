@@ -143,6 +143,7 @@ TRACK_MAX_DEG = 25.0  # per joint: the hold's correction keeps the pose the blen
 HOLD_RAMP_S = 0.2  # the hold's correction eases in before the hand arrives and out after it leaves
 DEFAULT_HOLD_S = {"reach": 0.15}  # a short hold at the target; other kinds: CONTACT_HOLD_S
 CONTACT_HOLD_S = 0.1
+HOLD_TRAVEL_M = 0.04  # a default hold pins the hand while the body travels this far (2 cm each way)
 CONTACT_SEARCH_FRAMES = 24  # how far (0.4 s) a passing contact may move toward a reachable moment
 CONTACT_MARGIN_M = 0.02  # how deep inside the splice's hull the target should sit at contact
 CLAMP_INSET_M = 0.02  # a clamped target sits this far inside the splice's hull
@@ -863,7 +864,7 @@ class Splicer:
         apex_s = model.stack.apex_frame / model.stack.fps
         hold = task.hold_s
         if hold is None:
-            hold = 0.0 if target is None else DEFAULT_HOLD_S.get(model.kind, CONTACT_HOLD_S)
+            hold = 0.0 if target is None else self._default_hold_s(base, model.kind)
         if self.modes.transitions == "crossfade" and task.hold_s is None:
             hold = 0.0  # the paper's splice has no hold
         crossfade = self.modes.transitions == "crossfade"
@@ -881,6 +882,17 @@ class Splicer:
             hold_s=hold,
             earliest_lead_s=self.ease_s if crossfade else EARLIEST_LEAD_S,
         )
+
+    @staticmethod
+    def _default_hold_s(base: Placement, kind: str) -> float:
+        """A target's hold when the request names none: DEFAULT_HOLD_S standing, shorter as the body
+        moves on, by HOLD_TRAVEL_M of its travel (a pinned hand's arm is dragged back by all the
+        body travels; `contact.track_target`'s eased dwell around it keeps a walk's hand within
+        2 cm of the target for 0.1 s or more)."""
+        step = np.linalg.norm(np.diff(base.clip.root_pos[:, [0, 2]], axis=0), axis=1)
+        speed = float(np.median(step)) * base.fps if len(step) else 0.0
+        hold = DEFAULT_HOLD_S.get(kind, CONTACT_HOLD_S)
+        return min(hold, HOLD_TRAVEL_M / speed) if speed > 0 else hold
 
     def _contact_shift_s(
         self, view: _View, base: Placement, locomotion: str, plan: HandPlan, other_action: str | None
@@ -1485,6 +1497,7 @@ class Splicer:
                 hold,
                 round(HOLD_RAMP_S * clip.fps),
                 TRACK_MAX_DEG,
+                max_dwell=1.0 if sched.hold_s > 0 else 0.0,  # no hold: the hand passes through the target
             )
         return clip, holds
 
