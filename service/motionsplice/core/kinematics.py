@@ -211,17 +211,31 @@ def pose_transforms(
     return g_pos, g_rot
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """`np.cross` of (..., 3) vectors written out, the same products in the same order: np.cross's
+    axis handling is most of its cost on the few vectors of an IK step (80 us against 10 us)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = ay * bz - az * by
+    out[..., 1] = az * bx - ax * bz
+    out[..., 2] = ax * by - ay * bx
+    return out
+
+
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Shortest-arc unit quaternions (..., 4) taking directions a (..., 3) to directions b."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-300)
     b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-300)
-    axis = np.cross(a, b)
+    axis = cross(a, b)
     s = np.linalg.norm(axis, axis=-1, keepdims=True)
     c = np.clip(np.sum(a * b, axis=-1, keepdims=True), -1.0, 1.0)
     # opposite directions: half a turn about any axis perpendicular to a
-    perp = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+    perp = cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
     perp = perp / np.maximum(np.linalg.norm(perp, axis=-1, keepdims=True), 1e-300)
     unit = np.where(s > 1e-12, axis / np.maximum(s, 1e-300), np.where(c < 0, perp, 0.0))
     return quat.from_rotvec(unit * np.arctan2(s, c))
@@ -254,14 +268,14 @@ def two_bone_ik(
         np.linalg.norm(target - root, axis=-1), np.maximum(closest, np.abs(upper - lower) + 1e-6), upper + lower - 1e-6
     )
     to_root, to_end = root - mid, end - mid
-    axis = np.cross(to_root, to_end)
+    axis = cross(to_root, to_end)
     straight = np.linalg.norm(axis, axis=-1) < 1e-9 * upper * lower
     if np.any(straight):
         hint = np.broadcast_to([1.0, 0.0, 0.0] if bend_axis_hint is None else bend_axis_hint, axis.shape)
         u = to_root / upper[..., None]
         fallback = hint - np.sum(hint * u, axis=-1, keepdims=True) * u
         weak = np.linalg.norm(fallback, axis=-1) < 1e-9
-        fallback = np.where(weak[..., None], np.cross(u, [0.0, 0.0, 1.0]), fallback)
+        fallback = np.where(weak[..., None], cross(u, [0.0, 0.0, 1.0]), fallback)
         axis = np.where(straight[..., None], fallback, axis)
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     cos_now = np.sum(to_root * to_end, axis=-1) / (upper * lower)
@@ -279,7 +293,7 @@ def two_bone_ik(
         pole = np.broadcast_to(np.asarray(pole, dtype=float), have.shape)
         want = pole - np.sum(pole * line, axis=-1, keepdims=True) * line
         ok = (np.linalg.norm(have, axis=-1) > 1e-9) & (np.linalg.norm(want, axis=-1) > 1e-9)
-        angle = np.arctan2(np.sum(np.cross(have, want) * line, axis=-1), np.sum(have * want, axis=-1))
+        angle = np.arctan2(np.sum(cross(have, want) * line, axis=-1), np.sum(have * want, axis=-1))
         swivel = quat.from_rotvec(line * np.where(ok, angle, 0.0)[..., None])
         root_delta = quat.mul(swivel, root_delta)
     return root_delta, mid_delta
