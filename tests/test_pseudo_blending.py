@@ -347,13 +347,12 @@ def test_track_target_closes_a_small_residual_within_bounds(reach, partition):
     world_target = from_character_frame(target, origin, heading)
     wrist = effector_for(stack.skeleton, partition, hand, "wrist")
     apex = blended.apex_frame
-    clip, report = track_target(blended.clip, partition, hand, wrist, world_target, (apex, apex), 12, 10.0)
+    # max_dwell 0: only what blending left at the contact (the hand passes through the target)
+    clip, report = track_target(blended.clip, partition, hand, wrist, world_target, (apex, apex), 12, 10.0, max_dwell=0)
     assert 1e-3 < report.contact_before_m < 0.05
-    assert report.max_error_m < 1e-4  # what blending left at the contact is closed in full
-    assert report.max_shoulder_deg <= 10 + 1e-9 and report.max_elbow_deg <= 10 + 1e-9
-    # holding the hand still through the ramps while the reach moves on is what the bound limits:
-    # the dwell is scaled down as a whole, and the report says so
-    assert 0.0 < report.dwell <= 1.0 and report.limited == (report.dwell < 1.0)
+    assert report.max_error_m < 1e-4
+    assert not report.limited and report.max_shoulder_deg <= 10 and report.max_elbow_deg <= 10
+    assert report.dwell == 0.0
     changed = np.nonzero(np.any(np.abs(clip.local_rot - blended.clip.local_rot) > 1e-12, axis=(0, 2)))[0]
     hand_j = partition.hand(hand)
     assert set(changed) <= {
@@ -362,6 +361,24 @@ def test_track_target_closes_a_small_residual_within_bounds(reach, partition):
     }
     far = np.abs(np.arange(clip.num_frames) - apex) > 12
     np.testing.assert_array_equal(clip.local_rot[far], blended.clip.local_rot[far])
+    # stopping the hand on the target as well, while the reach moves on through the ramps, needs
+    # more than 10 deg: the dwell is made shallower as a whole, and the report says so
+    _clip, stopping = track_target(blended.clip, partition, hand, wrist, world_target, (apex, apex), 12, 10.0)
+    assert stopping.limited and 0.0 < stopping.dwell < 1.0 and stopping.max_error_m < 1e-4
+    assert stopping.max_shoulder_deg <= 10 + 1e-9 and stopping.max_elbow_deg <= 10 + 1e-9
+
+
+def test_the_holds_ease_is_flat_to_the_second_derivative_at_both_ends():
+    """smoother_ramp, the hold's ease: 0 to 1 with zero slope and curvature at both ends, so the
+    hand's goal gets no step in velocity or acceleration where an ease starts or ends."""
+    from motionsplice.method.contact import smoother_ramp
+
+    h = 1e-3
+    assert smoother_ramp(np.array(0.0)) == 0.0 and smoother_ramp(np.array(1.0)) == 1.0
+    # within h of an end it moves by O(h^3), not O(h^2) (smoothstep's 3 h^2: a step in acceleration)
+    assert smoother_ramp(np.array(h)) < 20 * h**3 and 1.0 - smoother_ramp(np.array(1.0 - h)) < 20 * h**3
+    xs = np.linspace(0.0, 1.0, 101)
+    assert np.all(np.diff(smoother_ramp(xs)) >= 0) and smoother_ramp(np.array(0.5)) == pytest.approx(0.5)
 
 
 def test_track_target_is_bounded_for_a_large_residual(reach, partition):

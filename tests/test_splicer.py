@@ -214,6 +214,27 @@ def test_the_hand_slows_into_the_target_and_speeds_away_without_a_snap(builtin, 
         assert 0.0 < touch_up["dwell"] < 1.0 and touch_up["limited"]
 
 
+def test_a_hold_longer_than_the_bound_allows_is_shortened_not_dragged(builtin):
+    """Walking past, a 0.5 s hold would drag the arm back by 65 cm: the hold is shortened about
+    the contact to what the 25-deg bound allows (the report's touch_up.frames), and the hand still
+    slows into the target and away from it (the hand pinned until the bound cut it, as before, left
+    the target at 6.0x the action's p95 acceleration here; 2.7x now)."""
+    target = (0.5, _shoulder_height(builtin) - 0.05, 2.0)
+    result = builtin.splice(SpliceRequest("walk", 4.0, left=HandTask("reach", target, hold_s=0.5)))
+    info = result.report["hands"]["left"]
+    touch_up, fps = info["touch_up"], result.clip.fps
+    first, last = _at(result.clip, info["hold"]["start_s"]), _at(result.clip, info["hold"]["end_s"])
+    held = touch_up["frames"]
+    assert first < held[0] <= _at(result.clip, info["contact_time_s"]) <= held[1] < last
+    assert touch_up["limited"] and touch_up["dwell"] == 1.0 and touch_up["max_deg"] <= 25.0 + 1e-9
+    assert info["within_2cm_s"] >= (held[1] - held[0]) / fps + 0.1  # held, plus the eases around it
+    acceleration = np.linalg.norm(np.diff(_effector(result.clip, info), 2, axis=0), axis=1) * fps**2
+    t = (np.arange(len(acceleration)) + 1) / fps
+    near = np.abs(t - info["contact_time_s"]) <= 0.4 + 0.25
+    rest = (t >= info["start_time_s"]) & (t <= info["end_time_s"]) & ~near
+    assert acceleration[near].max() < 3.0 * np.percentile(acceleration[rest], 95)
+
+
 def test_no_hold_lets_the_hand_pass_through_the_target(builtin):
     """hold_s 0 (as in the paper's splice): only what blending left is corrected, and the hand
     keeps its speed through the contact instead of stopping on the target."""

@@ -99,10 +99,10 @@ def effector_for(skeleton: Skeleton, partition: BodyPartition, hand: str, kind: 
 class Tracking:
     """What track_target did: the largest corrections and the effector error after them."""
 
-    frames: tuple[int, int]  # [first, last] frame of the hold
+    frames: tuple[int, int]  # [first, last] frame the hand is held on the target (the hold, or shortened)
     max_shoulder_deg: float
     max_elbow_deg: float
-    limited: bool  # the bound cut some correction short
+    limited: bool  # the bound shortened the hold, made the dwell shallower or cut a correction short
     max_error_m: float  # largest effector-target distance through the hold, after
     before_m: float  # the same before the correction: what blending alone left
     contact_before_m: float  # the effector-target distance at the hold's middle (the contact), before
@@ -122,20 +122,35 @@ class Tracking:
         }
 
 
-DWELL_STEPS = 2  # IK solves searching the largest dwell within the bound
+DWELL_STEPS = 3  # false-position steps searching the deepest dwell within the bound
 
 
-def _largest_dwell(residual: np.ndarray, travel: np.ndarray, over: np.ndarray) -> float:
-    """The largest a in [0, 1] with |residual + a travel| <= |residual + travel| / over at every
-    frame where over > 1 (travel (n, 3); over: each frame's turn over the bound at a = 1)."""
-    tight = over > 1.0
-    m, c2 = travel[tight], (np.linalg.norm(residual + travel[tight], axis=1) / over[tight]) ** 2
-    mm, rm, rr = np.sum(m * m, axis=1), m @ residual, residual @ residual
-    disc = rm * rm - mm * (rr - c2)
-    if np.any(disc < 0) or np.any(rr > c2):
-        return 0.0  # what blending left alone needs more than the bound at some frame
-    roots = (-rm + np.sqrt(disc)) / np.maximum(mm, 1e-300)
-    return float(np.clip(roots.min(), 0.0, 1.0))
+def _shallower_dwell(largest_turn, dwell: float, dwell_turn: float, limit: float) -> float:
+    """The deepest dwell in [0, dwell] whose largest turn (`largest_turn(d)`; `dwell_turn` at
+    `dwell`, above the limit) stays within the limit: false position from no dwell (what blending
+    left alone), keeping the deepest dwell found inside; 0 when even no dwell needs more (the
+    bound then cuts that correction frame by frame)."""
+    low, low_turn = 0.0, largest_turn(0.0)
+    if low_turn > limit:
+        return 0.0
+    high, high_turn = dwell, dwell_turn
+    for _ in range(DWELL_STEPS):
+        trial = low + (high - low) * (limit - low_turn) / (high_turn - low_turn)
+        turn = largest_turn(trial)
+        if turn <= limit:
+            low, low_turn = trial, turn
+        else:
+            high, high_turn = trial, turn
+        if high_turn - low_turn < 1e-12:
+            break
+    return low
+
+
+def _largest_turn(d_shoulder: np.ndarray, d_elbow: np.ndarray) -> float:
+    """The largest joint turn (rad) of a correction's shoulder and elbow deltas."""
+    return float(
+        max(quat.angle_between(d_shoulder, quat.IDENTITY).max(), quat.angle_between(d_elbow, quat.IDENTITY).max())
+    )
 
 
 def _limit(q: np.ndarray, max_rad: float) -> tuple[np.ndarray, np.ndarray]:
@@ -166,11 +181,13 @@ def track_target(
     eased, the hand slows into the target and speeds away with no step in velocity or
     acceleration. Every frame of the hold and its ramps is solved by two-bone IK of at most
     max_angle_deg per joint. The goal's offset is what blending left at the contact (always
-    corrected) plus the path's travel since the contact (the dwell): where the turns would pass
-    the bound, the dwell is scaled down as a whole (`Tracking.dwell`: the hand slows less), not
-    cut frame by frame, which would kink the hand's path; max_dwell 0 corrects only what
-    blending left (the hand passes through the target). `passes` re-solves on the corrected
-    pose (the effector hangs off the wrist: one analytic step is not exact).
+    corrected) plus the path's travel since the contact (the dwell). Where the turns would pass
+    the bound, the hold is shortened about the contact as far as needed (`Tracking.frames`: the
+    frames held), and where even the contact frame alone would, the dwell is made shallower as
+    a whole (`Tracking.dwell`: the hand slows less), rather than cut frame by frame, which
+    kinks the hand's path. max_dwell 0 corrects only what blending left (the hand passes
+    through the target). `passes` re-solves on the corrected pose (the effector hangs off the
+    wrist: one analytic step is not exact).
     """
     frames = clip.num_frames
     first, last = max(int(hold[0]), 0), min(int(hold[1]), frames - 1)
@@ -186,7 +203,6 @@ def track_target(
     lo, hi = max(first - ramp_frames, 0), min(last + ramp_frames, frames - 1)
     window = clip.slice(lo, hi + 1)
     base = window.local_rot
-    held = slice(first - lo, last - lo + 1)  # the hold's frames in the window
     # FK of the joints read here only (their chains: a quarter of the rig), slots as in `joints`
     joints = [parent_j, upper_j, fore_j, effector.joint, fore_parent_j]
 
@@ -198,19 +214,20 @@ def track_target(
     _, _, path, g_parent, g_fore_parent = arm(window)
     target = np.asarray(target, dtype=float)
     frame = np.arange(lo, hi + 1)
-    ease = smoother_ramp(
-        np.minimum(
-            (frame - (first - ramp_frames - 1)) / (ramp_frames + 1),
-            ((last + ramp_frames + 1) - frame) / (ramp_frames + 1),
-        )
-    )
     limit = np.radians(max_angle_deg)
-    residual = np.linalg.norm(path[held] - target, axis=-1)
-    contact = first - lo + (last - first + 1) // 2
+    residual = np.linalg.norm(path[first - lo : last - lo + 1] - target, axis=-1)
+    contact = first + (last - first + 1) // 2
     # target - path = what blending left at the contact + how far the path has moved since:
-    # the first is always corrected; the second (the dwell) is scaled down to fit the bound
-    left_at_contact = target - path[contact]
-    travel = path[contact] - path
+    # the first is always corrected; the second (the dwell) is what the bound may cut down
+    left_at_contact = target - path[contact - lo]
+    travel = path[contact - lo] - path
+
+    def ease(shorter: int) -> np.ndarray:
+        """1 through the hold shortened by `shorter` frames at each end, easing to 0 over the ramps."""
+        a, b = first + shorter, last - shorter
+        return smoother_ramp(
+            np.minimum(frame - (a - ramp_frames - 1), (b + ramp_frames + 1) - frame) / (ramp_frames + 1)
+        )
 
     def corrected(d_shoulder: np.ndarray, d_elbow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # world deltas about the shoulder, then about the elbow after the shoulder's turn:
@@ -220,8 +237,8 @@ def track_target(
         fore = quat.mul(quat.conj(g_above_new), quat.mul(d_elbow, quat.mul(g_above_new, base[:, fore_j])))
         return upper, fore
 
-    def solve(dwell: float, bounded: bool, passes: int = passes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        goal = path + ease[:, None] * (left_at_contact + dwell * travel)
+    def solve(weight: np.ndarray, dwell: float, bounded: bool, passes: int = passes):
+        goal = path + weight[:, None] * (left_at_contact + dwell * travel)
         d_s = np.broadcast_to(quat.IDENTITY, (len(frame), 4)).copy()
         d_e = d_s.copy()
         cut = np.zeros(len(d_s), dtype=bool)
@@ -239,45 +256,42 @@ def track_target(
                 cut = cut_s | cut_e
         return d_s, d_e, cut
 
-    def turns(d_s: np.ndarray, d_e: np.ndarray) -> np.ndarray:
-        return np.maximum(quat.angle_between(d_s, quat.IDENTITY), quat.angle_between(d_e, quat.IDENTITY))
+    def largest_turn(weight: np.ndarray, dwell: float) -> float:  # one IK pass: the second refines millimetres
+        return _largest_turn(*solve(weight, dwell, bounded=False, passes=1)[:2])
 
-    dwell = float(np.clip(max_dwell, 0.0, 1.0))
-    d_s, d_e, cut = solve(dwell, bounded=False)
-    turn = turns(d_s, d_e)
-    if turn.max() > limit:
-        # the dwell scaled down until the largest turn fits the bound (the hand slows less into
-        # the target), rather than cut frame by frame, which kinks the hand's path. First guess:
-        # each frame's turn in proportion to how far its goal moves off the path; then secant
-        # steps on the largest turn (one IK pass each: the second refines millimetres)
-        high, high_turn = dwell, float(turn.max())
-        low, low_turn = 0.0, None  # the largest dwell found within the bound, and its turn
-        trial = dwell * _largest_dwell(left_at_contact, dwell * travel, turn / limit)
-        for _ in range(DWELL_STEPS):
-            trial_turn = float(turns(*solve(trial, bounded=False, passes=1)[:2]).max())
-            if trial_turn <= limit:
-                low, low_turn = trial, trial_turn
-            else:
-                high, high_turn = trial, trial_turn
-            if low_turn is None:  # nothing within the bound yet: shrink in proportion
-                trial = trial * limit / trial_turn
-            elif high_turn - low_turn > 1e-9:
-                trial = low + (high - low) * (limit - low_turn) / (high_turn - low_turn)
-        # nothing found within: the last guess, and the bound cuts what is left frame by frame
-        dwell = trial if low_turn is None else low
-        d_s, d_e, cut = solve(dwell, bounded=True)
+    max_dwell = dwell = float(np.clip(max_dwell, 0.0, 1.0))
+    shorter, weight = 0, ease(0)
+    d_s, d_e, cut = solve(weight, dwell, bounded=False)
+    turn = _largest_turn(d_s, d_e)
+    if turn > limit:
+        # the hold shortened about the contact (bisection on the frames cut from each end)...
+        most = min(contact - first, last - contact)
+        shortest_turn = largest_turn(ease(most), dwell) if most > 0 else turn
+        if shortest_turn <= limit:
+            too_few, shorter = 0, most
+            while shorter - too_few > 1:
+                middle = (too_few + shorter) // 2
+                too_few, shorter = (
+                    (too_few, middle) if largest_turn(ease(middle), dwell) <= limit else (middle, shorter)
+                )
+        else:  # ...and where the shortest hold does not fit either, the dwell made shallower
+            shorter = most
+            if dwell > 0:
+                dwell = _shallower_dwell(lambda d: largest_turn(ease(most), d), dwell, shortest_turn, limit)
+        weight = ease(shorter)
+        d_s, d_e, cut = solve(weight, dwell, bounded=True)
     out_rot = clip.local_rot.copy()
     out_rot[lo : hi + 1, upper_j], out_rot[lo : hi + 1, fore_j] = corrected(d_s, d_e)
     out = clip.with_(local_rot=out_rot)
     error = np.linalg.norm(arm(out.slice(first, last + 1))[2] - target, axis=-1)
     return out, Tracking(
-        (first, last),
+        (first + shorter, last - shorter),
         float(np.degrees(quat.angle_between(d_s, quat.IDENTITY).max())),
         float(np.degrees(quat.angle_between(d_e, quat.IDENTITY).max())),
-        bool(dwell < max_dwell or np.any(cut)),
+        bool(shorter > 0 or dwell < max_dwell or np.any(cut)),
         float(error.max()),
         float(residual.max()),
-        float(residual[len(residual) // 2]),
+        float(residual[contact - first]),
         dwell,
     )
 
