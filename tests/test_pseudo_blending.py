@@ -366,6 +366,36 @@ def test_track_target_closes_a_small_residual_within_bounds(reach, partition):
     _clip, stopping = track_target(blended.clip, partition, hand, wrist, world_target, (apex, apex), 12, 10.0)
     assert stopping.limited and 0.0 < stopping.dwell < 1.0 and stopping.max_error_m < 1e-4
     assert stopping.max_shoulder_deg <= 10 + 1e-9 and stopping.max_elbow_deg <= 10 + 1e-9
+    # ...and as deep as the bound allows: its largest turn comes within a degree of the bound
+    assert max(stopping.max_shoulder_deg, stopping.max_elbow_deg) > 9.0
+
+
+def test_a_hold_is_shortened_about_the_contact_only_as_far_as_the_bound_needs(reach, partition):
+    """Holding the hand still for 41 frames while the reach moves on needs more than 20 deg: the
+    hold is cut to the longest one about the contact that fits (one frame more on each side does
+    not), at the full dwell."""
+    from motionsplice.method.contact import effector_for, track_target
+
+    hand, _examples, space, stack = reach
+    evaluator = pb.make_apex_evaluator(stack, partition, hand)
+    target = space.sample_interior(1, 2, INTERIOR_MARGIN_M)[0]
+    blended = pb.blend_clip(stack, pb.pseudo_blend(space, evaluator, target).weights)
+    origin, heading = clip_character_frame(blended.clip, blended.apex_frame, partition)
+    world_target = from_character_frame(target, origin, heading)
+    wrist = effector_for(stack.skeleton, partition, hand, "wrist")
+    apex = blended.apex_frame
+
+    def track(first: int, last: int):
+        return track_target(blended.clip, partition, hand, wrist, world_target, (first, last), 12, 20.0)[1]
+
+    report = track(apex - 20, apex + 20)
+    first, last = report.frames
+    assert report.limited and report.dwell == 1.0 and apex - 20 < first <= apex <= last < apex + 20
+    assert last - apex == apex - first  # about the contact
+    exactly = track(first, last)
+    assert not exactly.limited and exactly.frames == (first, last)  # what was kept fits...
+    wider = track(first - 1, last + 1)
+    assert wider.limited and wider.frames == (first, last)  # ...and one frame more does not
 
 
 def test_the_holds_ease_is_flat_to_the_second_derivative_at_both_ends():

@@ -214,6 +214,18 @@ def test_the_hand_slows_into_the_target_and_speeds_away_without_a_snap(builtin, 
         assert 0.0 < touch_up["dwell"] < 1.0 and touch_up["limited"]
 
 
+@pytest.mark.parametrize("target", [(0.5, 1.3, 6.0), (0.43, 1.12, 5.55)])
+def test_a_shallower_dwell_is_as_deep_as_the_bound_allows(builtin, target):
+    """Running past (3 m/s), even a one-frame stop would turn a joint past 25 deg: the dwell is
+    made shallower, but only so far, its largest turn within a degree of the bound (the second
+    target stalled a false position aimed at the bound itself, which gave up with no dwell)."""
+    touch_up = builtin.splice(SpliceRequest("run", 4.0, left=HandTask("reach", target))).report["hands"]["left"][
+        "touch_up"
+    ]
+    assert touch_up["limited"] and 0.0 < touch_up["dwell"] < 1.0 and touch_up["frames"][0] == touch_up["frames"][1]
+    assert 24.0 < touch_up["max_deg"] <= 25.0 + 1e-9
+
+
 def test_a_hold_longer_than_the_bound_allows_is_shortened_not_dragged(builtin):
     """Walking past, a 0.5 s hold would drag the arm back by 65 cm: the hold is shortened about
     the contact to what the 25-deg bound allows (the report's touch_up.frames), and the hand still

@@ -10,7 +10,8 @@
   The effector's goal eases from its own path onto the target and off it again with no step in
   velocity or acceleration, so the hand slows into the target, holds, and speeds away; every
   correction is bounded (it finishes what blending started, it does not invent a pose): where
-  the bound would cut it, the dwell is made shallower as a whole, not cut frame by frame.
+  the bound would cut it, the hold is shortened about the contact, and where even a stop at
+  the contact would, the stop is made shallower as a whole, not cut frame by frame.
 """
 
 from __future__ import annotations
@@ -123,26 +124,29 @@ class Tracking:
 
 
 DWELL_STEPS = 3  # false-position steps searching the deepest dwell within the bound
+DWELL_AIM = 0.95  # ...each aimed at this share of the way from no dwell's turn to the bound
 
 
 def _shallower_dwell(largest_turn, dwell: float, dwell_turn: float, limit: float) -> float:
     """The deepest dwell in [0, dwell] whose largest turn (`largest_turn(d)`; `dwell_turn` at
-    `dwell`, above the limit) stays within the limit: false position from no dwell (what blending
-    left alone), keeping the deepest dwell found inside; 0 when even no dwell needs more (the
-    bound then cuts that correction frame by frame)."""
+    `dwell`, above the limit) stays within the limit, to within DWELL_AIM: false position from no
+    dwell (what blending left alone), aimed a little inside the limit so that its steps land
+    inside and move up (aimed at the limit itself they land just outside it, again and again),
+    keeping the deepest dwell found inside; 0 when even no dwell needs more (the bound then cuts
+    that correction frame by frame)."""
     low, low_turn = 0.0, largest_turn(0.0)
     if low_turn > limit:
         return 0.0
     high, high_turn = dwell, dwell_turn
+    aim = low_turn + DWELL_AIM * (limit - low_turn)
     for _ in range(DWELL_STEPS):
-        trial = low + (high - low) * (limit - low_turn) / (high_turn - low_turn)
+        trial = low + (high - low) * (aim - low_turn) / (high_turn - low_turn)
         turn = largest_turn(trial)
         if turn <= limit:
             low, low_turn = trial, turn
         else:
             high, high_turn = trial, turn
-        if high_turn - low_turn < 1e-12:
-            break
+        aim = max(aim, low_turn + DWELL_AIM * (limit - low_turn))
     return low
 
 
@@ -216,15 +220,21 @@ def track_target(
     frame = np.arange(lo, hi + 1)
     limit = np.radians(max_angle_deg)
     residual = np.linalg.norm(path[first - lo : last - lo + 1] - target, axis=-1)
-    contact = first + (last - first + 1) // 2
+    # the contact is the middle of the hold asked for, inside the clip or not (a hold cut off at
+    # the clip's end is shortened about the contact, not about the middle of what is left)
+    contact = int(np.clip(int(hold[0]) + (int(hold[1]) - int(hold[0]) + 1) // 2, first, last))
     # target - path = what blending left at the contact + how far the path has moved since:
     # the first is always corrected; the second (the dwell) is what the bound may cut down
     left_at_contact = target - path[contact - lo]
     travel = path[contact - lo] - path
 
-    def ease(shorter: int) -> np.ndarray:
-        """1 through the hold shortened by `shorter` frames at each end, easing to 0 over the ramps."""
-        a, b = first + shorter, last - shorter
+    def held(keep: int) -> tuple[int, int]:
+        """The hold shortened to `keep` frames either side of the contact (and within the hold)."""
+        return max(first, contact - keep), min(last, contact + keep)
+
+    def ease(keep: int) -> np.ndarray:
+        """1 through held(keep), easing to 0 over the ramps either side."""
+        a, b = held(keep)
         return smoother_ramp(
             np.minimum(frame - (a - ramp_frames - 1), (b + ramp_frames + 1) - frame) / (ramp_frames + 1)
         )
@@ -256,39 +266,35 @@ def track_target(
                 cut = cut_s | cut_e
         return d_s, d_e, cut
 
-    def largest_turn(weight: np.ndarray, dwell: float) -> float:  # one IK pass: the second refines millimetres
+    def largest_turn(weight: np.ndarray, dwell: float) -> float:  # one IK pass: the searches compare turns
         return _largest_turn(*solve(weight, dwell, bounded=False, passes=1)[:2])
 
     max_dwell = dwell = float(np.clip(max_dwell, 0.0, 1.0))
-    shorter, weight = 0, ease(0)
-    d_s, d_e, cut = solve(weight, dwell, bounded=False)
+    keep = whole = max(contact - first, last - contact)  # the whole hold
+    d_s, d_e, cut = solve(ease(keep), dwell, bounded=False)
     turn = _largest_turn(d_s, d_e)
     if turn > limit:
-        # the hold shortened about the contact (bisection on the frames cut from each end)...
-        most = min(contact - first, last - contact)
-        shortest_turn = largest_turn(ease(most), dwell) if most > 0 else turn
-        if shortest_turn <= limit:
-            too_few, shorter = 0, most
-            while shorter - too_few > 1:
-                middle = (too_few + shorter) // 2
-                too_few, shorter = (
-                    (too_few, middle) if largest_turn(ease(middle), dwell) <= limit else (middle, shorter)
-                )
-        else:  # ...and where the shortest hold does not fit either, the dwell made shallower
-            shorter = most
+        # the hold shortened about the contact (bisection on the frames kept either side)...
+        contact_turn = largest_turn(ease(0), dwell) if whole > 0 else turn
+        if contact_turn <= limit:
+            keep, too_many = 0, whole
+            while too_many - keep > 1:
+                middle = (keep + too_many) // 2
+                keep, too_many = (middle, too_many) if largest_turn(ease(middle), dwell) <= limit else (keep, middle)
+        else:  # ...and where the contact frame alone does not fit either, the dwell made shallower
+            keep = 0
             if dwell > 0:
-                dwell = _shallower_dwell(lambda d: largest_turn(ease(most), d), dwell, shortest_turn, limit)
-        weight = ease(shorter)
-        d_s, d_e, cut = solve(weight, dwell, bounded=True)
+                dwell = _shallower_dwell(lambda d: largest_turn(ease(0), d), dwell, contact_turn, limit)
+        d_s, d_e, cut = solve(ease(keep), dwell, bounded=True)
     out_rot = clip.local_rot.copy()
     out_rot[lo : hi + 1, upper_j], out_rot[lo : hi + 1, fore_j] = corrected(d_s, d_e)
     out = clip.with_(local_rot=out_rot)
     error = np.linalg.norm(arm(out.slice(first, last + 1))[2] - target, axis=-1)
     return out, Tracking(
-        (first + shorter, last - shorter),
+        held(keep),
         float(np.degrees(quat.angle_between(d_s, quat.IDENTITY).max())),
         float(np.degrees(quat.angle_between(d_e, quat.IDENTITY).max())),
-        bool(shorter > 0 or dwell < max_dwell or np.any(cut)),
+        bool(keep < whole or dwell < max_dwell or np.any(cut)),
         float(error.max()),
         float(residual.max()),
         float(residual[contact - first]),
