@@ -173,7 +173,6 @@ def track_target(
     hold: tuple[int, int],
     ramp_frames: int,
     max_angle_deg: float,
-    passes: int = 2,
     max_dwell: float = 1.0,
 ) -> tuple[Clip, Tracking]:
     """The arm's upper arm and forearm turned so the effector stays on `target` (world) through the hold.
@@ -190,8 +189,7 @@ def track_target(
     frames held), and where even the contact frame alone would, the dwell is made shallower as
     a whole (`Tracking.dwell`: the hand slows less), rather than cut frame by frame, which
     kinks the hand's path. max_dwell 0 corrects only what blending left (the hand passes
-    through the target). `passes` re-solves on the corrected pose (the effector hangs off the
-    wrist: one analytic step is not exact).
+    through the target).
     """
     frames = clip.num_frames
     first, last = max(int(hold[0]), 0), min(int(hold[1]), frames - 1)
@@ -215,7 +213,7 @@ def track_target(
         end = pos[:, 3] + quat.rotate(rot[:, 3], effector.offset_m)
         return pos[:, 1], pos[:, 2], end, rot[:, 0], rot[:, 4]
 
-    _, _, path, g_parent, g_fore_parent = arm(window)
+    shoulder_at, elbow_at, path, g_parent, g_fore_parent = arm(window)
     target = np.asarray(target, dtype=float)
     frame = np.arange(lo, hi + 1)
     limit = np.radians(max_angle_deg)
@@ -247,27 +245,22 @@ def track_target(
         fore = quat.mul(quat.conj(g_above_new), quat.mul(d_elbow, quat.mul(g_above_new, base[:, fore_j])))
         return upper, fore
 
-    def solve(weight: np.ndarray, dwell: float, bounded: bool, passes: int = passes):
+    def solve(weight: np.ndarray, dwell: float, bounded: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World deltas of the shoulder and the elbow that bring the effector onto its goal, and
+        the frames the bound cut: one analytic two-bone step, exact as the effector is rigid
+        with the forearm (shoulder and elbow are all that turn)."""
         goal = path + weight[:, None] * (left_at_contact + dwell * travel)
-        d_s = np.broadcast_to(quat.IDENTITY, (len(frame), 4)).copy()
-        d_e = d_s.copy()
-        cut = np.zeros(len(d_s), dtype=bool)
-        local = base.copy()
-        for _ in range(passes):
-            local[:, upper_j], local[:, fore_j] = corrected(d_s, d_e)
-            upper_pos, fore_pos, end, _, _ = arm(window.with_(local_rot=local))
-            step_s, step_e = two_bone_ik(upper_pos, fore_pos, end, goal)
-            # the IK's convention (forearm' = s e forearm) in corrected()'s: D_s' = s D_s, D_e' = s e D_e s^-1
-            d_e = quat.mul(step_s, quat.mul(step_e, quat.mul(d_e, quat.conj(step_s))))
-            d_s = quat.mul(step_s, d_s)
-            if bounded:
-                d_s, cut_s = _limit(d_s, limit)
-                d_e, cut_e = _limit(d_e, limit)
-                cut = cut_s | cut_e
-        return d_s, d_e, cut
+        step_s, step_e = two_bone_ik(shoulder_at, elbow_at, path, goal)
+        # the IK's convention (forearm' = s e forearm) in corrected()'s: D_s = s, D_e = s e s^-1
+        d_s, d_e = step_s, quat.mul(step_s, quat.mul(step_e, quat.conj(step_s)))
+        if not bounded:
+            return d_s, d_e, np.zeros(len(frame), dtype=bool)
+        d_s, cut_s = _limit(d_s, limit)
+        d_e, cut_e = _limit(d_e, limit)
+        return d_s, d_e, cut_s | cut_e
 
-    def largest_turn(weight: np.ndarray, dwell: float) -> float:  # one IK pass: the searches compare turns
-        return _largest_turn(*solve(weight, dwell, bounded=False, passes=1)[:2])
+    def largest_turn(weight: np.ndarray, dwell: float) -> float:
+        return _largest_turn(*solve(weight, dwell, bounded=False)[:2])
 
     max_dwell = dwell = float(np.clip(max_dwell, 0.0, 1.0))
     keep = whole = max(contact - first, last - contact)  # the whole hold
