@@ -189,6 +189,16 @@ def test_walk_and_left_reach_beside_the_path_holds_the_target(builtin):
     _assert_lower_body_identical(builtin, result, _plain(builtin, "walk"))
 
 
+def _arrival_acceleration_ratio(clip, info: dict, window_s: float) -> float:
+    """From the frames: the effector's largest acceleration within window_s of the contact over
+    the 95th percentile of its accelerations through the rest of the action."""
+    acceleration = np.linalg.norm(np.diff(_effector(clip, info), 2, axis=0), axis=1) * clip.fps**2
+    t = (np.arange(len(acceleration)) + 1) / clip.fps
+    near = np.abs(t - info["contact_time_s"]) <= window_s
+    rest = (t >= info["start_time_s"]) & (t <= info["end_time_s"]) & ~near
+    return float(acceleration[near].max() / np.percentile(acceleration[rest], 95))
+
+
 @pytest.mark.parametrize(("locomotion", "ahead_m"), [("walk", 2.0), ("run", 6.0)])
 def test_the_hand_slows_into_the_target_and_speeds_away_without_a_snap(builtin, locomotion, ahead_m):
     """Holding a world point while the body moves on changes the hand's velocity by the gait's
@@ -200,12 +210,7 @@ def test_the_hand_slows_into_the_target_and_speeds_away_without_a_snap(builtin, 
     result = builtin.splice(SpliceRequest(locomotion, 4.0, left=HandTask("reach", target)))
     info = result.report["hands"]["left"]
     assert info["reachable"] and info["contact_error_m"] < CONTACT_TOL_M
-    fps = result.clip.fps
-    acceleration = np.linalg.norm(np.diff(_effector(result.clip, info), 2, axis=0), axis=1) * fps**2
-    t = (np.arange(len(acceleration)) + 1) / fps
-    near = np.abs(t - info["contact_time_s"]) <= 0.4
-    rest = (t >= info["start_time_s"]) & (t <= info["end_time_s"]) & ~near
-    assert acceleration[near].max() < 3.0 * np.percentile(acceleration[rest], 95), locomotion
+    assert _arrival_acceleration_ratio(result.clip, info, 0.4) < 3.0, locomotion
     touch_up = info["touch_up"]
     assert touch_up["max_deg"] <= 25.0 + 1e-9
     if locomotion == "walk":
@@ -240,11 +245,7 @@ def test_a_hold_longer_than_the_bound_allows_is_shortened_not_dragged(builtin):
     assert first < held[0] <= _at(result.clip, info["contact_time_s"]) <= held[1] < last
     assert touch_up["limited"] and touch_up["dwell"] == 1.0 and touch_up["max_deg"] <= 25.0 + 1e-9
     assert info["within_2cm_s"] >= (held[1] - held[0]) / fps + 0.1  # held, plus the eases around it
-    acceleration = np.linalg.norm(np.diff(_effector(result.clip, info), 2, axis=0), axis=1) * fps**2
-    t = (np.arange(len(acceleration)) + 1) / fps
-    near = np.abs(t - info["contact_time_s"]) <= 0.4 + 0.25
-    rest = (t >= info["start_time_s"]) & (t <= info["end_time_s"]) & ~near
-    assert acceleration[near].max() < 3.0 * np.percentile(acceleration[rest], 95)
+    assert _arrival_acceleration_ratio(result.clip, info, 0.4 + 0.25) < 3.0
 
 
 def test_no_hold_lets_the_hand_pass_through_the_target(builtin):
