@@ -165,10 +165,11 @@ def _trim_if_grown() -> None:
     if _malloc_trim is None:
         return
     try:
-        grown = _resident_bytes() > _trimmed_resident_bytes + TRIM_GROWTH_BYTES
+        resident = _resident_bytes()
     except OSError:  # no procfs: trim every time
-        grown = True
-    if grown:
+        _malloc_trim(0)
+        return
+    if resident > _trimmed_resident_bytes + TRIM_GROWTH_BYTES:
         _malloc_trim(0)
         _trimmed_resident_bytes = _resident_bytes()
 
