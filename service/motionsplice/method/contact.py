@@ -259,7 +259,7 @@ def track_target(
         d_e, cut_e = _limit(d_e, limit)
         return d_s, d_e, cut_s | cut_e
 
-    def largest_turn(weight: np.ndarray, dwell: float) -> float:
+    def turn_at(weight: np.ndarray, dwell: float) -> float:
         return _largest_turn(*solve(weight, dwell, bounded=False)[:2])
 
     max_dwell = dwell = float(np.clip(max_dwell, 0.0, 1.0))
@@ -268,16 +268,16 @@ def track_target(
     turn = _largest_turn(d_s, d_e)
     if turn > limit:
         # the hold shortened about the contact (bisection on the frames kept either side)...
-        contact_turn = largest_turn(ease(0), dwell) if whole > 0 else turn
+        contact_turn = turn_at(ease(0), dwell) if whole > 0 else turn
         if contact_turn <= limit:
             keep, too_many = 0, whole
             while too_many - keep > 1:
                 middle = (keep + too_many) // 2
-                keep, too_many = (middle, too_many) if largest_turn(ease(middle), dwell) <= limit else (keep, middle)
+                keep, too_many = (middle, too_many) if turn_at(ease(middle), dwell) <= limit else (keep, middle)
         else:  # ...and where the contact frame alone does not fit either, the dwell made shallower
             keep = 0
             if dwell > 0:
-                dwell = _shallower_dwell(lambda d: largest_turn(ease(0), d), dwell, contact_turn, limit)
+                dwell = _shallower_dwell(lambda d: turn_at(ease(0), d), dwell, contact_turn, limit)
         d_s, d_e, cut = solve(ease(keep), dwell, bounded=True)
     out_rot = clip.local_rot.copy()
     out_rot[lo : hi + 1, upper_j], out_rot[lo : hi + 1, fore_j] = corrected(d_s, d_e)
