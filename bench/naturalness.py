@@ -20,7 +20,8 @@ Statistics (per case, per mode):
 - transitions: the acting arm's largest elbow-angle change within 0.3 s around its start and its
   end; while each transition runs (the report's enter_s / exit_s from where it begins), the
   effector's peak speed relative to the body (character frame) over the faster of the two
-  motions it joins (> 1: the transition is the fastest thing the arm does).
+  motions it joins: the action as played (its examples as the report blends them) and the plain
+  gait in the same window (> 1: the transition is the fastest thing the arm does).
 - tempo: the time scale that best maps the source example's arm motion onto the splice's (a
   least-squares fit anchored at the apex; > 1: slower than captured), beside the report's
   time_scale; whether the action ends in the clip.
@@ -274,17 +275,17 @@ def paired_gait_share(splicer, case: dict, result, plain) -> dict:
     return out
 
 
-def transition_stats(clip, plain, splicer, hand: str, info: dict, source) -> dict:
+def transition_stats(clip, plain, splicer, hand: str, info: dict, source, height_m: float) -> dict:
     """Around the action's start and end (0.3 s either side): the acting arm's largest elbow change
     within 0.3 s, and the effector's peak speed (body frame) over the faster of the two motions the
-    transition joins (the source action's own peak at the splice's tempo, the plain gait's swing in
-    the same window): above 1, the transition is the fastest thing the arm does."""
+    transition joins (the action's own peak as played: its examples as the report blends them, at
+    the splice's tempo; the plain gait's swing in the same window): above 1, the transition is the
+    fastest thing the arm does."""
     kind = info["effector"]["kind"]
     body = body_frame_points(clip, splicer, effector_path(clip, splicer, hand, kind))
     v = speed(body, clip.fps)
     v_plain = speed(body_frame_points(plain, splicer, effector_path(plain, splicer, hand, kind)), clip.fps)
-    src = body_frame_points(source, splicer, effector_path(source, splicer, hand, kind))
-    source_peak = float(speed(src, source.fps).max()) / info["time_scale"]
+    source_peak = played_peak_mps(splicer, hand, info, height_m)
     elbow = elbow_deg(clip, splicer, hand)
     span = round(TRANSITION_WINDOW_S * clip.fps)
     src_elbow = elbow_deg(source, splicer, hand)
@@ -294,10 +295,12 @@ def transition_stats(clip, plain, splicer, hand: str, info: dict, source) -> dic
     tr = info["transitions"]
     enter_from = tr["prepare_from_s"] if tr["prepare_from_s"] is not None else info["start_time_s"] - tr["enter_s"]
     # where each transition runs: the entry from its preparation (crossfade: the ease-in before the
-    # start), the exit after the action's end (both modes)
+    # start), the exit from where it starts (after the action's end, or its last pose held; crossfade:
+    # the action's end)
+    exit_from = tr.get("exit_from_s") or info["end_time_s"]
     spans = {
         "enter": (enter_from, enter_from + tr["enter_s"]),
-        "exit": (info["end_time_s"], info["end_time_s"] + tr["exit_s"]),
+        "exit": (exit_from, exit_from + tr["exit_s"]),
     }
     for name, at in (("enter", info["start_time_s"]), ("exit", info["end_time_s"])):
         window = _frames(clip, at - TRANSITION_WINDOW_S, at + TRANSITION_WINDOW_S)
@@ -311,6 +314,28 @@ def transition_stats(clip, plain, splicer, hand: str, info: dict, source) -> dic
             "speed_over_joined_peak": float(v[window].max() / max(joined, 1e-9)),
         }
     return out
+
+
+def played_peak_mps(splicer, hand: str, info: dict, height_m: float) -> float:
+    """The effector's peak speed (body frame) in the action as the splice plays it: the examples
+    the report names, on the medoid's timeline (the splice's), their paths mixed by the report's
+    weights, at the report's time scale and the character's height."""
+    from motionsplice.method.pseudo_blending import time_normalize
+
+    examples = {e.source: e for e in splicer.db.actions[hand][info["action"]].examples}
+    played = [examples[e["source"]] for e in info["examples"]]
+    medoid = source_example(splicer, hand, info["action"])
+    stack = time_normalize(
+        played,
+        frame_count=medoid.clip.num_frames,
+        apex_fraction=medoid.apex_frame / max(medoid.clip.num_frames - 1, 1),
+    )
+    kind = info["effector"]["kind"]
+    path = 0.0
+    for k, e in enumerate(info["examples"]):
+        clip = played[k].clip.with_(root_pos=stack.root_pos[k], local_rot=stack.local_rot[k], local_translation=None)
+        path = path + e["weight"] * body_frame_points(clip, splicer, effector_path(clip, splicer, hand, kind))
+    return float(speed(path, stack.fps).max()) * height_m / splicer.base_height_m / info["time_scale"]
 
 
 def arm_path(clip, splicer, hand: str, kind: str) -> np.ndarray:
@@ -468,7 +493,9 @@ def case_stats(splicer, case: dict) -> dict:
         stats = {
             "trunk": trunk_stats(result.clip, plain, splicer, info, own_twists)
             | {"paired_gait_share": paired.get(hand)},
-            "transitions": transition_stats(result.clip, plain, splicer, hand, info, examples[hand].clip),
+            "transitions": transition_stats(
+                result.clip, plain, splicer, hand, info, examples[hand].clip, result.report["height_m"]
+            ),
             "tempo": tempi[hand],
         }
         if info["kind"] == "punch":

@@ -150,6 +150,8 @@ CLAMP_INSET_M = 0.02  # a clamped target sits this far inside the splice's hull
 TRANSITION_MIN_S, TRANSITION_MAX_S = 0.2, 0.8
 TRANSITION_GAP_S = 0.5  # an exit from rest into a swing at the gait's pace takes this long
 TRUNK_TRANSITION_S = 0.25  # the trunk's share of an entry or exit
+RETIME_S = 0.25  # a transition whose hand would whip may move its start this far (a run's half swing) ...
+RETIME_STRETCH = (1.0, 1.5, 2.0)  # ... or last this many times its nominal length
 RESPLICE_TRANSITION_S = 0.5  # an update changes where the arm is heading: its velocity offset needs time to fade
 RESPLICE_CROSSFADE_S = 0.2  # transitions="crossfade": the fixed cross-fade of an update
 TRANSITION_FLOOR_MPS = 1.0  # standing still there is no swing to pace a transition: this pace instead
@@ -218,6 +220,7 @@ class ActionModel:
     path_m: float  # d_U: the effector's mean path over the examples' motion (time alignment)
     window: tuple[int, int]  # first and last stack frame of the examples' motion
     peak_speed_mps: float  # the effector's peak speed in the examples (median)
+    effector_paths: np.ndarray  # (K, F, 3) each example's effector in its own character frame, stack frames
     tempo_range: tuple[float, float]
 
 
@@ -375,14 +378,15 @@ class ActionTrack:
     pace_mps: float  # how fast the arm travels into and out of it
     effector: Effector
     reach_s: float  # from the start of its motion to the hand's arrival (the hold)
+    joined_peak_mps: float  # the faster peak of the two motions a transition joins: the action's, the arm swing's
 
 
 @dataclass(frozen=True)
 class Transition:
     """How one hand's arm entered and left its action (inertialization), as composed."""
 
-    enter_frame: int  # first frame of the action (its first pose held while the arm gets there)
-    exit_frame: int  # last frame of the action
+    enter_frame: int  # where the entry starts (the action's first pose held from here to its motion)
+    exit_frame: int  # the last frame before the exit starts (the action's last, or its last pose held to here)
     enter_s: float
     exit_s: float
 
@@ -495,6 +499,7 @@ class Splicer:
                     space=None if m.space is None else m.space.scaled(factor),
                     path_m=m.path_m * factor,
                     peak_speed_mps=m.peak_speed_mps * factor,
+                    effector_paths=m.effector_paths * factor,
                 )
                 for key, m in base.actions.items()
             }
@@ -548,6 +553,7 @@ class Splicer:
             path_m=float(np.mean(moving)),
             window=(first, max(last, stack.apex_frame)),
             peak_speed_mps=float(np.median(speed.max(axis=1))),
+            effector_paths=paths,
             tempo_range=tempo_range(action.kind, action.tempo_range),
         )
 
@@ -1208,6 +1214,10 @@ class Splicer:
             pace,
             model.effector,
             sched.apex_offset_s,
+            max(
+                self._played_peak_mps(model, reach.weights, plan.tempo.scale),
+                self._swing_speed(view, plan.locomotion, plan.hand, model),
+            ),
         )
 
     def _activity(self, base: Placement, plan: HandPlan) -> np.ndarray:
@@ -1258,13 +1268,24 @@ class Splicer:
     def _transition_pace(self, view: _View, locomotion: str, hand: str, model: ActionModel, scale: float) -> float:
         """How fast an arm travels into and out of an action: the gait's own arm swing, but never
         faster than the action's peak (nor slower than TRANSITION_FLOOR_MPS standing still)."""
+        swing = max(self._swing_speed(view, locomotion, hand, model), TRANSITION_FLOOR_MPS)
+        return min(model.peak_speed_mps / scale, swing)
+
+    @staticmethod
+    def _played_peak_mps(model: ActionModel, weights: np.ndarray, scale: float) -> float:
+        """The effector's peak speed in the action as played: its examples' paths (body frame) as
+        blended, at its tempo."""
+        path = np.tensordot(weights, model.effector_paths, axes=1)  # (F, 3)
+        return float(np.linalg.norm(np.diff(path, axis=0), axis=1).max() * model.stack.fps / scale)
+
+    def _swing_speed(self, view: _View, locomotion: str, hand: str, model: ActionModel) -> float:
+        """The gait's arm swing's peak: the effector's largest speed in the body's frame (m/s)."""
         key = (locomotion, hand, model.effector.kind)
         if key not in view.swing_speed:
             clip = view.db.locomotion[locomotion].clip
             path = self._body_points(clip, model.effector)
             view.swing_speed[key] = float(np.max(np.linalg.norm(np.diff(path, axis=0), axis=1)) * clip.fps)
-        swing = max(view.swing_speed[key], TRANSITION_FLOOR_MPS)
-        return min(model.peak_speed_mps / scale, swing)
+        return view.swing_speed[key]
 
     def _body_points(self, clip: Clip, effector: Effector) -> np.ndarray:
         """(F, 3) the effector in each frame's character frame (the body's own frame)."""
@@ -1330,10 +1351,47 @@ class Splicer:
             enter_s = max(min(enter_s, 2.0 * track.reach_s), TRANSITION_MIN_S)
             exit_s = self._transition_s(*self._arm_gap(loco, at_gaps, exit_, arm, track.effector), track.pace_mps)
             prep = min(round(0.5 * enter_s * loco.fps), enter)
-            actives[hand] = track.active.copy()
-            actives[hand][enter - prep : enter] = 1.0
             transitions[hand] = Transition(enter - prep, exit_, enter_s, exit_s)
-        raw = self._compose(base, tracks, actives)
+        raw = self._compose(base, tracks, self._held_actives(tracks, edges, transitions))
+        out = self._inertialized(raw, transitions, loco.fps)
+        # a transition whose hand whips (faster than both motions it joins, measured from the
+        # frames) moves its start or runs longer; then the frames held anew are composed and the
+        # transitions applied again
+        nominal = dict(transitions)
+        for hand, t in nominal.items():
+            track = tracks[hand]
+            switches = {"enter": (t.enter_frame, t.enter_s), "exit": (t.exit_frame + 1, t.exit_s)}
+            peaks = self._switch_peaks_in(base, out, track.effector, list(switches.values()))
+            for kind, peak in zip(switches, peaks, strict=True):
+                if peak > track.joined_peak_mps:
+                    transitions[hand] = self._retimed(base, tracks, edges, transitions, raw, hand, kind)
+        if transitions != nominal:
+            frames = np.concatenate([self._newly_held(old, transitions[h]) for h, old in nominal.items()])
+            if len(frames):
+                raw[frames] = self._compose_at(base, tracks, self._held_actives(tracks, edges, transitions), frames)
+            out = self._inertialized(raw, transitions, loco.fps)
+        return loco.with_(local_rot=out), transitions
+
+    @staticmethod
+    def _newly_held(old: Transition, new: Transition) -> np.ndarray:
+        """The frames `new` holds an action's first or last pose on that `old` did not."""
+        return np.r_[np.arange(new.enter_frame, old.enter_frame), np.arange(old.exit_frame + 1, new.exit_frame + 1)]
+
+    @staticmethod
+    def _held_actives(
+        tracks: dict[str, ActionTrack], edges: dict[str, tuple[int, int]], transitions: dict[str, Transition]
+    ) -> dict[str, np.ndarray]:
+        """Each action's weight, its first pose held from its entry's start to its motion's and its
+        last pose from its end to its exit's start."""
+        actives = {hand: track.active for hand, track in tracks.items()}
+        for hand, t in transitions.items():
+            actives[hand] = tracks[hand].active.copy()
+            actives[hand][t.enter_frame : edges[hand][0]] = 1.0
+            actives[hand][edges[hand][1] + 1 : t.exit_frame + 1] = 1.0
+        return actives
+
+    def _inertialized(self, raw: np.ndarray, transitions: dict[str, Transition], fps: float) -> np.ndarray:
+        """(F, J, 4) the composition `raw` (at `fps`) with each arm's entry and exit inertialized."""
         out = raw.copy()
         events = []
         for hand, t in transitions.items():
@@ -1345,12 +1403,146 @@ class Splicer:
                 durations = np.r_[np.full(len(self._trunk), min(TRUNK_TRANSITION_S, arm_s)), np.full(len(arm), arm_s)]
                 events.append((frame, joints, durations))
         for frame, joints, durations in sorted(events, key=lambda e: e[0]):
-            if 0 < frame < loco.num_frames:
+            if 0 < frame < len(raw):
                 lo = max(frame - 3, 0)
                 out[frame:, joints], _ = inertialize_rotations(
-                    out[lo:frame, joints], raw[frame:, joints], loco.fps, durations
+                    out[lo:frame, joints], raw[frame:, joints], fps, durations
                 )
-        return loco.with_(local_rot=out), transitions
+        return out
+
+    def _placed_body_points(
+        self, base: Placement, rotations: np.ndarray, frames: np.ndarray, effector: Effector
+    ) -> np.ndarray:
+        """(..., 3) the effector in the body's frame for poses (..., J, 4) at clip frames (...) of
+        the placed locomotion (its root, legs and character frames)."""
+        loco = base.clip
+        lt = loco.local_translation
+        clip = loco.with_(
+            root_pos=loco.root_pos[frames].reshape(-1, 3),
+            local_rot=rotations.reshape(-1, *rotations.shape[-2:]),
+            local_translation=None if lt is None else lt[frames].reshape(-1, *lt.shape[1:]),
+        )
+        points = effector.of_clip(clip).reshape(*frames.shape, 3)
+        return to_character_frame(points, base.origins[frames], base.headings[frames])
+
+    def _switch_peaks_in(
+        self, base: Placement, rotations: np.ndarray, effector: Effector, switches: list[tuple[int, float]]
+    ) -> list[float]:
+        """The effector's peak speed in the body's frame through each switch (start frame,
+        length s) of the composed `rotations` (F, J, 4), from the frame before it: one FK."""
+        fps, count = base.fps, base.clip.num_frames
+        spans = [
+            np.arange(max(start - 1, 0), min(start + int(np.ceil(length * fps)) + 1, count))
+            for start, length in switches
+        ]
+        frames = np.concatenate(spans)
+        points = np.split(
+            self._placed_body_points(base, rotations[frames], frames, effector), np.cumsum([len(f) for f in spans])[:-1]
+        )
+        return [float(np.linalg.norm(np.diff(p, axis=0), axis=1).max() * fps) if len(p) > 1 else 0.0 for p in points]
+
+    def _retimed(
+        self,
+        base: Placement,
+        tracks: dict[str, ActionTrack],
+        edges: dict[str, tuple[int, int]],
+        transitions: dict[str, Transition],
+        raw: np.ndarray,
+        hand: str,
+        kind: str,
+    ) -> Transition:
+        """A hand's transition (`kind` "enter" or "exit") retimed so its hand is no faster than the
+        two motions it joins, if one of the candidates is, else the one with the slowest hand.
+
+        Where the arm swings away from the pose it joins at the switch (a run's swing), the
+        inertialized offset first carries the swing on and then brings the hand back at twice its
+        speed; an exit from rest into a fast swing likewise overshoots to catch it. The entry may
+        start up to RETIME_S earlier (the action's first pose held longer), the exit as much later
+        (its last pose held), where the swing heads toward the pose; or it may last longer
+        (RETIME_STRETCH). The candidate that adds the least time wins, each measured by
+        inertializing its arm and following its hand in the body's frame; `raw` is the
+        composition `transitions` hold their poses in.
+        """
+        loco, track, t = base.clip, tracks[hand], transitions[hand]
+        fps = loco.fps
+        shift = round(RETIME_S * fps)
+        if kind == "enter":  # latest first (ties go to it); the offset's rates need three frames before
+            nominal, length = t.enter_frame, t.enter_s
+            starts = np.arange(nominal, max(nominal - shift, 3) - 1, -2)
+            widest = replace(t, enter_frame=int(starts.min(initial=nominal)))
+        else:  # earliest first
+            nominal, length = t.exit_frame + 1, t.exit_s
+            starts = np.arange(nominal, min(nominal + shift, loco.num_frames - 1) + 1, 2)
+            widest = replace(t, exit_frame=int(starts.max(initial=nominal)) - 1)
+        if len(starts) == 0 or starts.min() < 3:
+            return t
+        # the composition with the longest hold any candidate has: the action's side of the switch
+        held = raw.copy()
+        frames = self._newly_held(t, widest)
+        held[frames] = self._compose_at(
+            base, tracks, self._held_actives(tracks, edges, transitions | {hand: widest}), frames
+        )
+        old, new = (raw, held) if kind == "enter" else (held, raw)
+        arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
+        lengths = np.minimum(length * np.asarray(RETIME_STRETCH), max(TRANSITION_MAX_S, length))
+        if kind == "enter":  # the offset is gone by the time the hand arrives, as the nominal entry's is
+            arrival = max(edges[hand][0] + track.reach_s * fps, nominal + length * fps)
+            allowed = starts[:, None] + lengths[None] * fps <= arrival
+        else:
+            allowed = np.ones((len(starts), len(lengths)), dtype=bool)
+        added = np.abs(starts - nominal)[:, None] / fps + (lengths - length)[None]
+        # moving the start costs least: every start at the nominal length first; if none fits,
+        # the longer ones from every third start (a sixth of a second apart)
+        peaks = np.full(allowed.shape, np.inf)
+        for rows, columns in ((slice(None), slice(0, 1)), (slice(None, None, 3), slice(1, None))):
+            peaks[rows, columns] = self._switch_peaks(
+                base, old, new, track.effector, arm, starts[rows], lengths[columns]
+            )
+            fits = allowed & (peaks <= track.joined_peak_mps)
+            if fits.any():
+                break
+        cost = np.where(fits, added, np.inf) if fits.any() else np.where(allowed, peaks, np.inf)
+        best = np.unravel_index(int(np.argmin(cost)), cost.shape)
+        if not np.isfinite(cost[best]):
+            return t
+        start, length = int(starts[best[0]]), float(lengths[best[1]])
+        if kind == "enter":
+            return replace(t, enter_frame=start, enter_s=length)
+        return replace(t, exit_frame=start - 1, exit_s=length)
+
+    def _switch_peaks(
+        self,
+        base: Placement,
+        old: np.ndarray,
+        new: np.ndarray,
+        effector: Effector,
+        arm: np.ndarray,
+        starts: np.ndarray,
+        lengths: np.ndarray,
+    ) -> np.ndarray:
+        """(C, M) the effector's peak speed in the body's frame through a switch of the arm's joints
+        from the composition `old` to `new` (F, J, 4) at each of `starts` (frames) lasting each of
+        `lengths` (s), inertialized as `_inertialized` does (the trunk's own, smaller step left
+        out). One inertialization and one FK for all candidates."""
+        fps = base.fps
+        span = int(np.ceil(lengths.max() * fps)) + 1
+        at = np.minimum(starts[:, None] + np.arange(span), len(new) - 1)  # (C, L) clip frames
+        count, steps, joints = len(starts), len(lengths), len(arm)
+        # every (start, length, joint) is one column of a single inertialization (it works per joint)
+        shape = (count, steps, joints, 4)
+        prev = old[starts[:, None] + np.arange(-3, 0)][:, :, arm]  # (C, 3, n, 4) the three frames before
+        prev = np.broadcast_to(prev.transpose(1, 0, 2, 3)[:, :, None], (3, *shape)).reshape(3, -1, 4)
+        target = new[at][:, :, arm].transpose(1, 0, 2, 3)[:, :, None]  # (L, C, 1, n, 4)
+        target = np.broadcast_to(target, (span, *shape)).reshape(span, -1, 4)
+        durations = np.broadcast_to(lengths[None, :, None], shape[:-1]).reshape(-1)
+        arm_rot = inertialize_rotations(prev, target, fps, durations)[0].reshape(span, *shape)
+        poses = np.repeat(new[at][:, None], steps, axis=1)  # (C, M, L, J, 4)
+        poses[:, :, :, arm] = arm_rot.transpose(1, 2, 0, 3, 4)
+        where = np.repeat(at[:, None], steps, axis=1)
+        points = self._placed_body_points(base, poses, where, effector)  # (C, M, L, 3)
+        speed = np.linalg.norm(np.diff(points, axis=2), axis=-1) * fps  # (C, M, L - 1)
+        inside = np.arange(1, span)[None] <= np.ceil(lengths * fps)[:, None]  # (M, L - 1) the switch's own frames
+        return np.max(np.where(inside[None], speed, 0.0), axis=-1)
 
     def _compose(self, base: Placement, tracks: dict[str, ActionTrack], actives: dict[str, np.ndarray]) -> np.ndarray:
         """(F, J, 4) the spliced local rotations, each action in where its `actives` weight is on."""
@@ -1558,6 +1750,7 @@ class Splicer:
                     "enter_s": float(self.ease_s if transition is None else transition.enter_s),
                     "exit_s": float(self.ease_s if transition is None else transition.exit_s),
                     "prepare_from_s": None if transition is None else transition.enter_frame / clip.fps,
+                    "exit_from_s": None if transition is None else (transition.exit_frame + 1) / clip.fps,
                 },
                 "schedule": sched.to_dict(),
                 "contact_error_m": None,
