@@ -607,15 +607,18 @@ def test_a_running_arm_neither_whips_into_a_reach_nor_out_of_it(builtin, target,
 )
 def test_the_report_says_where_each_transition_runs(builtin, locomotion, task):
     """The arm is the gait's until the entry's reported start and again once the exit, from its
-    reported start, has had its length; in between it is not (exactly, from the frames)."""
-    result = builtin.splice(SpliceRequest(locomotion, 4.0, left=task))
-    plain = _plain(builtin, locomotion, duration_s=4.0)
+    reported start, has had its length; in between it is not (exactly, from the frames). On the
+    run both transitions are retimed: the exit starts 10 frames after the action's end."""
+    result = builtin.splice(SpliceRequest(locomotion, 4.5, left=task))
+    plain = _plain(builtin, locomotion, duration_s=4.5)
     arm = np.asarray(builtin.partition.arm("left"))
     tr = result.report["hands"]["left"]["transitions"]
     enter = round(tr["prepare_from_s"] * 60.0)
     exit_ = round(tr["exit_from_s"] * 60.0)
     done = exit_ + int(np.ceil(tr["exit_s"] * 60.0))
     assert 0 < enter < exit_ < done < result.clip.num_frames
+    if locomotion == "run":
+        assert tr["exit_from_s"] > result.report["hands"]["left"]["end_time_s"] + 0.1
     same = np.all(np.abs(result.clip.local_rot[:, arm] - plain.local_rot[:, arm]) == 0.0, axis=(1, 2))
     assert same[:enter].all() and not same[enter + 1 : exit_ + 1].any() and same[done:].all()
     assert not same[done - 2]

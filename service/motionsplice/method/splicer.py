@@ -150,8 +150,9 @@ CLAMP_INSET_M = 0.02  # a clamped target sits this far inside the splice's hull
 TRANSITION_MIN_S, TRANSITION_MAX_S = 0.2, 0.8
 TRANSITION_GAP_S = 0.5  # an exit from rest into a swing at the gait's pace takes this long
 TRUNK_TRANSITION_S = 0.25  # the trunk's share of an entry or exit
-RETIME_S = 0.25  # a transition whose hand would whip may move its start this far (a run's half swing) ...
-RETIME_STRETCH = (1.0, 1.5, 2.0)  # ... or last this many times its nominal length
+RETIME_OVER = 1.1  # a transition whose hand is this much faster than both motions it joins whips: retimed
+RETIME_S = 0.25  # ... its start moved up to this far (a run's half swing) ...
+RETIME_STRETCH = (1.0, 1.5, 2.0)  # ... or its length this many times the nominal one
 RESPLICE_TRANSITION_S = 0.5  # an update changes where the arm is heading: its velocity offset needs time to fade
 RESPLICE_CROSSFADE_S = 0.2  # transitions="crossfade": the fixed cross-fade of an update
 TRANSITION_FLOOR_MPS = 1.0  # standing still there is no swing to pace a transition: this pace instead
@@ -1363,8 +1364,8 @@ class Splicer:
             switches = {"enter": (t.enter_frame, t.enter_s), "exit": (t.exit_frame + 1, t.exit_s)}
             peaks = self._switch_peaks_in(base, out, track.effector, list(switches.values()))
             for kind, peak in zip(switches, peaks, strict=True):
-                if peak > track.joined_peak_mps:
-                    transitions[hand] = self._retimed(base, tracks, edges, transitions, raw, hand, kind)
+                if peak > RETIME_OVER * track.joined_peak_mps:
+                    transitions[hand] = self._retimed(base, tracks, edges, transitions, raw, hand, kind, peak)
         if transitions != nominal:
             frames = np.concatenate([self._newly_held(old, transitions[h]) for h, old in nominal.items()])
             if len(frames):
@@ -1450,9 +1451,11 @@ class Splicer:
         raw: np.ndarray,
         hand: str,
         kind: str,
+        peak_mps: float,
     ) -> Transition:
-        """A hand's transition (`kind` "enter" or "exit") retimed so its hand is no faster than the
-        two motions it joins, if one of the candidates is, else the one with the slowest hand.
+        """A hand's transition (`kind` "enter" or "exit", whose hand peaks at `peak_mps` in the
+        composed frames) retimed so its hand is no faster than the two motions it joins, if one of
+        the candidates is, else the one with the slowest hand.
 
         Where the arm swings away from the pose it joins at the switch (a run's swing), the
         inertialized offset first carries the swing on and then brings the hand back at twice its
@@ -1460,7 +1463,8 @@ class Splicer:
         start up to RETIME_S earlier (the action's first pose held longer), the exit as much later
         (its last pose held), where the swing heads toward the pose; or it may last longer
         (RETIME_STRETCH). The candidate that adds the least time wins, each measured by
-        inertializing its arm and following its hand in the body's frame; `raw` is the
+        inertializing its arm and following its hand in the body's frame, and scaled by what the
+        nominal one measured over what it simulated (what the trunk's step adds); `raw` is the
         composition `transitions` hold their poses in.
         """
         loco, track, t = base.clip, tracks[hand], transitions[hand]
@@ -1493,11 +1497,12 @@ class Splicer:
         added = np.abs(starts - nominal)[:, None] / fps + (lengths - length)[None]
         # moving the start costs least: every start at the nominal length first; if none fits,
         # the longer ones from every third start (a sixth of a second apart)
-        peaks = np.full(allowed.shape, np.inf)
+        peaks, calibration = np.full(allowed.shape, np.inf), 1.0
         for rows, columns in ((slice(None), slice(0, 1)), (slice(None, None, 3), slice(1, None))):
-            peaks[rows, columns] = self._switch_peaks(
-                base, old, new, track.effector, arm, starts[rows], lengths[columns]
-            )
+            simulated = self._switch_peaks(base, old, new, track.effector, arm, starts[rows], lengths[columns])
+            if columns.start == 0:  # starts[0], lengths[0] is the nominal switch, measured at peak_mps
+                calibration = peak_mps / max(float(simulated[0, 0]), 1e-9)
+            peaks[rows, columns] = simulated * calibration
             fits = allowed & (peaks <= track.joined_peak_mps)
             if fits.any():
                 break
