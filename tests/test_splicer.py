@@ -198,7 +198,8 @@ def _arrival_acceleration_ratio(clip, info: dict, window_s: float) -> float:
     t = (np.arange(len(acceleration)) + 1) / clip.fps
     near = np.abs(t - info["contact_time_s"]) <= window_s
     tr = info["transitions"]
-    rest = (t >= tr["prepare_from_s"] + tr["enter_s"]) & (t <= info["end_time_s"]) & ~near
+    entered = info["start_time_s"] if tr["prepare_from_s"] is None else tr["prepare_from_s"] + tr["enter_s"]
+    rest = (t >= entered) & (t <= info["end_time_s"]) & ~near
     return float(acceleration[near].max() / np.percentile(acceleration[rest], 95))
 
 
@@ -593,7 +594,8 @@ def test_a_running_arm_neither_whips_into_a_reach_nor_out_of_it(builtin, target,
     info = result.report["hands"]["left"]
     v = _speed(_body(builtin, result.clip, _effector(result.clip, info)), 60.0)
     joined = max(
-        _played_peak(builtin, "left", info, 1.75), _speed(_body(builtin, plain, _effector(plain, info)), 60.0).max()
+        _played_peak(builtin, "left", info, result.report["height_m"]),
+        _speed(_body(builtin, plain, _effector(plain, info)), 60.0).max(),
     )
     tr = info["transitions"]
     for lo, length in ((tr["prepare_from_s"], tr["enter_s"]), (tr["exit_from_s"], tr["exit_s"])):
@@ -608,7 +610,8 @@ def test_a_running_arm_neither_whips_into_a_reach_nor_out_of_it(builtin, target,
 def test_the_report_says_where_each_transition_runs(builtin, locomotion, task):
     """The arm is the gait's until the entry's reported start and again once the exit, from its
     reported start, has had its length; in between it is not (exactly, from the frames). On the
-    run both transitions are retimed: the exit starts 10 frames after the action's end."""
+    run both transitions are retimed: the entry starts earlier than half its length before the
+    motion, the exit 10 frames after the action's end."""
     result = builtin.splice(SpliceRequest(locomotion, 4.5, left=task))
     plain = _plain(builtin, locomotion, duration_s=4.5)
     arm = np.asarray(builtin.partition.arm("left"))
@@ -618,7 +621,9 @@ def test_the_report_says_where_each_transition_runs(builtin, locomotion, task):
     done = exit_ + int(np.ceil(tr["exit_s"] * 60.0))
     assert 0 < enter < exit_ < done < result.clip.num_frames
     if locomotion == "run":
-        assert tr["exit_from_s"] > result.report["hands"]["left"]["end_time_s"] + 0.1
+        info = result.report["hands"]["left"]
+        assert tr["prepare_from_s"] < info["start_time_s"] - 0.5 * tr["enter_s"] - 1.5 / 60.0
+        assert tr["exit_from_s"] > info["end_time_s"] + 0.1
     same = np.all(np.abs(result.clip.local_rot[:, arm] - plain.local_rot[:, arm]) == 0.0, axis=(1, 2))
     assert same[:enter].all() and not same[enter + 1 : exit_ + 1].any() and same[done:].all()
     assert not same[done - 2]

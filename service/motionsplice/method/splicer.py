@@ -1356,22 +1356,39 @@ class Splicer:
         raw = self._compose(base, tracks, self._held_actives(tracks, edges, transitions))
         out = self._inertialized(raw, transitions, loco.fps)
         # a transition whose hand whips (faster than both motions it joins, measured from the
-        # frames) moves its start or runs longer; then the frames held anew are composed and the
-        # transitions applied again
-        nominal = dict(transitions)
+        # frames) moves its start or runs longer; the frames it holds anew are composed at once
+        # (a later candidate search sees them), and the transitions applied again. Measured once
+        # more: a retimed hand no faster than the nominal one, or the nominal splice stands.
+        nominal, measured = dict(transitions), {}
         for hand, t in nominal.items():
             track = tracks[hand]
-            switches = {"enter": (t.enter_frame, t.enter_s), "exit": (t.exit_frame + 1, t.exit_s)}
-            peaks = self._switch_peaks_in(base, out, track.effector, list(switches.values()))
-            for kind, peak in zip(switches, peaks, strict=True):
+            peaks = self._switch_peaks_in(base, out, track.effector, self._switches(t))
+            measured[hand] = max(peaks)
+            for kind, peak in zip(("enter", "exit"), peaks, strict=True):
                 if peak > RETIME_OVER * track.joined_peak_mps:
-                    transitions[hand] = self._retimed(base, tracks, edges, transitions, raw, hand, kind, peak)
+                    retimed = self._retimed(base, tracks, edges, transitions, raw, hand, kind, peak)
+                    frames = self._newly_held(transitions[hand], retimed)
+                    transitions[hand] = retimed
+                    if len(frames):
+                        actives = self._held_actives(tracks, edges, transitions)
+                        raw[frames] = self._compose_at(base, tracks, actives, frames)
         if transitions != nominal:
-            frames = np.concatenate([self._newly_held(old, transitions[h]) for h, old in nominal.items()])
-            if len(frames):
-                raw[frames] = self._compose_at(base, tracks, self._held_actives(tracks, edges, transitions), frames)
-            out = self._inertialized(raw, transitions, loco.fps)
+            retimed_out = self._inertialized(raw, transitions, loco.fps)
+            faster = any(
+                max(self._switch_peaks_in(base, retimed_out, tracks[h].effector, self._switches(t))) > measured[h]
+                for h, t in transitions.items()
+                if t != nominal[h]
+            )
+            if faster:
+                transitions = nominal
+            else:
+                out = retimed_out
         return loco.with_(local_rot=out), transitions
+
+    @staticmethod
+    def _switches(t: Transition) -> list[tuple[int, float]]:
+        """(first frame, length s) of the entry and of the exit."""
+        return [(t.enter_frame, t.enter_s), (t.exit_frame + 1, t.exit_s)]
 
     @staticmethod
     def _newly_held(old: Transition, new: Transition) -> np.ndarray:
@@ -1470,16 +1487,18 @@ class Splicer:
         loco, track, t = base.clip, tracks[hand], transitions[hand]
         fps = loco.fps
         shift = round(RETIME_S * fps)
-        if kind == "enter":  # latest first (ties go to it); the offset's rates need three frames before
+        if kind == "enter":  # latest first (ties go to it)
             nominal, length = t.enter_frame, t.enter_s
             starts = np.arange(nominal, max(nominal - shift, 3) - 1, -2)
-            widest = replace(t, enter_frame=int(starts.min(initial=nominal)))
         else:  # earliest first
             nominal, length = t.exit_frame + 1, t.exit_s
             starts = np.arange(nominal, min(nominal + shift, loco.num_frames - 1) + 1, 2)
-            widest = replace(t, exit_frame=int(starts.max(initial=nominal)) - 1)
-        if len(starts) == 0 or starts.min() < 3:
+        if len(starts) == 0 or starts.min() < 3:  # the offset's rates need three frames before
             return t
+        if kind == "enter":
+            widest = replace(t, enter_frame=int(starts.min()))
+        else:
+            widest = replace(t, exit_frame=int(starts.max()) - 1)
         # the composition with the longest hold any candidate has: the action's side of the switch
         held = raw.copy()
         frames = self._newly_held(t, widest)
@@ -1488,7 +1507,7 @@ class Splicer:
         )
         old, new = (raw, held) if kind == "enter" else (held, raw)
         arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
-        lengths = np.minimum(length * np.asarray(RETIME_STRETCH), max(TRANSITION_MAX_S, length))
+        lengths = np.unique(np.minimum(length * np.asarray(RETIME_STRETCH), max(TRANSITION_MAX_S, length)))
         if kind == "enter":  # the offset is gone by the time the hand arrives, as the nominal entry's is
             arrival = max(edges[hand][0] + track.reach_s * fps, nominal + length * fps)
             allowed = starts[:, None] + lengths[None] * fps <= arrival
@@ -1496,7 +1515,7 @@ class Splicer:
             allowed = np.ones((len(starts), len(lengths)), dtype=bool)
         added = np.abs(starts - nominal)[:, None] / fps + (lengths - length)[None]
         # moving the start costs least: every start at the nominal length first; if none fits,
-        # the longer ones from every third start (a sixth of a second apart)
+        # the longer ones from every third start (6 frames apart)
         peaks, calibration = np.full(allowed.shape, np.inf), 1.0
         for rows, columns in ((slice(None), slice(0, 1)), (slice(None, None, 3), slice(1, None))):
             simulated = self._switch_peaks(base, old, new, track.effector, arm, starts[rows], lengths[columns])
@@ -1504,7 +1523,7 @@ class Splicer:
                 calibration = peak_mps / max(float(simulated[0, 0]), 1e-9)
             peaks[rows, columns] = simulated * calibration
             fits = allowed & (peaks <= track.joined_peak_mps)
-            if fits.any():
+            if fits.any() or len(lengths) == 1:
                 break
         cost = np.where(fits, added, np.inf) if fits.any() else np.where(allowed, peaks, np.inf)
         best = np.unravel_index(int(np.argmin(cost)), cost.shape)
@@ -1546,8 +1565,10 @@ class Splicer:
         where = np.repeat(at[:, None], steps, axis=1)
         points = self._placed_body_points(base, poses, where, effector)  # (C, M, L, 3)
         speed = np.linalg.norm(np.diff(points, axis=2), axis=-1) * fps  # (C, M, L - 1)
-        inside = np.arange(1, span)[None] <= np.ceil(lengths * fps)[:, None]  # (M, L - 1) the switch's own frames
-        return np.max(np.where(inside[None], speed, 0.0), axis=-1)
+        step = np.arange(1, span)
+        # the switch's own frames, inside the clip
+        inside = (step <= np.ceil(lengths * fps)[:, None])[None] & (starts[:, None] + step < len(new))[:, None]
+        return np.max(np.where(inside, speed, 0.0), axis=-1)
 
     def _compose(self, base: Placement, tracks: dict[str, ActionTrack], actives: dict[str, np.ndarray]) -> np.ndarray:
         """(F, J, 4) the spliced local rotations, each action in where its `actives` weight is on."""
