@@ -20,6 +20,7 @@ from motionsplice.core.clip import character_frame, from_character_frame, to_cha
 from motionsplice.data.builtin import build_builtin_database
 from motionsplice.data.manifest import load_manifest
 from motionsplice.errors import RequestError, UnreachableTargetError
+from motionsplice.method import splicer as splicer_module
 from motionsplice.method.pseudo_blending import time_normalize
 from motionsplice.method.request import Character, HandTask, Limits, SpliceRequest, StartPose, request_from_json
 from motionsplice.method.retargeting import common_reachable
@@ -601,6 +602,24 @@ def test_a_running_arm_neither_whips_into_a_reach_nor_out_of_it(builtin, target,
     for lo, length in ((tr["prepare_from_s"], tr["enter_s"]), (tr["exit_from_s"], tr["exit_s"])):
         window = slice(_at(result.clip, lo), _at(result.clip, lo + length) + 1)
         assert v[window].max() <= 1.02 * joined, (lo, v[window].max() / joined)
+
+
+def test_a_retime_that_would_make_the_hand_faster_is_not_kept(builtin, monkeypatch):
+    """The candidate search predicts; the retimed splice is measured again, and where a retimed
+    hand came out faster than its nominal transitions, the nominal splice stands (here a search
+    made to answer a 0.05 s entry, a snap)."""
+    request = SpliceRequest("run", 4.0, left=HandTask("reach", (0.5, 1.3, 6.0)))
+    monkeypatch.setattr(splicer_module, "RETIME_OVER", float("inf"))
+    nominal = builtin.splice(request)
+    monkeypatch.setattr(splicer_module, "RETIME_OVER", 1.1)
+    monkeypatch.setattr(
+        Splicer,
+        "_retimed",
+        lambda self, base, tracks, edges, transitions, raw, hand, kind, peak: replace(transitions[hand], enter_s=0.05),
+    )
+    result = builtin.splice(request)
+    assert np.array_equal(result.clip.local_rot, nominal.clip.local_rot)
+    assert result.report["hands"]["left"]["transitions"] == nominal.report["hands"]["left"]["transitions"]
 
 
 @pytest.mark.parametrize(
