@@ -30,7 +30,8 @@ Statistics (per case, per mode):
   azimuth, spliced minus source, and the fist's height over the head's.
 - contact: time the effector spends within 2 cm of the requested target (ms), its world speed at
   contact, its largest world acceleration within 0.4 s of the contact (arrival and release) and
-  that over the 95th percentile of the rest of the action's, the fingertip's distance to the
+  that over the 95th percentile of the rest of the action's own motion (from where its entry is
+  over: a whipping entry would flatter it), the fingertip's distance to the
   target, and the report's contact_error_m minus the distance measured from the frames (must be
   0: the report tells the truth); an unreachable target 40 cm out with on_unreachable=clamp must
   report about 0.4 m, not 0.
@@ -39,6 +40,9 @@ Statistics (per case, per mode):
 - update: a mid-stream target update; the effector's acceleration step at the switch frame over
   the median step before it.
 - seam: the CMU run looped; upper-body angular acceleration at the cycle seams over its median.
+- sweep: transitions beyond the fixed cases, on the built-in walk and run: reaches to seeded
+  targets inside the hull (8 a hand) and punches and drinks started at four times (4 a hand);
+  the entry's and exit's speed over the faster motion they join, median / max / count over 1.1.
 """
 
 from __future__ import annotations
@@ -448,11 +452,14 @@ def contact_stats(clip, splicer, hand: str, info: dict) -> dict:
         runs.append(run)
     tip = effector_path(clip, splicer, hand, "fingertip")
     # arrival and release: the effector's world acceleration near the contact against the rest
-    # of the action's (a hand pinned and let go at once jumps by the gait's speed in a frame)
+    # of the action's own motion, from where the entry is over (a hand pinned and let go at once
+    # jumps by the gait's speed in a frame; a whipping entry would flatter the ratio)
     acceleration = np.linalg.norm(np.diff(eff, 2, axis=0), axis=1) * clip.fps**2
     t = (np.arange(len(acceleration)) + 1) / clip.fps
     near = np.abs(t - info["contact_time_s"]) <= CONTACT_WINDOW_S
-    rest = (t >= info["start_time_s"]) & (t <= info["end_time_s"]) & ~near
+    tr = info["transitions"]
+    entered = info["start_time_s"] if tr["prepare_from_s"] is None else tr["prepare_from_s"] + tr["enter_s"]
+    rest = (t >= entered) & (t <= info["end_time_s"]) & ~near
     return {
         "within_2cm_ms": 1000.0 * max(runs) / clip.fps,
         "acc_near_contact_max_mps2": float(acceleration[near].max()),
@@ -558,6 +565,61 @@ def hull_reachability(splicer, hand: str, action: str, locomotion: str, count: i
     return {"sampled": count, "reached": int(reached), "fraction": reached / count, "errors": errors[:3]}
 
 
+SWEEP_TARGETS = 8  # seeded hull targets per gait and hand
+SWEEP_STARTS_S = (0.6, 0.83, 1.06, 1.29)  # start times of the gestures
+
+
+def transition_sweep(splicer) -> dict:
+    """Entries and exits beyond the fixed cases: reaches to seeded targets inside each gait's hull
+    (left and right, contacts 1.6-2.8 s) and punches and drinks started at four times, on the
+    walk and the run; per group, the effector's transition speed over the faster motion it joins
+    (`transition_stats`): median, largest, and how many are over 1.1."""
+    from motionsplice.core.clip import character_frame, from_character_frame
+    from motionsplice.method.request import request_from_json
+
+    groups: dict[str, list[tuple[float, float]]] = {}
+    for locomotion in ("walk", "run"):
+        plain = splicer.splice(request_from_json({"locomotion": locomotion})).clip
+        origins, headings = character_frame(plain, splicer.partition)
+        requests = []
+        for hand in ("left", "right"):
+            for seed in range(SWEEP_TARGETS):
+                contact_s = 1.6 + 0.17 * seed
+                space = splicer.action_space(hand, "reach", height_m=1.75, locomotion=locomotion)
+                f = round(contact_s * plain.fps)
+                target = from_character_frame(space.sample_interior(1, seed)[0], origins[f], headings[f])
+                task = {"action": "reach", "target": [float(v) for v in target], "contact_time_s": contact_s}
+                requests.append((f"{locomotion} reach", hand, {"locomotion": locomotion, hand: task}))
+            for action in ("punch", "drink"):
+                for start_s in SWEEP_STARTS_S:
+                    task = {"action": action, "start_time_s": start_s}
+                    requests.append((f"{locomotion} {action}", hand, {"locomotion": locomotion, hand: task}))
+        for group, hand, body in requests:
+            result = splicer.splice(request_from_json(body))
+            info = result.report["hands"][hand]
+            source = source_example(splicer, hand, info["action"]).clip
+            t = transition_stats(result.clip, plain, splicer, hand, info, source, result.report["height_m"])
+            groups.setdefault(group, []).append(
+                (t["enter"]["speed_over_joined_peak"], t["exit"]["speed_over_joined_peak"])
+            )
+    out = {}
+    for group, rows in groups.items():
+        arr = np.array(rows)
+        out[group] = {
+            "splices": len(rows),
+            **{
+                f"{name}_{stat}": value
+                for k, name in enumerate(("enter", "exit"))
+                for stat, value in (
+                    ("median", float(np.median(arr[:, k]))),
+                    ("max", float(arr[:, k].max())),
+                    ("over_1_1", int(np.sum(arr[:, k] > 1.1))),
+                )
+            },
+        }
+    return out
+
+
 def update_step(splicer) -> dict:
     """Mid-stream target updates (walking while the hand is on its way; standing): the effector's
     largest one-frame acceleration change around the switch, with and without the update."""
@@ -616,7 +678,7 @@ def main() -> None:
     args = parser.parse_args()
     started = time.perf_counter()
     splicers = load_splicers(MODES, args.cmu_dir, args.builtin)
-    results: dict = {"cases": {}, "hull": {}, "clamp": {}, "update": {}, "seam": {}}
+    results: dict = {"cases": {}, "hull": {}, "clamp": {}, "update": {}, "seam": {}, "sweep": {}}
     for name, case in CASES.items():
         for mode in MODES:
             key = (case["db"], mode)
@@ -640,6 +702,7 @@ def main() -> None:
             )
             results["seam"].setdefault("cmu run", {})[mode] = seam_stats(cmu, "run")
         results["seam"].setdefault("builtin run", {})[mode] = seam_stats(builtin, "run")
+        results["sweep"][mode] = transition_sweep(builtin)
     results["seconds"] = time.perf_counter() - started
     print_table(results)
     OUT.mkdir(exist_ok=True)
@@ -727,6 +790,15 @@ def print_table(results: dict) -> None:
         )
     for name, per_mode in results["seam"].items():
         row(f"seam: {name} upper-body acc at seams / median", {m: v["seam_over_median"] for m, v in per_mode.items()})
+    for group in results["sweep"][MODES[0]]:
+        for side in ("enter", "exit"):
+            row(
+                f"sweep: {group} ({results['sweep'][MODES[0]][group]['splices']}), {side} median / max / over 1.1",
+                {
+                    m: f"{v[group][side + '_median']:.2f}/{v[group][side + '_max']:.2f}/{v[group][side + '_over_1_1']}"
+                    for m, v in results["sweep"].items()
+                },
+            )
 
 
 if __name__ == "__main__":
