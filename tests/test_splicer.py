@@ -599,9 +599,17 @@ def test_a_running_arm_neither_whips_into_a_reach_nor_out_of_it(builtin, target,
         _speed(_body(builtin, plain, _effector(plain, info)), 60.0).max(),
     )
     tr = info["transitions"]
+    peaks = []
     for lo, length in ((tr["prepare_from_s"], tr["enter_s"]), (tr["exit_from_s"], tr["exit_s"])):
         window = slice(_at(result.clip, lo), _at(result.clip, lo + length) + 1)
-        assert v[window].max() <= 1.02 * joined, (lo, v[window].max() / joined)
+        peaks.append(v[window].max())
+        assert peaks[-1] <= 1.02 * joined, (lo, peaks[-1] / joined)
+    # the report says the transitions were retimed, from how fast to how fast
+    retimed = tr["retimed"]
+    assert retimed["peak_mps"] == pytest.approx(max(peaks), rel=1e-6)
+    assert retimed["peak_before_mps"] > 1.3 * retimed["joined_peak_mps"]
+    assert retimed["joined_peak_mps"] == pytest.approx(joined, rel=0.02)
+    assert retimed["enter_earlier_s"] > 0 or retimed["enter_longer_x"] > 1 or retimed["exit_later_s"] > 0
 
 
 def test_a_retime_that_would_make_the_hand_faster_is_not_kept(builtin, monkeypatch):
@@ -643,6 +651,9 @@ def test_the_report_says_where_each_transition_runs(builtin, locomotion, task):
         info = result.report["hands"]["left"]
         assert tr["prepare_from_s"] < info["start_time_s"] - 0.5 * tr["enter_s"] - 1.5 / 60.0
         assert tr["exit_from_s"] > info["end_time_s"] + 0.1
+        assert tr["retimed"]["enter_earlier_s"] > 0 and tr["retimed"]["exit_later_s"] == pytest.approx(10 / 60.0)
+    else:
+        assert tr["retimed"] is None
     same = np.all(np.abs(result.clip.local_rot[:, arm] - plain.local_rot[:, arm]) == 0.0, axis=(1, 2))
     assert same[:enter].all() and not same[enter + 1 : exit_ + 1].any() and same[done:].all()
     assert not same[done - 2]

@@ -390,6 +390,30 @@ class Transition:
     exit_frame: int  # the last frame before the exit starts (the action's last, or its last pose held to here)
     enter_s: float
     exit_s: float
+    retime: Retime | None = None  # how it was retimed so the hand does not whip
+
+
+@dataclass(frozen=True)
+class Retime:
+    """A hand's transitions as first planned, and its hand's peak speed (body frame) through them
+    and through the retimed ones, against the faster of the two motions they join."""
+
+    nominal: Transition
+    peak_before_mps: float
+    peak_mps: float
+    joined_peak_mps: float
+
+    def to_dict(self, retimed: Transition, fps: float) -> dict:
+        n = self.nominal
+        return {
+            "enter_earlier_s": (n.enter_frame - retimed.enter_frame) / fps,
+            "enter_longer_x": retimed.enter_s / n.enter_s,
+            "exit_later_s": (retimed.exit_frame - n.exit_frame) / fps,
+            "exit_longer_x": retimed.exit_s / n.exit_s,
+            "peak_before_mps": self.peak_before_mps,
+            "peak_mps": self.peak_mps,
+            "joined_peak_mps": self.joined_peak_mps,
+        }
 
 
 class Splicer:
@@ -1374,15 +1398,18 @@ class Splicer:
                         raw[frames] = self._compose_at(base, tracks, actives, frames)
         if transitions != nominal:
             retimed_out = self._inertialized(raw, transitions, loco.fps)
-            faster = any(
-                max(self._switch_peaks_in(base, retimed_out, tracks[h].effector, self._switches(t))) > measured[h]
+            after = {
+                h: max(self._switch_peaks_in(base, retimed_out, tracks[h].effector, self._switches(t)))
                 for h, t in transitions.items()
                 if t != nominal[h]
-            )
-            if faster:
+            }
+            if any(peak > measured[h] for h, peak in after.items()):
                 transitions = nominal
             else:
                 out = retimed_out
+                for h, peak in after.items():
+                    retime = Retime(nominal[h], measured[h], peak, tracks[h].joined_peak_mps)
+                    transitions[h] = replace(transitions[h], retime=retime)
         return loco.with_(local_rot=out), transitions
 
     @staticmethod
@@ -1777,6 +1804,9 @@ class Splicer:
                     "exit_s": float(self.ease_s if transition is None else transition.exit_s),
                     "prepare_from_s": None if transition is None else transition.enter_frame / clip.fps,
                     "exit_from_s": None if transition is None else (transition.exit_frame + 1) / clip.fps,
+                    "retimed": None
+                    if transition is None or transition.retime is None
+                    else transition.retime.to_dict(transition, clip.fps),
                 },
                 "schedule": sched.to_dict(),
                 "contact_error_m": None,
