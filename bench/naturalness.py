@@ -583,9 +583,9 @@ def transition_sweep(splicer) -> dict:
         origins, headings = character_frame(plain, splicer.partition)
         requests = []
         for hand in ("left", "right"):
+            space = splicer.action_space(hand, "reach", height_m=1.75, locomotion=locomotion)
             for seed in range(SWEEP_TARGETS):
                 contact_s = 1.6 + 0.17 * seed
-                space = splicer.action_space(hand, "reach", height_m=1.75, locomotion=locomotion)
                 f = round(contact_s * plain.fps)
                 target = from_character_frame(space.sample_interior(1, seed)[0], origins[f], headings[f])
                 task = {"action": "reach", "target": [float(v) for v in target], "contact_time_s": contact_s}

@@ -52,7 +52,7 @@ import hashlib
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property, lru_cache
 from pathlib import Path
 
@@ -395,25 +395,27 @@ class Transition:
 
 @dataclass(frozen=True)
 class Retime:
-    """A hand's transitions as first planned, and its hand's peak speed (body frame) through them
-    and through the retimed ones, against the faster of the two motions they join."""
+    """How a hand's transitions were retimed from the planned ones, and its hand's peak speed
+    (body frame, on the composition before the hold's correction) through the planned and the
+    retimed transitions, against the faster of the two motions they join."""
 
-    nominal: Transition
+    enter_earlier_s: float
+    enter_longer_x: float
+    exit_later_s: float
+    exit_longer_x: float
     peak_before_mps: float
     peak_mps: float
     joined_peak_mps: float
 
-    def to_dict(self, retimed: Transition, fps: float) -> dict:
-        n = self.nominal
-        return {
-            "enter_earlier_s": (n.enter_frame - retimed.enter_frame) / fps,
-            "enter_longer_x": retimed.enter_s / n.enter_s,
-            "exit_later_s": (retimed.exit_frame - n.exit_frame) / fps,
-            "exit_longer_x": retimed.exit_s / n.exit_s,
-            "peak_before_mps": self.peak_before_mps,
-            "peak_mps": self.peak_mps,
-            "joined_peak_mps": self.joined_peak_mps,
-        }
+    @classmethod
+    def between(cls, planned: Transition, retimed: Transition, fps: float, peaks: tuple[float, float, float]) -> Retime:
+        return cls(
+            (planned.enter_frame - retimed.enter_frame) / fps,
+            retimed.enter_s / planned.enter_s,
+            (retimed.exit_frame - planned.exit_frame) / fps,
+            retimed.exit_s / planned.exit_s,
+            *peaks,
+        )
 
 
 class Splicer:
@@ -1403,13 +1405,15 @@ class Splicer:
                 for h, t in transitions.items()
                 if t != nominal[h]
             }
-            if any(peak > measured[h] for h, peak in after.items()):
+            if any(peak > measured[h] for h, peak in after.items()):  # all or nothing: holds move the trunk
                 transitions = nominal
             else:
                 out = retimed_out
                 for h, peak in after.items():
-                    retime = Retime(nominal[h], measured[h], peak, tracks[h].joined_peak_mps)
-                    transitions[h] = replace(transitions[h], retime=retime)
+                    peaks = (measured[h], peak, tracks[h].joined_peak_mps)
+                    transitions[h] = replace(
+                        transitions[h], retime=Retime.between(nominal[h], transitions[h], loco.fps, peaks)
+                    )
         return loco.with_(local_rot=out), transitions
 
     @staticmethod
@@ -1804,9 +1808,7 @@ class Splicer:
                     "exit_s": float(self.ease_s if transition is None else transition.exit_s),
                     "prepare_from_s": None if transition is None else transition.enter_frame / clip.fps,
                     "exit_from_s": None if transition is None else (transition.exit_frame + 1) / clip.fps,
-                    "retimed": None
-                    if transition is None or transition.retime is None
-                    else transition.retime.to_dict(transition, clip.fps),
+                    "retimed": None if transition is None or transition.retime is None else asdict(transition.retime),
                 },
                 "schedule": sched.to_dict(),
                 "contact_error_m": None,
