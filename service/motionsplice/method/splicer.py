@@ -1509,8 +1509,9 @@ class Splicer:
         inertialized offset first carries the swing on and then brings the hand back at twice its
         speed; an exit from rest into a fast swing likewise overshoots to catch it. The entry may
         start up to RETIME_S earlier (the action's first pose held longer), the exit as much later
-        (its last pose held), where the swing heads toward the pose; or it may last longer
-        (RETIME_STRETCH). The candidate that adds the least time wins, each measured by
+        (its last pose held), where the swing heads toward the pose, and/or it may last longer
+        (RETIME_STRETCH, at most TRANSITION_MAX_S unless planned longer). The candidate that adds
+        the least time wins, each measured by
         inertializing its arm and following its hand in the body's frame, and scaled by what the
         nominal one measured over what it simulated (what the trunk's step adds); `raw` is the
         composition `transitions` hold their poses in.
