@@ -9,7 +9,9 @@ to fail when that part is broken.
 
 from __future__ import annotations
 
+import importlib
 import json
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,7 +23,6 @@ from motionsplice.data.builtin import build_builtin_database
 from motionsplice.data.manifest import load_manifest
 from motionsplice.errors import RequestError, UnreachableTargetError
 from motionsplice.method import splicer as splicer_module
-from motionsplice.method.pseudo_blending import time_normalize
 from motionsplice.method.request import Character, HandTask, Limits, SpliceRequest, StartPose, request_from_json
 from motionsplice.method.retargeting import common_reachable
 from motionsplice.method.splicer import PAPER_MODES, TRACK_MAX_DEG, SpliceModes, Splicer
@@ -207,8 +208,8 @@ def _arrival_acceleration_ratio(clip, info: dict, window_s: float) -> float:
 @pytest.mark.parametrize(("locomotion", "ahead_m", "within"), [("walk", 2.0, 3.0), ("run", 6.0, 4.0)])
 def test_the_hand_slows_into_the_target_and_speeds_away_without_a_snap(builtin, locomotion, ahead_m, within):
     """Holding a world point while the body moves on changes the hand's velocity by the gait's
-    speed; pinned and let go at once, that is a snap (6.9x / 5.9x the rest of the action's
-    accelerations before the eased dwell, entries included, which only lowers these). From the
+    speed; pinned and let go at once, that is a snap (7.3x / 8.6x the rest of the action's own
+    accelerations before the eased dwell, measured as here). From the
     frames: within 0.4 s of the contact the palm's largest acceleration stays within 3x (walking;
     2.5x now) and 4x (running at 3 m/s; 3.4x now) the 95th percentile of the rest of the action's
     own motion. Where the bound makes the dwell shallower (the run), the report says by how much."""
@@ -564,18 +565,12 @@ def test_an_exit_from_rest_into_the_swing_does_not_overshoot(builtin):
 
 
 def _played_peak(splicer: Splicer, hand: str, info: dict, height_m: float) -> float:
-    """The effector's peak speed (body frame) in the action as played: the report's examples on
-    the medoid's timeline, their paths mixed by the report's weights, at its tempo and height."""
-    action = splicer.db.actions[hand][info["action"]]
-    examples = {e.source: e for e in action.examples}
-    played = [examples[e["source"]] for e in info["examples"]]
-    medoid = action.examples[splicer._view(splicer.base_height_m).actions[(hand, info["action"])].medoid]
-    stack = time_normalize(played, medoid.clip.num_frames, medoid.apex_frame / (medoid.clip.num_frames - 1))
-    path = np.zeros((stack.num_frames, 3))
-    for k, (example, e) in enumerate(zip(played, info["examples"], strict=True)):
-        clip = example.clip.with_(root_pos=stack.root_pos[k], local_rot=stack.local_rot[k])
-        path += e["weight"] * _body(splicer, clip, _effector(clip, info))
-    return _speed(path, stack.fps).max() * height_m / splicer.base_height_m / info["time_scale"]
+    """The effector's peak speed (body frame) in the action as played: bench/naturalness.py's
+    measure (the report's examples on the medoid's timeline, mixed by its weights)."""
+    bench = str(REPO / "bench")
+    if bench not in sys.path:
+        sys.path.insert(0, bench)
+    return importlib.import_module("naturalness").played_peak_mps(splicer, hand, info, height_m)
 
 
 @pytest.mark.parametrize(
