@@ -26,9 +26,10 @@ Heights (issue 15): a client cycling through 100 character heights (1.45-2.44 m,
 fresh Splicer: its first splice at that height) against the same request repeated at one height;
 medians and their ratio (targets inside each height's hull, computed on a separate Splicer).
 
-Side by side (--compare DIR, e.g. an exported checkout of main): walk_both and the height cycle
-measured in worker processes alternating between this checkout and DIR's `service/` (same bench
-code, same machine load), medians and the ratio.
+Side by side: walk_both and the height cycle measured in worker processes alternating between
+this checkout, this checkout on its numpy paths (MOTIONSPLICE_KERNELS=numpy: without numba's
+compiled kernels, what every splice ran before them) and, with --compare DIR (e.g. an exported
+checkout of main), DIR's `service/` (same bench code, same machine load): medians and ratios.
 
 Run: .venv/bin/python bench/splicer.py [--runs 15] [--compare /tmp/main]   -> table, bench/out/splicer.json
      .venv/bin/python bench/splicer.py --profile   -> cProfile of walk_both (nothing written)
@@ -202,17 +203,24 @@ def _worker(runs: int, heights: int) -> None:
     print(json.dumps({"walk_both": both, "heights": height_cycle(db, HEIGHTS[:heights])}))
 
 
-def compare(other: Path, runs: int, rounds: int, heights: int) -> dict:
-    """walk_both and the height cycle, here and in `other`'s service/, in alternating workers."""
-    sides = {"this": ROOT / "service", "other": other / "service"}
+def compare(sides: dict[str, tuple[Path, dict]], runs: int, rounds: int, heights: int) -> dict:
+    """walk_both and the height cycle in alternating worker processes, one per side: name ->
+    (a checkout's service/, extra environment), e.g. this checkout with MOTIONSPLICE_KERNELS=numpy
+    (the numpy paths, its previous implementation) or another checkout. Ratios are each side's
+    median over this checkout's ("this")."""
     got: dict[str, list[dict]] = {k: [] for k in sides}
     for _ in range(rounds):
-        for name, service in sides.items():
-            env = dict(os.environ, PYTHONPATH=str(service))
+        for name, (service, extra_env) in sides.items():
+            env = dict(os.environ, PYTHONPATH=str(service), **extra_env)
             cmd = [sys.executable, __file__, "--worker", "--runs", str(runs), "--heights", str(heights)]
             out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
             got[name].append(json.loads(out.strip().splitlines()[-1]))
-    result: dict = {"other_path": str(other), "rounds": rounds, "runs": runs, "heights": heights}
+    result: dict = {
+        "sides": {name: {"service": str(service), "env": env} for name, (service, env) in sides.items()},
+        "rounds": rounds,
+        "runs": runs,
+        "heights": heights,
+    }
     for name, rows in got.items():
         result[name] = {
             "walk_both_cpu_ms_median": statistics.median(r["walk_both"]["cpu_ms_median"] for r in rows),
@@ -222,16 +230,31 @@ def compare(other: Path, runs: int, rounds: int, heights: int) -> dict:
             "height_cycle_ms_median": statistics.median(r["heights"]["cycling_ms_median"] for r in rows),
             "height_ratio": statistics.median(r["heights"]["ratio"] for r in rows),
         }
-    result["walk_both_cpu_speedup"] = (
-        result["other"]["walk_both_cpu_ms_median"] / result["this"]["walk_both_cpu_ms_median"]
-    )
-    result["walk_both_cpu_speedup_of_minima"] = (
-        result["other"]["walk_both_cpu_ms_min"] / result["this"]["walk_both_cpu_ms_min"]
-    )
-    result["height_cycle_speedup"] = (
-        result["other"]["height_cycle_ms_median"] / result["this"]["height_cycle_ms_median"]
-    )
+    this = result["this"]
+    for name in sides:
+        if name != "this":
+            side = result[name]
+            side["walk_both_cpu_over_this"] = side["walk_both_cpu_ms_median"] / this["walk_both_cpu_ms_median"]
+            side["walk_both_cpu_min_over_this"] = side["walk_both_cpu_ms_min"] / this["walk_both_cpu_ms_min"]
+            side["height_cycle_over_this"] = side["height_cycle_ms_median"] / this["height_cycle_ms_median"]
     return result
+
+
+def print_compare(cmp: dict) -> None:
+    for name, side in cmp["sides"].items():
+        r = cmp[name]
+        ratio = ""
+        if name != "this":
+            ratio = (
+                f"; {r['walk_both_cpu_over_this']:.2f}x this (of the least: {r['walk_both_cpu_min_over_this']:.2f}x),"
+                f" new height {r['height_cycle_over_this']:.2f}x"
+            )
+        print(
+            f"{name:6} ({side['service']} {side['env'] or ''}): walk_both CPU {r['walk_both_cpu_ms_median']:.1f} ms "
+            f"(least {r['walk_both_cpu_ms_min']:.1f}, wall {r['walk_both_wall_ms_median']:.1f}), new height "
+            f"{r['height_cycle_ms_median']:.1f} ms = {r['height_ratio']:.2f}x one height{ratio}"
+        )
+    print(f"({cmp['rounds']} alternating rounds of {cmp['runs']} splices)")
 
 
 def accuracy_sweep(splicer: Splicer, locomotion: str = "walk", count: int = 30, seed: int = 5) -> dict:
@@ -282,7 +305,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=15)
     parser.add_argument("--compare", type=Path, help="another checkout whose service/ to measure side by side")
-    parser.add_argument("--rounds", type=int, default=3, help="--compare: alternating worker pairs")
+    parser.add_argument("--rounds", type=int, default=3, help="side by side: alternating rounds of workers")
     parser.add_argument("--heights", type=int, default=len(HEIGHTS), help="heights in the cycle (at most 100)")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--profile", action="store_true", help="only cProfile 10 walk_both splices: top 15 by own time")
@@ -350,21 +373,12 @@ def main() -> None:
         f"heights: {hc['heights']} new heights median {hc['cycling_ms_median']:.1f} ms (max "
         f"{hc['cycling_ms_max']:.1f}), one height {hc['one_height_ms_median']:.1f} ms: {hc['ratio']:.2f}x"
     )
+    # side by side: the numpy paths of this checkout (without numba's kernels), and --compare's
+    sides = {"this": (ROOT / "service", {}), "numpy": (ROOT / "service", {"MOTIONSPLICE_KERNELS": "numpy"})}
     if args.compare is not None:
-        out["compare"] = cmp = compare(args.compare, args.runs, args.rounds, min(args.heights, 10))
-        for side in ("other", "this"):
-            r = cmp[side]
-            print(
-                f"{side:5} ({cmp['other_path'] if side == 'other' else ROOT}): walk_both CPU "
-                f"{r['walk_both_cpu_ms_median']:.1f} ms (least {r['walk_both_cpu_ms_min']:.1f})"
-                f" (wall {r['walk_both_wall_ms_median']:.1f}), new height {r['height_cycle_ms_median']:.1f} ms"
-                f" = {r['height_ratio']:.2f}x one height"
-            )
-        print(
-            f"speed-up: walk_both CPU {cmp['walk_both_cpu_speedup']:.2f}x (of the least: "
-            f"{cmp['walk_both_cpu_speedup_of_minima']:.2f}x), first splice at a new height "
-            f"{cmp['height_cycle_speedup']:.2f}x ({cmp['rounds']} alternating rounds)"
-        )
+        sides["other"] = (args.compare / "service", {})
+    out["compare"] = cmp = compare(sides, args.runs, args.rounds, min(args.heights, 10))
+    print_compare(cmp)
     for locomotion in ("walk", "run", "idle"):
         acc = out[f"accuracy_{locomotion}_left_reach"]
         print(

@@ -11,21 +11,25 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY service ./service
 COPY client ./client
-RUN pip install --no-cache-dir --prefix=/install .
+RUN pip install --no-cache-dir --prefix=/install '.[fast]'
 
 FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     MOTIONSPLICE_DATA=/opt/motionsplice/builtin.npz \
     MOTIONSPLICE_VIEWER_DIR=/opt/motionsplice/viewer \
+    NUMBA_CACHE_DIR=/opt/motionsplice/numba-cache \
     PROMETHEUS_MULTIPROC_DIR=/tmp/motionsplice-metrics
 COPY --from=build /install /usr/local
 COPY --from=viewer /viewer /opt/motionsplice/viewer
 RUN useradd --system --uid 10001 --home-dir /nonexistent --shell /usr/sbin/nologin motionsplice \
     && mkdir -p /opt/motionsplice \
-    # Bake the deterministic built-in database once, so replicas start without generating it.
+    # Bake the deterministic built-in database once, so replicas start without generating it,
+    # and compile the kernels into numba's cache (which numba wants writable: the service's own).
     && motionsplice bake /opt/motionsplice/builtin.npz \
-    && chown -R root:root /opt/motionsplice && chmod -R a+rX /opt/motionsplice
+    && python -c "from motionsplice.core import kernels; assert kernels.ENABLED; kernels.warm()" \
+    && chown -R root:root /opt/motionsplice && chmod -R a+rX /opt/motionsplice \
+    && chown -R motionsplice /opt/motionsplice/numba-cache
 USER motionsplice
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=20s --retries=3 \

@@ -1,9 +1,10 @@
 """Golden splices: fixed requests whose frames change only on purpose (tests/golden/cases.py).
 
-Bit-identical where the goldens were recorded on the same numpy and CPU features (the
+Bit-identical where the goldens were recorded on the same numpy, numba and CPU features (the
 platform tag); elsewhere BLAS kernels may round differently, so the key joints' world
-positions must then agree to 10 micrometres. `python tests/golden/record.py` rewrites them
-when a change of behaviour is intended.
+positions must then agree to 10 micrometres. So must the numpy paths the library falls back
+to without numba (MOTIONSPLICE_KERNELS=numpy), replayed in a process of their own.
+`python tests/golden/record.py` rewrites them when a change of behaviour is intended.
 """
 
 from __future__ import annotations
@@ -56,3 +57,36 @@ def test_golden_splice(name, golden, request):
     assert deviation < POSITION_TOL_M, f"{name}: key joints moved by up to {deviation * 100:.4f} cm"
     if str(golden["platform"]) == platform_tag():
         assert frames_digest(clip) == str(golden[f"{name}/sha256"]), f"{name}: frames not bit-identical"
+
+
+def test_golden_splices_without_the_compiled_kernels(golden, cmu_dir):
+    """The numpy fallback (no numba) splices every golden case to the same motion: a fresh process
+    with MOTIONSPLICE_KERNELS=numpy, the databases built there too."""
+    import json
+    import os
+    import subprocess
+
+    script = f"""
+import json, sys
+import numpy as np
+sys.path.insert(0, {str(GOLDEN)!r})
+from cases import CASES, fingerprint, run_case
+from motionsplice.core import kernels
+from motionsplice.data.builtin.database import build_builtin_database
+from motionsplice.data.manifest import load_manifest
+from motionsplice.method.splicer import Splicer
+assert not kernels.ENABLED
+manifest = {str(REPO / "tests" / "data" / "cmu_manifest.toml")!r}
+splicers = {{"builtin": Splicer(build_builtin_database()),
+            "cmu": Splicer(load_manifest(manifest, root={str(cmu_dir)!r}))}}
+golden = np.load({str(GOLDEN / "frames.npz")!r})
+print(json.dumps({{name: float(np.abs(fingerprint(run_case(splicers[name.split("/")[0]], case)).astype(float)
+                   - golden[name + "/positions"]).max()) for name, case in CASES.items()}}))
+"""
+    env = dict(os.environ, MOTIONSPLICE_KERNELS="numpy")
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    deviations = json.loads(done.stdout.strip().splitlines()[-1])
+    assert set(deviations) == set(CASES)
+    moved = {name: f"{d * 100:.4f} cm" for name, d in deviations.items() if not d < POSITION_TOL_M}
+    assert not moved, f"the numpy paths move key joints: {moved}"

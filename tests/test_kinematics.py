@@ -120,24 +120,44 @@ def test_rotation_vectors_match_scipy_at_every_angle():
 
 
 def test_weighted_average_is_markleys_mean_on_real_example_stacks(cmu_clips):
-    """The power-iteration mean equals the eigen-decomposition one to 1e-4 degrees on real capture,
-    where a normalised sum is degrees off (the reason blends do not use one)."""
+    """The mean is the eigen-decomposition one to NLERP_TOLERANCE_DEG on real capture, where a
+    normalised sum alone is degrees off: the certificate sends those elements to the iteration."""
     rng = np.random.default_rng(5)
     clips = list(cmu_clips.values())
     worst = 0.0
     for clip in clips:
-        # four random poses of one take: examples as far apart as a hull's corners, or further
-        frames = rng.choice(clip.num_frames, size=4, replace=False)
-        q = clip.local_rot[frames]
+        # four random 20-frame windows of one take: examples as far apart as a hull's corners, or
+        # further, and as many means as a track's (the certified sum's path)
+        starts = rng.choice(clip.num_frames - 20, size=4, replace=False)
+        q = clip.local_rot[starts[:, None] + np.arange(20)]
         for _ in range(5):
             w = rng.dirichlet(np.ones(4))
             exact = quat.weighted_average_eigh(q, w)
             worst = max(worst, float(np.degrees(quat.angle_between(quat.weighted_average(q, w), exact)).max()))
-    assert worst < 1e-4, f"{worst:.2e} degrees from the eigh mean"
-    flat = quat.normalize(np.sum(w[:, None, None] * quat.align_hemisphere(q, q[int(np.argmax(w))]), axis=0))
-    assert float(np.degrees(quat.angle_between(flat, exact)).max()) > 100 * max(worst, 1e-7)
+    assert worst < quat.NLERP_TOLERANCE_DEG * 1.001, f"{worst:.2e} degrees from the eigh mean"
+    flat = quat.normalize(np.tensordot(w, quat.align_hemisphere(q, q[int(np.argmax(w))]), 1))
+    assert float(np.degrees(quat.angle_between(flat, exact)).max()) > 1000 * max(worst, 1e-7)
     single = quat.weighted_average(q[:1], np.ones(1))
     np.testing.assert_allclose(single, quat.canonical(q[0]), atol=1e-12)
+
+
+def test_weighted_average_of_nearby_examples_is_their_normalised_sum():
+    """Examples within a few degrees (most of a blend's joints): the normalised sum itself, within
+    the tolerance of Markley's mean; spread them further and the iteration takes over."""
+    rng = np.random.default_rng(8)
+    centre = quat.from_rotvec(rng.normal(size=(50, 3)))
+    w = rng.dirichlet(np.ones(4))
+    for spread_deg, certified in ((1.0, True), (30.0, False)):
+        offsets = np.radians(spread_deg) * rng.normal(size=(4, len(centre), 3)) / np.sqrt(3)
+        q = quat.mul(quat.from_rotvec(offsets), centre)
+        flat = quat.canonical(quat.normalize(np.tensordot(w, quat.align_hemisphere(q, q[int(np.argmax(w))]), 1)))
+        mean = quat.weighted_average(q, w)
+        exact = quat.weighted_average_eigh(q, w)
+        assert float(np.degrees(quat.angle_between(mean, exact)).max()) < quat.NLERP_TOLERANCE_DEG
+        if certified:  # the sum itself (up to rounding: the compiled kernel adds in its own order)
+            np.testing.assert_allclose(mean, flat, atol=1e-14)
+        else:  # the iteration's: the sum would be off by more than the tolerance there
+            assert float(np.degrees(quat.angle_between(mean, flat)).max()) > quat.NLERP_TOLERANCE_DEG
 
 
 def test_weighted_average_falls_back_where_the_iteration_has_not_converged():

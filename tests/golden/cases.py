@@ -146,14 +146,20 @@ def fingerprint(clip):
 
 
 def platform_tag() -> str:
-    """What decides floating-point bits: numpy's version and the CPU features it dispatches on."""
+    """What decides floating-point bits: numpy's version, the CPU features it dispatches on, and
+    whether the compiled kernels (core/kernels.py, numba's version) or the numpy paths ran."""
     import platform
 
     import numpy as np
+    from motionsplice.core import kernels
 
     try:
         from numpy._core._multiarray_umath import __cpu_features__ as features
     except ImportError:  # pragma: no cover - older numpy
         from numpy.core._multiarray_umath import __cpu_features__ as features
     on = ",".join(sorted(k for k, v in features.items() if v))
-    return f"numpy {np.__version__} {platform.machine()} {on}"
+    if kernels.ENABLED:
+        import numba
+
+        return f"numpy {np.__version__} numba {numba.__version__} {platform.machine()} {on}"
+    return f"numpy {np.__version__} kernels off {platform.machine()} {on}"

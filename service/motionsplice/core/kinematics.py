@@ -26,7 +26,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from motionsplice.core import quat
+from motionsplice.core import kernels, quat
 
 
 @lru_cache(maxsize=64)
@@ -99,6 +99,15 @@ def forward_kinematics(
     offsets:   (J, 3) rest offsets, or (F, J, 3) per-frame local translations
     rotations: False skips assembling the world rotations (returned as None)
     """
+    if kernels.ENABLED:  # one compiled call (core/kernels.py), same formulas as the rows below
+        frames = local_rot.shape[0]
+        pos, rot = kernels.forward_kinematics_kernel(
+            np.asarray(parents, dtype=np.int64),
+            np.ascontiguousarray(np.broadcast_to(root_pos, (frames, 3)), dtype=float),
+            np.ascontiguousarray(local_rot, dtype=float),
+            np.ascontiguousarray(offsets if offsets.ndim == 3 else offsets[None], dtype=float),
+        )
+        return pos, rot if rotations else None
     parents = np.asarray(parents)
     steps, order, slot = _levels(tuple(parents.tolist()))  # level-major order; joint -> its position
     if local_rot.shape[0] <= MATRIX_FK_MAX_POSES:
@@ -261,6 +270,14 @@ def two_bone_ik(
     rotation from the current pose.
     """
     root, mid, end, target = (np.asarray(v, dtype=float) for v in (root, mid, end, target))
+    if kernels.ENABLED:  # the same steps point by point, in one compiled call
+        shape = np.broadcast_shapes(root.shape, mid.shape, end.shape, target.shape)
+        flat = [np.ascontiguousarray(np.broadcast_to(v, shape).reshape(-1, 3)) for v in (root, mid, end, target)]
+        pole_flat = flat[0] if pole is None else np.ascontiguousarray(np.broadcast_to(pole, shape).reshape(-1, 3))
+        hint = [1.0, 0.0, 0.0] if bend_axis_hint is None else bend_axis_hint
+        hint_flat = np.ascontiguousarray(np.broadcast_to(np.asarray(hint, dtype=float), shape).reshape(-1, 3))
+        d_root, d_mid = kernels.two_bone_ik_kernel(*flat, pole_flat, pole is not None, hint_flat, float(min_inner_rad))
+        return d_root.reshape(*shape[:-1], 4), d_mid.reshape(*shape[:-1], 4)
     upper = np.linalg.norm(mid - root, axis=-1)
     lower = np.linalg.norm(end - mid, axis=-1)
     closest = np.sqrt(np.maximum(upper**2 + lower**2 - 2 * upper * lower * np.cos(min_inner_rad), 0.0))

@@ -8,8 +8,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from motionsplice.core import kernels
+
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 _CONJ = np.array([-1.0, -1.0, -1.0, 1.0])
+_ROTVEC_LIKE = np.zeros(3)  # the compiled to_rotvec's output length
 
 
 def normalize(q: np.ndarray) -> np.ndarray:
@@ -27,6 +30,8 @@ def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b (apply b first, then a)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    if kernels.ENABLED:
+        return kernels.quat_mul(a, b)
     if a.size <= _MATRIX_MUL_MAX and b.size <= _MATRIX_MUL_MAX:
         # small arrays (a splice makes hundreds of these calls): numpy's per-call cost is most of
         # the time, and the matrix form is 3 calls instead of about 30 (2-4x faster)
@@ -55,6 +60,8 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v (..., 3) by unit quaternions q (..., 4): v + w t + u x t, t = 2 u x v."""
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
+    if kernels.ENABLED:
+        return kernels.quat_rotate(q, v)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
     tx = 2.0 * (y * vz - z * vy)
@@ -92,10 +99,12 @@ def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
 def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     """Spherical interpolation, shortest path; t broadcasts against the leading axes."""
     a = np.asarray(a, dtype=float)
-    b = align_hemisphere(b, a)
     t = np.asarray(t, dtype=float)
     if t.ndim < a.ndim:
         t = t.reshape(t.shape + (1,) * (a.ndim - t.ndim))
+    if kernels.ENABLED:  # one value per quaternion: t without its components' axis
+        return kernels.quat_slerp(a, np.asarray(b, dtype=float), t[..., 0])
+    b = align_hemisphere(b, a)
     dot = np.clip(np.sum(a * b, axis=-1, keepdims=True), -1.0, 1.0)
     theta = np.arccos(dot)
     sin_theta = np.sin(theta)
@@ -108,25 +117,56 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
 
 SQUARINGS = 4  # M^16: the mean to 1e-5 degrees on every real example stack (bench/quat_average.py)
 _CONVERGED = 1e-9  # |M v - (v.M v) v| below which v is taken as M's principal eigenvector
+NLERP_TOLERANCE_DEG = 1e-3  # a normalised sum kept where it is certified this close to Markley's mean
 
 
 def weighted_average(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Weighted mean of quaternions along axis 0: Markley's, the principal eigenvector of
-    M = sum w q q^T (weights >= 0), for any spread (unlike a normalised linear sum).
+    """Weighted mean of quaternions along axis 0: Markley's, the principal eigenvector v of
+    M = sum w q q^T (weights >= 0), for any spread (unlike a normalised linear sum alone).
 
-    q: (K, ..., 4), weights: (K,). Power iteration with M squared `SQUARINGS` times, from M times
-    the heaviest example: the error shrinks as (second / first eigenvalue)^17, and a blend-sized
-    call costs half of numpy's `eigh` of M. Where that has not converged (examples nearly
-    opposite with nearly equal weights: a close second eigenvalue), or for negative weights, the
-    mean is `weighted_average_eigh`'s.
+    q: (K, ..., 4), weights: (K,). First the hemisphere-aligned normalised sum n of every element
+    (nearby examples: most of a blend), with a certificate of its distance to v: for
+    r = M n - rho n, rho = n.M n, sin(angle(n, v)) <= |r| / (2 rho - 1) (Davis-Kahan; M's other
+    eigenvalues are at most 1 - rho, as trace M = 1). n stands where that angle is within
+    NLERP_TOLERANCE_DEG (as a rotation); elsewhere `_markley_power`. Each element's mean depends
+    on its examples and the weights only, never on the call's other elements, so a pose blended
+    alone (a candidate's apex) is the same as that frame of a whole blended track.
     """
     q = np.asarray(q, dtype=float)
     w = np.asarray(weights, dtype=float)
     if np.any(w < 0) or not w.sum() > 0:
         return weighted_average_eigh(q, w)
-    w = w / w.sum()  # M's eigenvalues in [0, 1], the largest >= 1/4: M^16 neither overflows nor vanishes
+    w = w / w.sum()
+    sin_tolerance = np.sin(np.radians(0.5 * NLERP_TOLERANCE_DEG))
+    if kernels.ENABLED:  # the same steps, element by element, in one compiled call
+        flat = np.ascontiguousarray(q.reshape(len(q), -1, 4))
+        mean, slow = kernels.weighted_average_kernel(flat, w, int(np.argmax(w)), sin_tolerance, SQUARINGS, _CONVERGED)
+        if np.any(slow):
+            mean[slow] = weighted_average_eigh(flat[:, slow], w)
+        return canonical(mean.reshape(q.shape[1:]))
+    flip = np.sum(q * q[int(np.argmax(w))], axis=-1, keepdims=True) < 0
+    aligned = np.where(flip, -q, q)
+    wk = w.reshape((-1,) + (1,) * (q.ndim - 1))  # sums over the examples, element by element
+    mean = np.sum(wk * aligned, axis=0)
+    mean /= np.linalg.norm(mean, axis=-1, keepdims=True)
+    cosines = np.sum(aligned * mean, axis=-1, keepdims=True)  # (K, ..., 1)
+    rho = np.sum(wk * cosines * cosines, axis=0)  # (..., 1): the Rayleigh quotient n.M n
+    residual = np.sum(wk * cosines * aligned, axis=0) - rho * mean
+    bound = sin_tolerance * (2.0 * rho[..., 0] - 1.0)
+    uncertain = ~(np.linalg.norm(residual, axis=-1) <= bound)
+    if np.any(uncertain):
+        mean[uncertain] = _markley_power(q[:, uncertain], w)
+    return canonical(mean)
+
+
+def _markley_power(q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Markley's mean of (K, ..., 4) by power iteration, weights (K,) >= 0 summing to 1: M squared
+    `SQUARINGS` times, from M times the heaviest example, so the error shrinks as (second / first
+    eigenvalue)^17, and a blend-sized call costs half of numpy's `eigh` of M. Where that has not
+    converged (examples nearly opposite with nearly equal weights: a close second eigenvalue),
+    the mean is `weighted_average_eigh`'s."""
     columns = np.moveaxis(q, 0, -1)  # (..., 4, K)
-    m = (columns * w) @ np.swapaxes(columns, -1, -2)  # (..., 4, 4)
+    m = (columns * w) @ np.swapaxes(columns, -1, -2)  # (..., 4, 4), eigenvalues in [0, 1]
     mean = (m @ q[int(np.argmax(w)), ..., None])[..., 0]
     power = m
     for _ in range(SQUARINGS):
@@ -138,7 +178,7 @@ def weighted_average(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
     slow = np.linalg.norm(residual, axis=-1) > _CONVERGED
     if np.any(slow):
         mean[slow] = weighted_average_eigh(q[:, slow], w)
-    return canonical(mean)
+    return mean
 
 
 def weighted_average_eigh(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -193,6 +233,8 @@ def to_euler(order: str, q: np.ndarray) -> np.ndarray:
 def to_rotvec(q: np.ndarray) -> np.ndarray:
     """Rotation vectors (..., 3), angle in [0, pi] (as scipy's as_rotvec; numpy here, because a
     splice calls this on small arrays dozens of times, where scipy's per-call cost dominates)."""
+    if kernels.ENABLED:
+        return kernels.quat_to_rotvec(np.asarray(q, dtype=float), _ROTVEC_LIKE)
     q = canonical(q)
     v = q[..., :3]
     sin_half = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -203,6 +245,8 @@ def to_rotvec(q: np.ndarray) -> np.ndarray:
 def from_rotvec(v: np.ndarray) -> np.ndarray:
     """Unit quaternions of rotation vectors (..., 3) (as scipy's from_rotvec)."""
     v = np.asarray(v, dtype=float)
+    if kernels.ENABLED:
+        return kernels.quat_from_rotvec(v, IDENTITY)
     angle = np.linalg.norm(v, axis=-1, keepdims=True)
     out = np.empty((*v.shape[:-1], 4))
     out[..., :3] = v * (0.5 * np.sinc(angle / (2.0 * np.pi)))  # sin(angle/2)/angle, exact at 0

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from motionsplice.core import kernels
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.data.database import MotionDatabase
 from motionsplice.data.sources import load_database_and_extras
@@ -127,6 +128,7 @@ def load_backend(settings: Settings) -> Backend:
     """Load the database settings name (`data.sources.load_database`) and build the splicer once
     (from the precomputation baked beside an archive's database, when it was made by this code)."""
     started = time.perf_counter()
+    kernels.warm()  # compiled (or loaded from numba's disk cache) here, before the compute workers fork
     db, extras = load_database_and_extras(settings.data, root=settings.data_root, extra_types=PRECOMPUTATION_TYPES)
     splicer = Splicer(db, limits=settings.limits(), precomputed=extras.get("splicer"))
     backend = Backend(db=db, splicer=splicer)

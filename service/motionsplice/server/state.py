@@ -16,6 +16,7 @@ from typing import Annotated, Any, TypeVar
 from fastapi import Depends, Request
 from fastapi.requests import HTTPConnection
 
+from motionsplice.core import kernels
 from motionsplice.errors import MotionspliceError
 from motionsplice.method.request import SpliceRequest, request_to_json
 from motionsplice.method.splicer import SpliceResult
@@ -151,6 +152,7 @@ class ServiceState:
                 "locomotion": sorted(backend.db.locomotion),
                 "load_s": round(time.perf_counter() - started, 3),
                 "reused_precomputation": bool(getattr(backend.splicer, "reused_precomputation", False)),
+                "kernels": kernels.NAME,
             },
         )
 

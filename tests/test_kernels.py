@@ -1,0 +1,127 @@
+"""The compiled kernels (core/kernels.py) compute what the numpy paths beside them compute.
+
+Each test runs the library function twice on real capture, with the kernels and with
+`kernels.ENABLED` switched off (the numpy path every caller falls back to without numba), and
+compares. The fallback's whole splices are checked against the golden frames in
+test_golden.py (`test_golden_splices_without_the_compiled_kernels`).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from motionsplice.core import kernels, kinematics, quat
+
+
+@pytest.fixture
+def numpy_path(monkeypatch):
+    """Call fn with the kernels off (the numpy fallback), return its result."""
+
+    def run(fn, *args, **kwargs):
+        monkeypatch.setattr(kernels, "ENABLED", False)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            monkeypatch.setattr(kernels, "ENABLED", True)
+
+    return run
+
+
+def test_the_development_install_has_the_kernels():
+    """`make test` installs numba (the `fast` extra): the comparisons below must not compare the
+    numpy path with itself."""
+    if os.environ.get("MOTIONSPLICE_KERNELS", "").lower() == "numpy":
+        pytest.skip("MOTIONSPLICE_KERNELS=numpy: the fallback is under test")
+    assert kernels.ENABLED and kernels.NAME == "numba"
+
+
+@pytest.fixture(autouse=True)
+def _kernels_on():
+    if not kernels.ENABLED:
+        pytest.skip("no compiled kernels in this environment")
+
+
+def test_forward_kinematics_equals_the_numpy_paths(cmu_clips, numpy_path):
+    """Whole clips (the row path), a few poses (the matrix path), per-frame offsets and chains."""
+    for clip in cmu_clips.values():
+        sk = clip.skeleton
+        for frames in (slice(0, 3), slice(None)):
+            rot, root = clip.local_rot[frames], clip.root_pos[frames]
+            got = kinematics.forward_kinematics(sk.parents, root, rot, sk.offsets)
+            want = numpy_path(kinematics.forward_kinematics, sk.parents, root, rot, sk.offsets)
+            np.testing.assert_allclose(got[0], want[0], atol=1e-12)
+            np.testing.assert_allclose(got[1], want[1], atol=1e-12)
+        per_frame = np.broadcast_to(sk.offsets, (5, *sk.offsets.shape)) * np.linspace(0.9, 1.1, 5)[:, None, None]
+        got = kinematics.forward_kinematics(sk.parents, clip.root_pos[:5], clip.local_rot[:5], per_frame)
+        want = numpy_path(kinematics.forward_kinematics, sk.parents, clip.root_pos[:5], clip.local_rot[:5], per_frame)
+        np.testing.assert_allclose(got[0], want[0], atol=1e-12)
+        hand = int(np.argmax([len(sk.chain(j)) for j in range(sk.num_joints)]))
+        got = clip.joint_transforms([hand, 0])
+        want = numpy_path(clip.joint_transforms, [hand, 0])
+        np.testing.assert_allclose(got[0], want[0], atol=1e-12)
+        np.testing.assert_allclose(got[1], want[1], atol=1e-12)
+
+
+def test_quaternion_kernels_equal_the_numpy_paths(cmu_clips, numpy_path):
+    """mul, rotate, slerp, rotation vectors: real rotations, the shapes the library broadcasts
+    (one quaternion against a clip, a time per frame against its joints)."""
+    clip = cmu_clips["131_01"]
+    q = clip.local_rot[:200]
+    other = clip.local_rot[200:400]
+    one = q[0, 3]
+    vectors = clip.root_pos[:200, None, :] - clip.root_pos[0]
+    t = np.linspace(-0.1, 1.1, 200)[:, None]
+    cases = [
+        (quat.mul, (q, other)),
+        (quat.mul, (one, q)),
+        (quat.mul, (q[:, :1], other)),
+        (quat.rotate, (q, vectors)),
+        (quat.rotate, (one, vectors[:, 0])),
+        (quat.slerp, (q, other, t)),
+        (quat.slerp, (q, -other, 0.3)),
+        (quat.slerp, (q, q, t)),  # no angle: the linear limit
+        (quat.to_rotvec, (np.concatenate([q, -q, [[[0.0, 0.0, 0.0, 1.0]] * q.shape[1]]]),)),
+        (quat.from_rotvec, (np.concatenate([quat.to_rotvec(q), np.zeros((1, q.shape[1], 3))]),)),
+    ]
+    for fn, args in cases:
+        got, want = fn(*args), numpy_path(fn, *args)
+        assert got.shape == want.shape, fn.__name__
+        np.testing.assert_allclose(got, want, atol=1e-12, err_msg=fn.__name__)
+
+
+def test_weighted_average_kernel_equals_the_numpy_path(cmu_clips, numpy_path):
+    """Four 20-frame windows of each take: certified sums and iterated means alike."""
+    rng = np.random.default_rng(2)
+    for clip in cmu_clips.values():
+        starts = rng.choice(clip.num_frames - 20, size=4, replace=False)
+        q = clip.local_rot[starts[:, None] + np.arange(20)]
+        w = rng.dirichlet(np.ones(4))
+        np.testing.assert_allclose(quat.weighted_average(q, w), numpy_path(quat.weighted_average, q, w), atol=1e-12)
+        one = np.array([0.0, 0.0, 1.0, 0.0])
+        np.testing.assert_allclose(quat.weighted_average(q[:1], w[:1]), quat.canonical(q[0]), atol=1e-15)
+        assert np.allclose(quat.weighted_average(np.stack([one, one]), np.array([0.5, 0.5])), one)
+
+
+def test_two_bone_ik_kernel_equals_the_numpy_path(cmu_clips, numpy_path):
+    """Arms of a real take toward targets near and out of reach, straight limbs, a pole and a
+    hinge limit (the database's legs)."""
+    clip = cmu_clips["16_21"]
+    sk = clip.skeleton
+    wrist = sk.names.index("LeftHand")
+    elbow = int(sk.parents[wrist])
+    shoulder = int(sk.parents[elbow])
+    pos = clip.global_positions()
+    root, mid, end = pos[:, shoulder], pos[:, elbow], pos[:, wrist]
+    rng = np.random.default_rng(4)
+    target = end + rng.normal(scale=0.2, size=end.shape)
+    target[:10] = root[:10] + 5.0  # out of reach
+    end = end.copy()
+    end[10:15] = mid[10:15] + (mid[10:15] - root[10:15])  # straight
+    pole = np.broadcast_to([0.0, 0.0, 1.0], root.shape)
+    for kwargs in ({}, {"pole": pole, "min_inner_rad": 0.4}, {"bend_axis_hint": np.array([0.0, 1.0, 0.0])}):
+        got = kinematics.two_bone_ik(root, mid, end, target, **kwargs)
+        want = numpy_path(kinematics.two_bone_ik, root, mid, end, target, **kwargs)
+        np.testing.assert_allclose(got[0], want[0], atol=1e-12)
+        np.testing.assert_allclose(got[1], want[1], atol=1e-12)
