@@ -433,7 +433,9 @@ def test_a_resume_whose_client_left_stops_replaying(live_server):
             await asyncio.sleep(0.3)
 
     asyncio.run(ask_and_leave())
-    time.sleep(3.0)  # 128 re-splices take longer than this; the ones started so far are counted
+    time.sleep(3.0)  # the ones started by now are counted: left running, all 128 would be done or under way
     replayed = compute_counts(live_server).get("resplice", 0) - before
     time.sleep(1.0)
-    assert compute_counts(live_server).get("resplice", 0) - before == replayed < 20, replayed
+    # stopped: none since, and well short of the 128 (the 0.3 s the client stayed holds a couple
+    # of dozen re-splices on two workers)
+    assert compute_counts(live_server).get("resplice", 0) - before == replayed < 64, replayed

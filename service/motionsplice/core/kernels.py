@@ -3,8 +3,10 @@
 A splice is a few thousand numpy calls on small arrays: forward kinematics over a chain of
 eight joints is eight levels of thirty elementwise calls, and numpy's cost per call, not the
 arithmetic, is the time (175 us for a 4-frame chain; the kernel takes 3 us). The kernels here
-compute what `kinematics.forward_kinematics` and `quat.weighted_average` compute, with the same
-formulas, in one call each.
+compute what `kinematics.forward_kinematics`, `kinematics.two_bone_ik`, `quat.weighted_average`,
+`quat.mul`, `rotate`, `slerp`, `from_rotvec` and `to_rotvec` compute, with the same formulas, in
+one call each; those functions call them (their inputs as the numpy paths take them: quaternions
+(..., 4), vectors (..., 3)).
 
 numba is an optional extra (`pip install 'motionsplice[fast]'`): without it, or with
 MOTIONSPLICE_KERNELS=numpy in the environment, `ENABLED` is False and the callers keep their
