@@ -65,8 +65,8 @@ def test_forward_kinematics_equals_the_numpy_paths(cmu_clips, numpy_path):
 
 
 def test_quaternion_kernels_equal_the_numpy_paths(cmu_clips, numpy_path):
-    """mul, rotate, slerp, rotation vectors: real rotations, the shapes the library broadcasts
-    (one quaternion against a clip, a time per frame against its joints)."""
+    """mul, rotate, slerp, rotation vectors, continuity: real rotations, the shapes the library
+    broadcasts (one quaternion against a clip, a time per frame against its joints)."""
     clip = cmu_clips["131_01"]
     q = clip.local_rot[:200]
     other = clip.local_rot[200:400]
@@ -84,6 +84,8 @@ def test_quaternion_kernels_equal_the_numpy_paths(cmu_clips, numpy_path):
         (quat.slerp, (q, q, t)),  # no angle: the linear limit
         (quat.to_rotvec, (np.concatenate([q, -q, [[[0.0, 0.0, 0.0, 1.0]] * q.shape[1]]]),)),
         (quat.from_rotvec, (np.concatenate([quat.to_rotvec(q), np.zeros((1, q.shape[1], 3))]),)),
+        (quat.make_continuous, (q * np.where(np.arange(200) % 7 < 3, -1.0, 1.0)[:, None, None],)),
+        (quat.make_continuous, (np.swapaxes(-q, 0, 1), 1)),
     ]
     for fn, args in cases:
         got, want = fn(*args), numpy_path(fn, *args)
@@ -125,3 +127,20 @@ def test_two_bone_ik_kernel_equals_the_numpy_path(cmu_clips, numpy_path):
         want = numpy_path(kinematics.two_bone_ik, root, mid, end, target, **kwargs)
         np.testing.assert_allclose(got[0], want[0], atol=1e-12)
         np.testing.assert_allclose(got[1], want[1], atol=1e-12)
+
+
+def test_inertialization_kernel_equals_the_numpy_path(cmu_clips, numpy_path):
+    """A switch between two real takes, with one to three frames before it, one to many after, one
+    duration or one per joint, the measured acceleration or Bollo's."""
+    from motionsplice.method.inertialization import inertialize_rotations
+
+    walk, other = cmu_clips["16_21"].local_rot, cmu_clips["131_01"].local_rot
+    joints = min(walk.shape[1], other.shape[1])
+    for before in (1, 2, 3):
+        for after in (1, 2, 40):
+            for duration in (0.3, np.linspace(0.02, 0.6, joints)):
+                for match in (True, False):
+                    args = (walk[100 - before : 100, :joints], other[200 : 200 + after, :joints], 60.0, duration, match)
+                    got, want = inertialize_rotations(*args), numpy_path(inertialize_rotations, *args)
+                    np.testing.assert_allclose(got[0], want[0], atol=1e-12)
+                    np.testing.assert_allclose(got[1], want[1], atol=1e-12)

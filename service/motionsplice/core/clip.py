@@ -123,7 +123,7 @@ class Clip:
             rot = quat.slerp(self.local_rot[i0], self.local_rot[i1], a)
         else:
             rot = self.local_rot[i0]
-            rot[:, joints] = quat.slerp(self.local_rot[i0][:, joints], self.local_rot[i1][:, joints], a)
+            rot[:, joints] = quat.slerp(rot[:, joints], self.local_rot[:, joints][i1], a)
         lt = None
         if self.local_translation is not None:
             lt = self.local_translation[i0] * (1 - a[..., None]) + self.local_translation[i1] * a[..., None]

@@ -333,11 +333,136 @@ def _two_bone_ik(root, mid, end, target, pole, use_pole, hint, min_inner_rad):  
     return root_delta, mid_delta
 
 
+def _log_relative(q, anchor):  # pragma: no cover - compiled
+    """rotvec(q * anchor^-1) of two (4,) quaternions, as `quat.to_rotvec(quat.mul(q, conj(anchor)))`."""
+    bx, by, bz, bw = -anchor[0], -anchor[1], -anchor[2], anchor[3]
+    ax, ay, az, aw = q[0], q[1], q[2], q[3]
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    w = aw * bw - ax * bx - ay * by - az * bz
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    sin_half = np.sqrt(x * x + y * y + z * z)
+    scale = 2.0 * np.arctan2(sin_half, w) / sin_half if sin_half > 0.0 else 0.0
+    return x * scale, y * scale, z * scale
+
+
+def _inertialize(prev, new, fps, durations, match_acceleration, eps):  # pragma: no cover - compiled
+    """As `inertialization.inertialize_rotations` (rotation_offsets, transition_time_s,
+    decay_coefficients and decay, joint by joint): (F, J, 4) rotations and (J,) t1."""
+    frames, joints = new.shape[0], new.shape[1]
+    count = prev.shape[0]
+    out = new.copy()
+    t1_out = np.empty(joints)
+    r0, w0, a0 = np.empty(3), np.empty(3), np.empty(3)
+    c1, c2, d1, d2 = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
+    coefficients = np.empty((6, 3))
+    for j in range(joints):
+        last = prev[count - 1, j]
+        c1[:] = 0.0
+        c2[:] = 0.0
+        if count >= 3:  # the quadratic through A's last three frames, about its last
+            u0 = _log_relative(prev[count - 3, j], last)
+            u1 = _log_relative(prev[count - 2, j], last)
+            for i in range(3):
+                c2[i] = 0.5 * (u0[i] - 2.0 * u1[i])
+                c1[i] = c2[i] - u1[i]
+        elif count == 2:
+            u0 = _log_relative(prev[0, j], last)
+            for i in range(3):
+                c1[i] = -u0[i]
+        sx, sy, sz, sw = _from_rotvec(c1[0] + c2[0], c1[1] + c2[1], c1[2] + c2[2])  # A at the switch
+        lx, ly, lz, lw = last[0], last[1], last[2], last[3]
+        at_switch = np.array(
+            [
+                sw * lx + sx * lw + sy * lz - sz * ly,
+                sw * ly - sx * lz + sy * lw + sz * lx,
+                sw * lz + sx * ly - sy * lx + sz * lw,
+                sw * lw - sx * lx - sy * ly - sz * lz,
+            ]
+        )
+        d1[:] = 0.0
+        d2[:] = 0.0
+        if frames >= 3:  # B's quadratic through its first three frames
+            b1 = _log_relative(new[1, j], new[0, j])
+            b2 = _log_relative(new[2, j], new[0, j])
+            for i in range(3):
+                d2[i] = 0.5 * (b2[i] - 2.0 * b1[i])
+                d1[i] = b1[i] - d2[i]
+        elif frames == 2:
+            b1 = _log_relative(new[1, j], new[0, j])
+            for i in range(3):
+                d1[i] = b1[i]
+        offset = _log_relative(at_switch, new[0, j])
+        for i in range(3):
+            r0[i] = offset[i]
+            w0[i] = (c1[i] + 2.0 * c2[i]) * fps - d1[i] * fps
+            a0[i] = 2.0 * c2[i] * fps**2 - 2.0 * d2[i] * fps**2
+        angle = np.sqrt(r0[0] ** 2 + r0[1] ** 2 + r0[2] ** 2)
+        along = 0.0
+        if angle > eps:
+            along = (w0[0] * r0[0] + w0[1] * r0[1] + w0[2] * r0[2]) / max(angle, eps)
+        t1 = durations[j]
+        if angle * along < 0:  # heading home fast enough to overshoot: Bollo's t1 <= -5 x0 / v0
+            t1 = min(t1, -5.0 * angle / along)
+        t1 = max(t1, eps)
+        t1_out[j] = t1
+        if not match_acceleration:
+            for i in range(3):
+                a0[i] = (-8.0 * w0[i] * t1 - 20.0 * r0[i]) / t1**2
+        t1c = max(t1, eps)
+        for i in range(3):
+            x0, v0, acc = r0[i], w0[i], a0[i]
+            coefficients[0, i] = x0
+            coefficients[1, i] = v0
+            coefficients[2, i] = 0.5 * acc
+            coefficients[3, i] = -(3 * acc * t1c**2 + 12 * v0 * t1c + 20 * x0) / (2 * t1c**3)
+            coefficients[4, i] = (3 * acc * t1c**2 + 16 * v0 * t1c + 30 * x0) / (2 * t1c**4)
+            coefficients[5, i] = -(acc * t1c**2 + 6 * v0 * t1c + 12 * x0) / (2 * t1c**5)
+        for f in range(frames):
+            t = f / fps
+            if not t < t1:
+                break  # B itself from here on (out is its copy)
+            x = np.empty(3)
+            for i in range(3):
+                k = coefficients[:, i]
+                x[i] = k[0] + t * (k[1] + t * (k[2] + t * (k[3] + t * (k[4] + t * k[5]))))
+            qx, qy, qz, qw = _from_rotvec(x[0], x[1], x[2])
+            bx, by, bz, bw = new[f, j, 0], new[f, j, 1], new[f, j, 2], new[f, j, 3]
+            out[f, j, 0] = qw * bx + qx * bw + qy * bz - qz * by
+            out[f, j, 1] = qw * by - qx * bz + qy * bw + qz * bx
+            out[f, j, 2] = qw * bz + qx * by - qy * bx + qz * bw
+            out[f, j, 3] = qw * bw - qx * bx - qy * by - qz * bz
+    return out, t1_out
+
+
+def _make_continuous(q):  # pragma: no cover - compiled
+    """(F, N, 4) with each quaternion's sign flipped wherever it lies in the other hemisphere
+    from the one before it (as flipped), as `quat.make_continuous` along axis 0."""
+    out = q.copy()
+    for n in range(q.shape[1]):
+        sign = 1.0
+        for f in range(1, q.shape[0]):
+            dot = q[f, n, 0] * q[f - 1, n, 0] + q[f, n, 1] * q[f - 1, n, 1]
+            dot += q[f, n, 2] * q[f - 1, n, 2] + q[f, n, 3] * q[f - 1, n, 3]
+            if dot < 0:
+                sign = -sign
+            if sign < 0:
+                for i in range(4):
+                    out[f, n, i] = -q[f, n, i]
+    return out
+
+
 forward_kinematics_kernel = _compiled(_forward_kinematics)
 weighted_average_kernel = _compiled(_weighted_average)
-if ENABLED:  # the helpers first: the IK kernel calls them compiled
-    _from_rotvec, _rotate, _rotation_between = (_compiled(f) for f in (_from_rotvec, _rotate, _rotation_between))
+if ENABLED:  # the helpers first: the kernels below call them compiled
+    _from_rotvec, _rotate, _rotation_between, _log_relative = (
+        _compiled(f) for f in (_from_rotvec, _rotate, _rotation_between, _log_relative)
+    )
 two_bone_ik_kernel = _compiled(_two_bone_ik)
+inertialize_kernel = _compiled(_inertialize)
+make_continuous_kernel = _compiled(_make_continuous)
 
 
 def warm() -> None:
@@ -352,3 +477,5 @@ def warm() -> None:
     quat_to_rotvec(quat_from_rotvec(np.zeros(3), rot[0, 0]), np.zeros(3))
     limb = [np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, -0.3, 0.0]]), np.array([[0.0, -0.5, 0.1]])]
     two_bone_ik_kernel(*limb, limb[2], limb[2], True, limb[2], 0.0)
+    inertialize_kernel(rot, rot, 60.0, np.ones(2), True, 1e-12)
+    make_continuous_kernel(rot)

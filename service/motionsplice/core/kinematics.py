@@ -101,9 +101,10 @@ def forward_kinematics(
     """
     if kernels.ENABLED:  # one compiled call (core/kernels.py), same formulas as the rows below
         frames = local_rot.shape[0]
+        root_pos = np.asarray(root_pos, dtype=float)
         pos, rot = kernels.forward_kinematics_kernel(
             np.asarray(parents, dtype=np.int64),
-            np.ascontiguousarray(np.broadcast_to(root_pos, (frames, 3)), dtype=float),
+            np.ascontiguousarray(root_pos if root_pos.shape == (frames, 3) else np.broadcast_to(root_pos, (frames, 3))),
             np.ascontiguousarray(local_rot, dtype=float),
             np.ascontiguousarray(offsets if offsets.ndim == 3 else offsets[None], dtype=float),
         )

@@ -89,7 +89,11 @@ def align_hemisphere(q: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
     """Remove sign flips along a time axis so consecutive quaternions are in one hemisphere."""
-    q = np.moveaxis(np.array(q, dtype=float), axis, 0)
+    q = np.moveaxis(np.asarray(q, dtype=float), axis, 0)
+    if kernels.ENABLED and q.ndim >= 2:  # a copy, flipped in one compiled pass
+        flat = kernels.make_continuous_kernel(np.ascontiguousarray(q).reshape(len(q), -1, 4))
+        return np.moveaxis(flat.reshape(q.shape), 0, axis)
+    q = q.copy()
     dots = np.sum(q[1:] * q[:-1], axis=-1)
     flips = np.cumsum(dots < 0, axis=0) % 2
     q[1:] = np.where(flips[..., None] == 1, -q[1:], q[1:])

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from motionsplice.core import quat
+from motionsplice.core import kernels, quat
 
 _EPS = 1e-12
 
@@ -126,6 +126,12 @@ def inertialize_rotations(
     Bollo's a0 = (-8 v0 t1 - 20 x0) / t1^2 (smaller peak speed, a kink in acceleration).
     """
     new = np.asarray(new, dtype=float)
+    if kernels.ENABLED and new.ndim == 3:  # the same steps joint by joint, in one compiled call
+        durations = np.ascontiguousarray(np.broadcast_to(np.asarray(duration_s, dtype=float), new.shape[1:2]))
+        return kernels.inertialize_kernel(
+            np.ascontiguousarray(prev, dtype=float), np.ascontiguousarray(new), float(fps), durations,
+            bool(match_acceleration), _EPS,
+        )  # fmt: skip
     r0, w0, alpha0 = rotation_offsets(prev, new, fps)
     angle = np.linalg.norm(r0, axis=-1)
     axis = np.where(angle[:, None] > _EPS, r0 / np.maximum(angle, _EPS)[:, None], 0.0)

@@ -233,7 +233,7 @@ def blend_clip(
     else:
         joints = np.asarray(joints, dtype=np.int64)
         rot = stack.local_rot[int(np.argmax(w))].copy()
-        rot[:, joints] = blend_rotations(stack.local_rot[active][:, :, joints], w[active])
+        rot[:, joints] = blend_rotations(np.take(stack.local_rot[active], joints, axis=2), w[active])
     rot = quat.make_continuous(rot, axis=0)
     clip = Clip(stack.skeleton, root, rot, stack.fps)
     if source is None:
