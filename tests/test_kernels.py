@@ -122,7 +122,14 @@ def test_two_bone_ik_kernel_equals_the_numpy_path(cmu_clips, numpy_path):
     end = end.copy()
     end[10:15] = mid[10:15] + (mid[10:15] - root[10:15])  # straight
     pole = np.broadcast_to([0.0, 0.0, 1.0], root.shape)
-    for kwargs in ({}, {"pole": pole, "min_inner_rad": 0.4}, {"bend_axis_hint": np.array([0.0, 1.0, 0.0])}):
+    cases = (
+        {},
+        {"pole": pole, "min_inner_rad": 0.4},  # one pole per limb
+        {"pole": np.array([0.3, 0.0, 1.0])},  # one for all
+        {"bend_axis_hint": np.array([0.0, 1.0, 0.0])},
+        {"bend_axis_hint": np.tile([0.0, 0.6, 0.8], (len(root), 1))},
+    )
+    for kwargs in cases:
         got = kinematics.two_bone_ik(root, mid, end, target, **kwargs)
         want = numpy_path(kinematics.two_bone_ik, root, mid, end, target, **kwargs)
         np.testing.assert_allclose(got[0], want[0], atol=1e-12)

@@ -274,8 +274,8 @@ def _rotation_between(ax, ay, az, bx, by, bz):  # pragma: no cover - compiled
 
 
 def _two_bone_ik(root, mid, end, target, pole, use_pole, hint, min_inner_rad):  # pragma: no cover
-    """As `kinematics.two_bone_ik` for (N, 3) points (pole (N, 3) where use_pole; hint (N, 3)):
-    (N, 4) root and mid deltas."""
+    """As `kinematics.two_bone_ik` for (N, 3) points (pole, where use_pole, and hint: (N, 3), or
+    (1, 3) for one all share): (N, 4) root and mid deltas."""
     count = root.shape[0]
     root_delta = np.empty((count, 4))
     mid_delta = np.empty((count, 4))
@@ -295,8 +295,9 @@ def _two_bone_ik(root, mid, end, target, pole, use_pole, hint, min_inner_rad):  
         ax, ay, az = ty * dz - tz * dy, tz * dx - tx * dz, tx * dy - ty * dx
         if np.sqrt(ax * ax + ay * ay + az * az) < 1e-9 * upper * lower:  # straight: bend about the hint
             ux, uy, uz = tx / upper, ty / upper, tz / upper
-            along = hint[n, 0] * ux + hint[n, 1] * uy + hint[n, 2] * uz
-            ax, ay, az = hint[n, 0] - along * ux, hint[n, 1] - along * uy, hint[n, 2] - along * uz
+            h = hint[n if hint.shape[0] > 1 else 0]
+            along = h[0] * ux + h[1] * uy + h[2] * uz
+            ax, ay, az = h[0] - along * ux, h[1] - along * uy, h[2] - along * uz
             if np.sqrt(ax * ax + ay * ay + az * az) < 1e-9:  # u x (0, 0, 1)
                 ax, ay, az = uy, -ux, 0.0
         norm = np.sqrt(ax * ax + ay * ay + az * az)
@@ -314,7 +315,8 @@ def _two_bone_ik(root, mid, end, target, pole, use_pole, hint, min_inner_rad):  
             bx, by, bz = _rotate(qx, qy, qz, qw, mx - rx, my - ry, mz - rz)
             along = bx * lx + by * ly + bz * lz
             hx, hy, hz = bx - along * lx, by - along * ly, bz - along * lz
-            px, py, pz = pole[n, 0], pole[n, 1], pole[n, 2]
+            k = n if pole.shape[0] > 1 else 0
+            px, py, pz = pole[k, 0], pole[k, 1], pole[k, 2]
             along = px * lx + py * ly + pz * lz
             wx, wy, wz = px - along * lx, py - along * ly, pz - along * lz
             angle = 0.0

@@ -251,6 +251,9 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return quat.from_rotvec(unit * np.arctan2(s, c))
 
 
+_DEFAULT_BEND_AXIS = np.array([[1.0, 0.0, 0.0]])  # where a straight limb bends, without a hint
+
+
 def two_bone_ik(
     root: np.ndarray,
     mid: np.ndarray,
@@ -273,11 +276,17 @@ def two_bone_ik(
     root, mid, end, target = (np.asarray(v, dtype=float) for v in (root, mid, end, target))
     if kernels.ENABLED:  # the same steps point by point, in one compiled call
         shape = np.broadcast_shapes(root.shape, mid.shape, end.shape, target.shape)
-        flat = [np.ascontiguousarray(np.broadcast_to(v, shape).reshape(-1, 3)) for v in (root, mid, end, target)]
-        pole_flat = flat[0] if pole is None else np.ascontiguousarray(np.broadcast_to(pole, shape).reshape(-1, 3))
-        hint = [1.0, 0.0, 0.0] if bend_axis_hint is None else bend_axis_hint
-        hint_flat = np.ascontiguousarray(np.broadcast_to(np.asarray(hint, dtype=float), shape).reshape(-1, 3))
-        d_root, d_mid = kernels.two_bone_ik_kernel(*flat, pole_flat, pole is not None, hint_flat, float(min_inner_rad))
+
+        def rows(v, shared: bool = False) -> np.ndarray:  # (N, 3), or (1, 3) for one vector all share
+            v = np.asarray(v, dtype=float)
+            if shared and v.ndim == 1:
+                return v.reshape(1, 3)
+            return np.ascontiguousarray(v if v.shape == shape else np.broadcast_to(v, shape)).reshape(-1, 3)
+
+        hint = _DEFAULT_BEND_AXIS if bend_axis_hint is None else rows(bend_axis_hint, shared=True)
+        points = [rows(v) for v in (root, mid, end, target)]
+        pole_rows = hint if pole is None else rows(pole, shared=True)
+        d_root, d_mid = kernels.two_bone_ik_kernel(*points, pole_rows, pole is not None, hint, float(min_inner_rad))
         return d_root.reshape(*shape[:-1], 4), d_mid.reshape(*shape[:-1], 4)
     upper = np.linalg.norm(mid - root, axis=-1)
     lower = np.linalg.norm(end - mid, axis=-1)

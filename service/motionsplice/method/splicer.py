@@ -1169,12 +1169,8 @@ class Splicer:
             if additive:
                 turn = pelvis_turn(out[..., 0, :].reshape(n, 4), reference[..., 0, :].reshape(n, 4))
                 both = layered(turn[:, None], their_turn, slice(base_slot, base_slot + 1))[:, 0]
-                trunk_rot[:, base_slot] = carry_pelvis_turn(
-                    np.broadcast_to(root_rot, (n, 4)),
-                    np.broadcast_to(quat.IDENTITY, (n, 4)),
-                    both,
-                    trunk_rot[:, base_slot],
-                )
+                # the pelvis and the (identity) heading broadcast against the n poses
+                trunk_rot[:, base_slot] = carry_pelvis_turn(root_rot, quat.IDENTITY, both, trunk_rot[:, base_slot])
             out[..., trunk, :] = trunk_rot.reshape(*lead, len(trunk), 4)
             if additive:  # the arm attached so it points as in its capture (as `_compose` does)
                 flat = out.reshape(n, skeleton.num_joints, 4)
@@ -1368,15 +1364,18 @@ class Splicer:
         gap_frames = np.array(sorted({f for edge in edges.values() for e in edge for f in self._gap_frames(loco, e)}))
         at_gaps = dict(zip(gap_frames.tolist(), self._compose_at(base, tracks, actives, gap_frames), strict=True))
         transitions: dict[str, Transition] = {}
-        for hand, (enter, exit_) in edges.items():
+        arms = {hand: np.asarray(self.partition.arm(hand), dtype=np.int64) for hand in edges}
+        gaps = self._arm_gaps(
+            loco, at_gaps, [(edge, arms[hand], tracks[hand].effector) for hand in edges for edge in edges[hand]]
+        )
+        for slot, (hand, (enter, exit_)) in enumerate(edges.items()):
             track = tracks[hand]
-            arm = np.asarray(self.partition.arm(hand), dtype=np.int64)
+            enter_gap, exit_gap = gaps[2 * slot], gaps[2 * slot + 1]
             # an entry overlaps the action's own start, which takes up the velocity gap: distance only
-            enter_gap = self._arm_gap(loco, at_gaps, enter, arm, track.effector)[0]
-            enter_s = self._transition_s(enter_gap, 0.0, track.pace_mps)
+            enter_s = self._transition_s(enter_gap[0], 0.0, track.pace_mps)
             # the offset is gone by the time the hand arrives: half the entry runs before the motion
             enter_s = max(min(enter_s, 2.0 * track.reach_s), TRANSITION_MIN_S)
-            exit_s = self._transition_s(*self._arm_gap(loco, at_gaps, exit_, arm, track.effector), track.pace_mps)
+            exit_s = self._transition_s(*exit_gap, track.pace_mps)
             prep = min(round(0.5 * enter_s * loco.fps), enter)
             transitions[hand] = Transition(enter - prep, exit_, enter_s, exit_s)
         raw = self._compose(base, tracks, self._held_actives(tracks, edges, transitions))
@@ -1670,30 +1669,42 @@ class Splicer:
 
     @staticmethod
     def _gap_frames(loco: Clip, frame: int) -> tuple[int, int]:
-        """The two frames `_arm_gap` compares at a frame: it and the one before (inside the clip)."""
+        """The two frames `_arm_gaps` compares at a frame: it and the one before (inside the clip)."""
         frame = int(np.clip(frame, 1, loco.num_frames - 1))
         return frame - 1, frame
 
     @classmethod
-    def _arm_gap(
-        cls, loco: Clip, composed: dict[int, np.ndarray], frame: int, arm: np.ndarray, effector: Effector
-    ) -> tuple[float, float]:
-        """(distance m, speed difference m/s) of the effector between the locomotion's arm and the
-        action's (`composed`: frame -> (J, 4) composed pose, at least at `_gap_frames`) at a frame:
-        what a transition there has to close."""
-        before, frame = cls._gap_frames(loco, frame)
-        plain = loco.slice(before, frame + 1)
-        acting = plain.local_rot.copy()
-        acting[:, arm] = np.stack([composed[before][arm], composed[frame][arm]])
-        # both poses in one FK call (frames are independent): plain's two frames, then acting's
-        lt = plain.local_translation
-        both = plain.with_(
-            root_pos=np.tile(plain.root_pos, (2, 1)),
-            local_rot=np.concatenate([plain.local_rot, acting]),
-            local_translation=None if lt is None else np.tile(lt, (2, 1, 1)),
+    def _arm_gaps(
+        cls, loco: Clip, composed: dict[int, np.ndarray], asks: list[tuple[int, np.ndarray, Effector]]
+    ) -> list[tuple[float, float]]:
+        """For each (frame, arm joints, effector): (distance m, speed difference m/s) of the
+        effector between the locomotion's arm and the action's (`composed`: frame -> (J, 4)
+        composed pose, at least at `_gap_frames`) at that frame: what a transition there has to
+        close. One FK for all: the locomotion's two frames and the acting ones, ask by ask."""
+        picks, poses = [], []
+        for frame, arm, _ in asks:
+            before, frame = cls._gap_frames(loco, frame)
+            plain = loco.local_rot[before : frame + 1]
+            acting = plain.copy()
+            acting[:, arm] = np.stack([composed[before][arm], composed[frame][arm]])
+            picks.append(np.r_[before, frame, before, frame])
+            poses += [plain, acting]
+        frames = np.concatenate(picks)
+        lt = loco.local_translation
+        both = loco.with_(
+            root_pos=loco.root_pos[frames],
+            local_rot=np.concatenate(poses),
+            local_translation=None if lt is None else lt[frames],
         )
-        a, b = np.split(effector.of_clip(both), 2)
-        return float(np.linalg.norm(a[1] - b[1])), float(np.linalg.norm(np.diff(a - b, axis=0)) * loco.fps)
+        joints = sorted({effector.joint for _, _, effector in asks})
+        pos, rot = both.joint_transforms(joints)
+        gaps = []
+        for slot, (_, _, effector) in enumerate(asks):
+            rows, column = slice(4 * slot, 4 * slot + 4), joints.index(effector.joint)
+            points = pos[rows, column] + quat.rotate(rot[rows, column], effector.offset_m)
+            a, b = points[:2], points[2:]  # the locomotion's arm, the action's
+            gaps.append((float(np.linalg.norm(a[1] - b[1])), float(np.linalg.norm(np.diff(a - b, axis=0)) * loco.fps)))
+        return gaps
 
     def _layered_turn(
         self,
