@@ -18,7 +18,8 @@ targets are counted, not splices.
 
 Each case runs once to warm caches (placed locomotion, height views), then `--runs` times;
 we report the median wall time and CPU time (time.process_time: steadier on a shared busy
-machine), the median per-stage split from the report's timing_ms (time_alignment, layered,
+machine; BLAS pinned to one thread, as the server runs, so no idle helper thread's spinning
+counts), the median per-stage split from the report's timing_ms (time_alignment, layered,
 blending; "other" = placement, composition, touch-up bookkeeping, report), and the share of
 each of the three paper stages (the paper: 12% / 52% / 36%). Goal (issue 15): walk_both in 10 ms.
 
@@ -53,6 +54,7 @@ from motionsplice.data.builtin.database import build_builtin_database
 from motionsplice.errors import UnreachableTargetError
 from motionsplice.method.request import Character
 from motionsplice.method.splicer import HandTask, Splicer, SpliceRequest
+from motionsplice.server.blas import pin_blas_threads
 
 ROOT = Path(__file__).resolve().parents[1]
 GOAL_MS = 10.0  # issue 15: a splice inside a game frame or two
@@ -310,6 +312,9 @@ def main() -> None:
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--profile", action="store_true", help="only cProfile 10 walk_both splices: top 15 by own time")
     args = parser.parse_args()
+    # one BLAS thread per process, as the server runs (MOTIONSPLICE_BLAS_THREADS): OpenBLAS's idle
+    # helper threads spin, and their CPU time would count as the splice's (the workers inherit it)
+    pin_blas_threads(1)
     if args.worker:
         _worker(args.runs, args.heights)
         return

@@ -14,8 +14,9 @@ services:
       MOTIONSPLICE_API_KEY: ${MOTIONSPLICE_API_KEY:-}  # empty: no key
       # Only nginx reaches the replicas (no published ports): its X-Forwarded-For names the client.
       MOTIONSPLICE_FORWARDED_ALLOW_IPS: "*"
-      # 1 worker: ~270 MB idle + ~12 MB per open 60 s stream (bench/stream_memory.py); 48 streams fit 1g.
-      MOTIONSPLICE_MAX_STREAMS: "48"
+      # 1 worker: ~360 MB idle + ~12 MB per open 60 s stream (bench/stream_memory.py); 44 streams fit 1g
+      # with 15% to spare (48 measured 924 MB).
+      MOTIONSPLICE_MAX_STREAMS: "44"
     deploy:
       replicas: 3
       resources:

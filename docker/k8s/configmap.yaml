@@ -6,10 +6,11 @@ metadata:
     app.kubernetes.io/name: motionsplice
 data:
   MOTIONSPLICE_LOG_LEVEL: "info"
-  # Per worker process. Measured (bench/stream_memory.py): a worker idles at ~270 MB with its
-  # compute workers and each open 60 s stream adds ~12 MB (frames plus its cached splice).
-  # 2 workers x (270 + 48 x 12) MB = 1.7 GB: within 85% of the Deployment's 2Gi limit. Raise both together.
-  MOTIONSPLICE_MAX_STREAMS: "48"
+  # Per worker process. Measured (bench/stream_memory.py): a worker idles at ~360 MB with its
+  # compute workers (~90 MB of it numba's compiled kernels) and each open 60 s stream adds ~12 MB
+  # (frames plus its cached splice). 2 workers x (360 + 44 x 12) MB = 1.8 GB: within 85% of the
+  # Deployment's 2Gi limit. Raise both together.
+  MOTIONSPLICE_MAX_STREAMS: "44"
   # Behind an Ingress (or a Service that rewrites client addresses) every connection comes from a
   # few proxy addresses: no per-address connection cap here; cap clients at the Ingress instead.
   MOTIONSPLICE_MAX_CONNECTIONS_PER_CLIENT: "0"

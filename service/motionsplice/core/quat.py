@@ -170,7 +170,8 @@ def _markley_power(q: np.ndarray, w: np.ndarray) -> np.ndarray:
     converged (examples nearly opposite with nearly equal weights: a close second eigenvalue),
     the mean is `weighted_average_eigh`'s."""
     columns = np.moveaxis(q, 0, -1)  # (..., 4, K)
-    m = (columns * w) @ np.swapaxes(columns, -1, -2)  # (..., 4, 4), eigenvalues in [0, 1]
+    # (..., 4, 4): eigenvalues in [0, 1], the largest >= 1/4, so M^16 neither overflows nor vanishes
+    m = (columns * w) @ np.swapaxes(columns, -1, -2)
     mean = (m @ q[int(np.argmax(w)), ..., None])[..., 0]
     power = m
     for _ in range(SQUARINGS):
