@@ -25,11 +25,11 @@ COPY --from=viewer /viewer /opt/motionsplice/viewer
 RUN useradd --system --uid 10001 --home-dir /nonexistent --shell /usr/sbin/nologin motionsplice \
     && mkdir -p /opt/motionsplice \
     # Bake the deterministic built-in database once, so replicas start without generating it,
-    # and compile the kernels into numba's cache (which numba wants writable: the service's own).
+    # and compile the kernels into numba's cache (read-only at run time: each process copies it
+    # to /tmp before numba loads it, core/kernels.py `usable_cache_dir`).
     && motionsplice bake /opt/motionsplice/builtin.npz \
     && python -c "from motionsplice.core import kernels; assert kernels.ENABLED; kernels.warm()" \
-    && chown -R root:root /opt/motionsplice && chmod -R a+rX /opt/motionsplice \
-    && chown -R motionsplice /opt/motionsplice/numba-cache
+    && chown -R root:root /opt/motionsplice && chmod -R a+rX /opt/motionsplice
 USER motionsplice
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=20s --retries=3 \

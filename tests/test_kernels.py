@@ -9,6 +9,7 @@ test_golden.py (`test_golden_splices_without_the_compiled_kernels`).
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -151,3 +152,23 @@ def test_inertialization_kernel_equals_the_numpy_path(cmu_clips, numpy_path):
                     got, want = inertialize_rotations(*args), numpy_path(inertialize_rotations, *args)
                     np.testing.assert_allclose(got[0], want[0], atol=1e-12)
                     np.testing.assert_allclose(got[1], want[1], atol=1e-12)
+
+
+def test_a_read_only_numba_cache_is_copied_where_numba_can_write(tmp_path):
+    """The image's baked cache under a read-only root filesystem: numba would refuse it (it caches
+    only where it can write) and compile every kernel again, about 8 s a process."""
+    baked = tmp_path / "baked"
+    (baked / "core_0123").mkdir(parents=True)  # numba keeps a folder per source folder
+    (baked / "core_0123" / "kernels.nbi").write_bytes(b"index")
+    for path in (baked / "core_0123" / "kernels.nbi", baked / "core_0123", baked):
+        path.chmod(0o555 if path.is_dir() else 0o444)  # as the image has it
+    environ = {"NUMBA_CACHE_DIR": str(baked)}
+    copy = kernels.usable_cache_dir(environ, writable=lambda path: False)
+    assert copy is not None and environ["NUMBA_CACHE_DIR"] == copy != str(baked)
+    assert (Path(copy) / "core_0123" / "kernels.nbi").read_bytes() == b"index"
+    for path in (Path(copy), Path(copy) / "core_0123", Path(copy) / "core_0123" / "kernels.nbi"):
+        assert path.stat().st_mode & 0o200, f"{path} is not writable: numba would not use it"
+    writable = {"NUMBA_CACHE_DIR": str(baked)}
+    assert kernels.usable_cache_dir(writable, writable=lambda path: True) is None
+    assert writable["NUMBA_CACHE_DIR"] == str(baked)
+    assert kernels.usable_cache_dir({}) is None

@@ -12,20 +12,51 @@ numba is an optional extra (`pip install 'motionsplice[fast]'`): without it, or 
 MOTIONSPLICE_KERNELS=numpy in the environment, `ENABLED` is False and the callers keep their
 numpy paths, which the tests check the kernels against. Compiled code is cached on disk (in
 NUMBA_CACHE_DIR if set, else beside this file or in numba's user cache; numba needs the
-directory writable), so a process loads it in a fraction of a second after the first compile
+directory writable: a read-only NUMBA_CACHE_DIR is copied to a temporary one, see
+`usable_cache_dir`), so a process loads it in a fraction of a second after the first compile
 (about 8 s, once per install); `warm()` compiles or loads every kernel up front (a server does so
 before it forks its compute workers).
 """
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
+from collections.abc import Callable, MutableMapping
 
 import numpy as np
+
+
+def usable_cache_dir(
+    environ: MutableMapping[str, str] = os.environ, writable: Callable[[str], bool] = lambda p: os.access(p, os.W_OK)
+) -> str | None:
+    """numba caches only in a directory it can write to, and reads NUMBA_CACHE_DIR when it is
+    imported: a read-only one (the image's baked cache under a read-only root filesystem) is
+    copied to a fresh temporary directory first, which NUMBA_CACHE_DIR then names, so its
+    compiled kernels load instead of compiling again. Returns the copy (None: nothing to do)."""
+    baked = environ.get("NUMBA_CACHE_DIR")
+    if not baked or not os.path.isdir(baked) or writable(baked):
+        return None
+    try:
+        copy = tempfile.mkdtemp(prefix="motionsplice-numba-")
+        for folder, _, files in os.walk(baked):  # contents only: the copy must not be read-only too
+            target = os.path.join(copy, os.path.relpath(folder, baked))
+            os.makedirs(target, exist_ok=True)
+            for name in files:
+                shutil.copyfile(os.path.join(folder, name), os.path.join(target, name))
+    except OSError:  # no writable temporary directory either: numba compiles in memory (`_cached`)
+        return None
+    atexit.register(shutil.rmtree, copy, True)
+    environ["NUMBA_CACHE_DIR"] = copy
+    return copy
+
 
 try:  # pragma: no cover - which branch runs depends on the install
     if os.environ.get("MOTIONSPLICE_KERNELS", "").strip().lower() == "numpy":
         raise ImportError("MOTIONSPLICE_KERNELS=numpy")
+    usable_cache_dir()
     from numba import guvectorize, njit
 except ImportError:  # pragma: no cover
     guvectorize = njit = None
