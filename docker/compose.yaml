@@ -14,9 +14,9 @@ services:
       MOTIONSPLICE_API_KEY: ${MOTIONSPLICE_API_KEY:-}  # empty: no key
       # Only nginx reaches the replicas (no published ports): its X-Forwarded-For names the client.
       MOTIONSPLICE_FORWARDED_ALLOW_IPS: "*"
-      # 1 worker: ~360 MB idle + ~12 MB per open 60 s stream (bench/stream_memory.py); 44 streams fit 1g
-      # with 15% to spare (48 measured 924 MB).
-      MOTIONSPLICE_MAX_STREAMS: "44"
+      # 1 worker: ~360 MiB idle + ~11.7 MiB per open 60 s stream (bench/stream_memory.py): 42 streams
+      # fill 83% of 1g (48 measured 924 MiB).
+      MOTIONSPLICE_MAX_STREAMS: "42"
     deploy:
       replicas: 3
       resources:

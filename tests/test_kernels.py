@@ -39,9 +39,32 @@ def test_the_development_install_has_the_kernels():
 
 
 @pytest.fixture(autouse=True)
-def _kernels_on():
-    if not kernels.ENABLED:
+def _kernels_on(request):
+    if not kernels.ENABLED and request.node.name != "test_the_development_install_has_the_kernels":
         pytest.skip("no compiled kernels in this environment")
+
+
+def test_splices_call_each_kernel_with_the_one_signature_warm_loads():
+    """A kernel called with a new argument type (a read-only view is one) compiles again, for
+    seconds, in the middle of a request: every wrapper passes writeable contiguous arrays."""
+    from motionsplice.data.builtin.database import build_builtin_database
+    from motionsplice.method.request import request_from_json
+    from motionsplice.method.splicer import Splicer
+
+    kernels.warm()
+    dispatchers = {name: getattr(kernels, name) for name in dir(kernels) if name.endswith("_kernel")}
+    assert len(dispatchers) == 5
+    splicer = Splicer(build_builtin_database())
+    for body in (
+        {"locomotion": "walk", "left": {"action": "reach", "target": [0.6, 1.35, 2.0]}, "right": {"action": "drink"}},
+        {"locomotion": "run", "left": {"action": "reach", "target": [0.5, 1.3, 6.0]}},
+        {"locomotion": "idle", "right": {"action": "punch"}, "character": {"height_m": 1.6}},
+    ):
+        request = request_from_json({**body, "on_unreachable": "clamp"})
+        result = splicer.splice(request)
+        splicer.resplice(request, result, 60, "left", [0.55, 1.25, 2.6])
+    signatures = {name: len(d.signatures) for name, d in dispatchers.items()}
+    assert signatures == dict.fromkeys(dispatchers, 1), signatures
 
 
 def test_forward_kinematics_equals_the_numpy_paths(cmu_clips, numpy_path):
@@ -172,3 +195,25 @@ def test_a_read_only_numba_cache_is_copied_where_numba_can_write(tmp_path):
     assert kernels.usable_cache_dir(writable, writable=lambda path: True) is None
     assert writable["NUMBA_CACHE_DIR"] == str(baked)
     assert kernels.usable_cache_dir({}) is None
+
+
+def test_the_kernel_paths_refuse_shapes_numpy_would_refuse():
+    """A compiled kernel takes its arrays' sizes on trust (it would read past them): the wrappers
+    raise where the numpy paths raise, and where those misread quietly (a quaternion rotating a
+    quaternion, fewer parents than joints)."""
+    q, v = np.tile([0.0, 0.0, 0.0, 1.0], (5, 1)), np.zeros((5, 3))
+    for call in (
+        lambda: quat.mul(q, v),
+        lambda: quat.rotate(v, v),
+        lambda: quat.rotate(q, q),
+        lambda: quat.slerp(q[0], q, np.linspace(0, 1, 5)),
+        lambda: quat.weighted_average(q[:, None], np.ones(3)),
+        lambda: quat.to_rotvec(v),
+        lambda: quat.from_rotvec(q),
+        lambda: kinematics.two_bone_ik(q, q, q, q),
+        lambda: kinematics.forward_kinematics(np.array([-1, 0]), v, q[:, None].repeat(3, axis=1), np.zeros((3, 3))),
+        lambda: kinematics.forward_kinematics(np.array([-1, 0]), v, q[:, None].repeat(2, axis=1), np.zeros((2, 2, 3))),
+    ):
+        with pytest.raises(ValueError):
+            call()
+    assert quat.make_continuous(np.zeros((0, 3, 4))).shape == (0, 3, 4)

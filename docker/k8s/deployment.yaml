@@ -68,7 +68,7 @@ spec:
               memory: "1Gi"
             limits:
               cpu: "2"
-              memory: "2Gi"  # 2 workers at MOTIONSPLICE_MAX_STREAMS=44 each: see configmap.yaml
+              memory: "2Gi"  # 2 workers at MOTIONSPLICE_MAX_STREAMS=42 each: see configmap.yaml
           securityContext:
             allowPrivilegeEscalation: false
             readOnlyRootFilesystem: true

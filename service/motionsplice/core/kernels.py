@@ -4,9 +4,10 @@ A splice is a few thousand numpy calls on small arrays: forward kinematics over 
 eight joints is eight levels of thirty elementwise calls, and numpy's cost per call, not the
 arithmetic, is the time (175 us for a 4-frame chain; the kernel takes 3 us). The kernels here
 compute what `kinematics.forward_kinematics`, `kinematics.two_bone_ik`, `quat.weighted_average`,
-`quat.mul`, `rotate`, `slerp`, `from_rotvec` and `to_rotvec` compute, with the same formulas, in
-one call each; those functions call them (their inputs as the numpy paths take them: quaternions
-(..., 4), vectors (..., 3)).
+`quat.mul`, `rotate`, `slerp`, `from_rotvec`, `to_rotvec`, `make_continuous` and
+`inertialization.inertialize_rotations` compute, with the same formulas, in one call each; those
+functions call them (their inputs as the numpy paths take them, checked there: a kernel takes
+its arrays' sizes on trust).
 
 numba is an optional extra (`pip install 'motionsplice[fast]'`): without it, or with
 MOTIONSPLICE_KERNELS=numpy in the environment, `ENABLED` is False and the callers keep their
@@ -65,12 +66,22 @@ ENABLED = njit is not None
 NAME = "numba" if ENABLED else "numpy"
 
 
+def writable(x, dtype=np.float64) -> np.ndarray:
+    """x as a C-contiguous, writeable array of dtype (copied only where it is not one): numba
+    compiles a kernel again, for seconds, for each new argument type, and a read-only array (a
+    broadcast view, say) is another type. Every wrapper passes its arrays through this, so each
+    kernel has the one signature `warm()` loads."""
+    return np.require(x, dtype, ("C", "W"))
+
+
 def _cached(make):
     """make(cache=True), or where numba finds no writable cache directory (a read-only install
     without NUMBA_CACHE_DIR) make(cache=False): compiled again by every process, but working."""
     try:
         return make(True)
-    except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+    except RuntimeError as e:  # numba: "cannot cache function ...: no locator available for file ..."
+        if "cannot cache" not in str(e):
+            raise
         return make(False)
 
 
@@ -129,11 +140,7 @@ def _forward_kinematics(parents, root_pos, local_rot, offsets):  # pragma: no co
                 pos[f, j, 0], pos[f, j, 1], pos[f, j, 2] = root_pos[f, 0], root_pos[f, 1], root_pos[f, 2]
                 continue
             ax, ay, az, aw = rot[f, p, 0], rot[f, p, 1], rot[f, p, 2], rot[f, p, 3]
-            # Hamilton product parent * local, as quat.mul
-            rot[f, j, 0] = aw * bx + ax * bw + ay * bz - az * by
-            rot[f, j, 1] = aw * by - ax * bz + ay * bw + az * bx
-            rot[f, j, 2] = aw * bz + ax * by - ay * bx + az * bw
-            rot[f, j, 3] = aw * bw - ax * bx - ay * by - az * bz
+            rot[f, j, 0], rot[f, j, 1], rot[f, j, 2], rot[f, j, 3] = _mul(ax, ay, az, aw, bx, by, bz, bw)
             # the offset rotated by the parent's world rotation, as quat.rotate
             vx, vy, vz = offsets[o, j, 0], offsets[o, j, 1], offsets[o, j, 2]
             tx, ty, tz = 2.0 * (ay * vz - az * vy), 2.0 * (az * vx - ax * vz), 2.0 * (ax * vy - ay * vx)
@@ -270,6 +277,16 @@ def quat_slerp(a, b, t, out):  # pragma: no cover - compiled
     out[0], out[1], out[2], out[3] = x / norm, y / norm, z / norm, w / norm
 
 
+def _mul(ax, ay, az, aw, bx, by, bz, bw):  # pragma: no cover - compiled
+    """The Hamilton product a * b, as `quat.mul`, of two quaternions' components."""
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
 def _from_rotvec(x, y, z):  # pragma: no cover - compiled
     angle = np.sqrt(x * x + y * y + z * z)
     scale = 0.5 if angle == 0.0 else np.sin(0.5 * angle) / angle
@@ -355,12 +372,7 @@ def _two_bone_ik(root, mid, end, target, pole, use_pole, hint, min_inner_rad):  
                 cx, cy, cz = hy * wz - hz * wy, hz * wx - hx * wz, hx * wy - hy * wx
                 angle = np.arctan2(cx * lx + cy * ly + cz * lz, hx * wx + hy * wy + hz * wz)
             sx, sy, sz, sw = _from_rotvec(lx * angle, ly * angle, lz * angle)
-            qx, qy, qz, qw = (
-                sw * qx + sx * qw + sy * qz - sz * qy,
-                sw * qy - sx * qz + sy * qw + sz * qx,
-                sw * qz + sx * qy - sy * qx + sz * qw,
-                sw * qw - sx * qx - sy * qy - sz * qz,
-            )
+            qx, qy, qz, qw = _mul(sx, sy, sz, sw, qx, qy, qz, qw)
         root_delta[n, 0], root_delta[n, 1], root_delta[n, 2], root_delta[n, 3] = qx, qy, qz, qw
         mid_delta[n, 0], mid_delta[n, 1], mid_delta[n, 2], mid_delta[n, 3] = mqx, mqy, mqz, mqw
     return root_delta, mid_delta
@@ -368,12 +380,7 @@ def _two_bone_ik(root, mid, end, target, pole, use_pole, hint, min_inner_rad):  
 
 def _log_relative(q, anchor):  # pragma: no cover - compiled
     """rotvec(q * anchor^-1) of two (4,) quaternions, as `quat.to_rotvec(quat.mul(q, conj(anchor)))`."""
-    bx, by, bz, bw = -anchor[0], -anchor[1], -anchor[2], anchor[3]
-    ax, ay, az, aw = q[0], q[1], q[2], q[3]
-    x = aw * bx + ax * bw + ay * bz - az * by
-    y = aw * by - ax * bz + ay * bw + az * bx
-    z = aw * bz + ax * by - ay * bx + az * bw
-    w = aw * bw - ax * bx - ay * by - az * bz
+    x, y, z, w = _mul(q[0], q[1], q[2], q[3], -anchor[0], -anchor[1], -anchor[2], anchor[3])
     if w < 0:
         x, y, z, w = -x, -y, -z, -w
     sin_half = np.sqrt(x * x + y * y + z * z)
@@ -391,6 +398,7 @@ def _inertialize(prev, new, fps, durations, match_acceleration, eps):  # pragma:
     r0, w0, a0 = np.empty(3), np.empty(3), np.empty(3)
     c1, c2, d1, d2 = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
     coefficients = np.empty((6, 3))
+    at_switch = np.empty(4)
     for j in range(joints):
         last = prev[count - 1, j]
         c1[:] = 0.0
@@ -406,14 +414,8 @@ def _inertialize(prev, new, fps, durations, match_acceleration, eps):  # pragma:
             for i in range(3):
                 c1[i] = -u0[i]
         sx, sy, sz, sw = _from_rotvec(c1[0] + c2[0], c1[1] + c2[1], c1[2] + c2[2])  # A at the switch
-        lx, ly, lz, lw = last[0], last[1], last[2], last[3]
-        at_switch = np.array(
-            [
-                sw * lx + sx * lw + sy * lz - sz * ly,
-                sw * ly - sx * lz + sy * lw + sz * lx,
-                sw * lz + sx * ly - sy * lx + sz * lw,
-                sw * lw - sx * lx - sy * ly - sz * lz,
-            ]
+        at_switch[0], at_switch[1], at_switch[2], at_switch[3] = _mul(
+            sx, sy, sz, sw, last[0], last[1], last[2], last[3]
         )
         d1[:] = 0.0
         d2[:] = 0.0
@@ -444,29 +446,27 @@ def _inertialize(prev, new, fps, durations, match_acceleration, eps):  # pragma:
         if not match_acceleration:
             for i in range(3):
                 a0[i] = (-8.0 * w0[i] * t1 - 20.0 * r0[i]) / t1**2
-        t1c = max(t1, eps)
         for i in range(3):
             x0, v0, acc = r0[i], w0[i], a0[i]
             coefficients[0, i] = x0
             coefficients[1, i] = v0
             coefficients[2, i] = 0.5 * acc
-            coefficients[3, i] = -(3 * acc * t1c**2 + 12 * v0 * t1c + 20 * x0) / (2 * t1c**3)
-            coefficients[4, i] = (3 * acc * t1c**2 + 16 * v0 * t1c + 30 * x0) / (2 * t1c**4)
-            coefficients[5, i] = -(acc * t1c**2 + 6 * v0 * t1c + 12 * x0) / (2 * t1c**5)
+            coefficients[3, i] = -(3 * acc * t1**2 + 12 * v0 * t1 + 20 * x0) / (2 * t1**3)
+            coefficients[4, i] = (3 * acc * t1**2 + 16 * v0 * t1 + 30 * x0) / (2 * t1**4)
+            coefficients[5, i] = -(acc * t1**2 + 6 * v0 * t1 + 12 * x0) / (2 * t1**5)
+        k = coefficients
         for f in range(frames):
             t = f / fps
             if not t < t1:
                 break  # B itself from here on (out is its copy)
-            x = np.empty(3)
-            for i in range(3):
-                k = coefficients[:, i]
-                x[i] = k[0] + t * (k[1] + t * (k[2] + t * (k[3] + t * (k[4] + t * k[5]))))
-            qx, qy, qz, qw = _from_rotvec(x[0], x[1], x[2])
-            bx, by, bz, bw = new[f, j, 0], new[f, j, 1], new[f, j, 2], new[f, j, 3]
-            out[f, j, 0] = qw * bx + qx * bw + qy * bz - qz * by
-            out[f, j, 1] = qw * by - qx * bz + qy * bw + qz * bx
-            out[f, j, 2] = qw * bz + qx * by - qy * bx + qz * bw
-            out[f, j, 3] = qw * bw - qx * bx - qy * by - qz * bz
+            qx, qy, qz, qw = _from_rotvec(
+                k[0, 0] + t * (k[1, 0] + t * (k[2, 0] + t * (k[3, 0] + t * (k[4, 0] + t * k[5, 0])))),
+                k[0, 1] + t * (k[1, 1] + t * (k[2, 1] + t * (k[3, 1] + t * (k[4, 1] + t * k[5, 1])))),
+                k[0, 2] + t * (k[1, 2] + t * (k[2, 2] + t * (k[3, 2] + t * (k[4, 2] + t * k[5, 2])))),
+            )
+            out[f, j, 0], out[f, j, 1], out[f, j, 2], out[f, j, 3] = _mul(
+                qx, qy, qz, qw, new[f, j, 0], new[f, j, 1], new[f, j, 2], new[f, j, 3]
+            )
     return out, t1_out
 
 
@@ -489,9 +489,9 @@ def _make_continuous(q):  # pragma: no cover - compiled
 
 forward_kinematics_kernel = _compiled(_forward_kinematics)
 weighted_average_kernel = _compiled(_weighted_average)
-if ENABLED:  # the helpers first: the kernels below call them compiled
-    _from_rotvec, _rotate, _rotation_between, _log_relative = (
-        _compiled(f) for f in (_from_rotvec, _rotate, _rotation_between, _log_relative)
+if ENABLED:  # the helpers the kernels call, compiled (the kernels compile at their first call)
+    _mul, _from_rotvec, _rotate, _rotation_between, _log_relative = (
+        _compiled(f) for f in (_mul, _from_rotvec, _rotate, _rotation_between, _log_relative)
     )
 two_bone_ik_kernel = _compiled(_two_bone_ik)
 inertialize_kernel = _compiled(_inertialize)
@@ -506,8 +506,6 @@ def warm() -> None:
     rot = np.tile([0.0, 0.0, 0.0, 1.0], (1, 2, 1))
     forward_kinematics_kernel(parents, np.zeros((1, 3)), rot, np.zeros((1, 2, 3)))
     weighted_average_kernel(rot.reshape(2, 1, 4), np.array([0.5, 0.5]), 0, 1e-5, 4, 1e-9)
-    quat_rotate(quat_slerp(quat_mul(rot, rot), rot, 0.5), np.zeros(3))
-    quat_to_rotvec(quat_from_rotvec(np.zeros(3), rot[0, 0]), np.zeros(3))
     limb = [np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, -0.3, 0.0]]), np.array([[0.0, -0.5, 0.1]])]
     two_bone_ik_kernel(*limb, limb[2], limb[2], True, limb[2], 0.0)
     inertialize_kernel(rot, rot, 60.0, np.ones(2), True, 1e-12)

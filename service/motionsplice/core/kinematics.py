@@ -100,13 +100,19 @@ def forward_kinematics(
     rotations: False skips assembling the world rotations (returned as None)
     """
     if kernels.ENABLED:  # one compiled call (core/kernels.py), same formulas as the rows below
-        frames = local_rot.shape[0]
+        frames, joints = local_rot.shape[:2]
         root_pos = np.asarray(root_pos, dtype=float)
+        offsets = np.asarray(offsets, dtype=float)
+        offsets = offsets if offsets.ndim == 3 else offsets[None]
+        if len(parents) != joints or offsets.shape[0] not in (1, frames) or offsets.shape[1:] != (joints, 3):
+            raise ValueError(
+                f"forward_kinematics: {len(parents)} parents, rotations {local_rot.shape}, offsets {offsets.shape}"
+            )
         pos, rot = kernels.forward_kinematics_kernel(
-            np.asarray(parents, dtype=np.int64),
-            np.ascontiguousarray(root_pos if root_pos.shape == (frames, 3) else np.broadcast_to(root_pos, (frames, 3))),
-            np.ascontiguousarray(local_rot, dtype=float),
-            np.ascontiguousarray(offsets if offsets.ndim == 3 else offsets[None], dtype=float),
+            kernels.writable(parents, np.int64),
+            kernels.writable(root_pos if root_pos.shape == (frames, 3) else np.broadcast_to(root_pos, (frames, 3))),
+            kernels.writable(local_rot),
+            kernels.writable(offsets),
         )
         return pos, rot if rotations else None
     parents = np.asarray(parents)
@@ -276,12 +282,14 @@ def two_bone_ik(
     root, mid, end, target = (np.asarray(v, dtype=float) for v in (root, mid, end, target))
     if kernels.ENABLED:  # the same steps point by point, in one compiled call
         shape = np.broadcast_shapes(root.shape, mid.shape, end.shape, target.shape)
+        if shape[-1:] != (3,):
+            raise ValueError(f"two_bone_ik: points must be (..., 3), got {shape}")
 
         def rows(v, shared: bool = False) -> np.ndarray:  # (N, 3), or (1, 3) for one vector all share
             v = np.asarray(v, dtype=float)
-            if shared and v.ndim == 1:
-                return v.reshape(1, 3)
-            return np.ascontiguousarray(v if v.shape == shape else np.broadcast_to(v, shape)).reshape(-1, 3)
+            if shared and v.shape == (3,):
+                return kernels.writable(v.reshape(1, 3))
+            return kernels.writable(v if v.shape == shape else np.broadcast_to(v, shape)).reshape(-1, 3)
 
         hint = _DEFAULT_BEND_AXIS if bend_axis_hint is None else rows(bend_axis_hint, shared=True)
         points = [rows(v) for v in (root, mid, end, target)]

@@ -15,6 +15,14 @@ _CONJ = np.array([-1.0, -1.0, -1.0, 1.0])
 _ROTVEC_LIKE = np.zeros(3)  # the compiled to_rotvec's output length
 
 
+def _components(*arrays_and_sizes) -> None:
+    """Raise as numpy would where an array's last axis is not its size (a compiled kernel takes
+    the size on trust); arguments alternate: array, size, array, size..."""
+    for array, size in zip(arrays_and_sizes[::2], arrays_and_sizes[1::2], strict=True):
+        if array.shape[-1:] != (size,):
+            raise ValueError(f"expected (..., {size}) components, got shape {array.shape}")
+
+
 def normalize(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -31,6 +39,7 @@ def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     if kernels.ENABLED:
+        _components(a, 4, b, 4)
         return kernels.quat_mul(a, b)
     if a.size <= _MATRIX_MUL_MAX and b.size <= _MATRIX_MUL_MAX:
         # small arrays (a splice makes hundreds of these calls): numpy's per-call cost is most of
@@ -61,6 +70,7 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
     if kernels.ENABLED:
+        _components(q, 4, v, 3)
         return kernels.quat_rotate(q, v)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
@@ -90,8 +100,8 @@ def align_hemisphere(q: np.ndarray, reference: np.ndarray) -> np.ndarray:
 def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
     """Remove sign flips along a time axis so consecutive quaternions are in one hemisphere."""
     q = np.moveaxis(np.asarray(q, dtype=float), axis, 0)
-    if kernels.ENABLED and q.ndim >= 2:  # a copy, flipped in one compiled pass
-        flat = kernels.make_continuous_kernel(np.ascontiguousarray(q).reshape(len(q), -1, 4))
+    if kernels.ENABLED and q.ndim >= 2 and len(q) and q.shape[-1] == 4:  # a copy, flipped in one compiled pass
+        flat = kernels.make_continuous_kernel(kernels.writable(q).reshape(len(q), -1, 4))
         return np.moveaxis(flat.reshape(q.shape), 0, axis)
     q = q.copy()
     dots = np.sum(q[1:] * q[:-1], axis=-1)
@@ -107,7 +117,11 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     if t.ndim < a.ndim:
         t = t.reshape(t.shape + (1,) * (a.ndim - t.ndim))
     if kernels.ENABLED:  # one value per quaternion: t without its components' axis
-        return kernels.quat_slerp(a, np.asarray(b, dtype=float), t[..., 0])
+        b = np.asarray(b, dtype=float)
+        _components(a, 4, b, 4)
+        if t.ndim and t.shape[-1] != 1:
+            raise ValueError(f"slerp: t {t.shape} must broadcast against the quaternions' leading axes {a.shape[:-1]}")
+        return kernels.quat_slerp(a, b, t[..., 0])
     b = align_hemisphere(b, a)
     dot = np.clip(np.sum(a * b, axis=-1, keepdims=True), -1.0, 1.0)
     theta = np.arccos(dot)
@@ -142,8 +156,11 @@ def weighted_average(q: np.ndarray, weights: np.ndarray) -> np.ndarray:
         return weighted_average_eigh(q, w)
     w = w / w.sum()
     sin_tolerance = np.sin(np.radians(0.5 * NLERP_TOLERANCE_DEG))
+    if len(w) != len(q) or q.shape[-1:] != (4,):
+        raise ValueError(f"weighted_average: {len(w)} weights for quaternions {q.shape}")
     if kernels.ENABLED:  # the same steps, element by element, in one compiled call
-        flat = np.ascontiguousarray(q.reshape(len(q), -1, 4))
+        flat = kernels.writable(q).reshape(len(q), -1, 4)
+        w = kernels.writable(w)
         mean, slow = kernels.weighted_average_kernel(flat, w, int(np.argmax(w)), sin_tolerance, SQUARINGS, _CONVERGED)
         if np.any(slow):
             mean[slow] = weighted_average_eigh(flat[:, slow], w)
@@ -239,7 +256,9 @@ def to_rotvec(q: np.ndarray) -> np.ndarray:
     """Rotation vectors (..., 3), angle in [0, pi] (as scipy's as_rotvec; numpy here, because a
     splice calls this on small arrays dozens of times, where scipy's per-call cost dominates)."""
     if kernels.ENABLED:
-        return kernels.quat_to_rotvec(np.asarray(q, dtype=float), _ROTVEC_LIKE)
+        q = np.asarray(q, dtype=float)
+        _components(q, 4)
+        return kernels.quat_to_rotvec(q, _ROTVEC_LIKE)
     q = canonical(q)
     v = q[..., :3]
     sin_half = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -251,6 +270,7 @@ def from_rotvec(v: np.ndarray) -> np.ndarray:
     """Unit quaternions of rotation vectors (..., 3) (as scipy's from_rotvec)."""
     v = np.asarray(v, dtype=float)
     if kernels.ENABLED:
+        _components(v, 3)
         return kernels.quat_from_rotvec(v, IDENTITY)
     angle = np.linalg.norm(v, axis=-1, keepdims=True)
     out = np.empty((*v.shape[:-1], 4))

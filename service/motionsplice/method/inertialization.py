@@ -126,10 +126,12 @@ def inertialize_rotations(
     Bollo's a0 = (-8 v0 t1 - 20 x0) / t1^2 (smaller peak speed, a kink in acceleration).
     """
     new = np.asarray(new, dtype=float)
-    if kernels.ENABLED and new.ndim == 3:  # the same steps joint by joint, in one compiled call
-        durations = np.ascontiguousarray(np.broadcast_to(np.asarray(duration_s, dtype=float), new.shape[1:2]))
+    prev = np.asarray(prev, dtype=float)
+    if kernels.ENABLED and new.ndim == 3 and len(prev) and prev.shape[1:] == new.shape[1:]:
+        # the same steps joint by joint, in one compiled call
+        durations = np.broadcast_to(np.asarray(duration_s, dtype=float), new.shape[1:2])
         return kernels.inertialize_kernel(
-            np.ascontiguousarray(prev, dtype=float), np.ascontiguousarray(new), float(fps), durations,
+            kernels.writable(prev), kernels.writable(new), float(fps), kernels.writable(durations),
             bool(match_acceleration), _EPS,
         )  # fmt: skip
     r0, w0, alpha0 = rotation_offsets(prev, new, fps)
