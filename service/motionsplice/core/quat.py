@@ -15,12 +15,10 @@ _CONJ = np.array([-1.0, -1.0, -1.0, 1.0])
 _ROTVEC_LIKE = np.zeros(3)  # the compiled to_rotvec's output length
 
 
-def _components(*arrays_and_sizes) -> None:
-    """Raise as numpy would where an array's last axis is not its size (a compiled kernel takes
-    the size on trust); arguments alternate: array, size, array, size..."""
-    for array, size in zip(arrays_and_sizes[::2], arrays_and_sizes[1::2], strict=True):
-        if array.shape[-1:] != (size,):
-            raise ValueError(f"expected (..., {size}) components, got shape {array.shape}")
+def _components_error(*arrays: np.ndarray) -> ValueError:
+    """What the compiled paths raise where numpy would (a kernel takes an array's last axis, the
+    4 components of a quaternion or 3 of a vector, on trust and would read past it)."""
+    return ValueError(f"quaternions must be (..., 4) and vectors (..., 3), got {[a.shape for a in arrays]}")
 
 
 def normalize(q: np.ndarray) -> np.ndarray:
@@ -39,7 +37,8 @@ def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     if kernels.ENABLED:
-        _components(a, 4, b, 4)
+        if a.shape[-1:] != (4,) or b.shape[-1:] != (4,):
+            raise _components_error(a, b)
         return kernels.quat_mul(a, b)
     if a.size <= _MATRIX_MUL_MAX and b.size <= _MATRIX_MUL_MAX:
         # small arrays (a splice makes hundreds of these calls): numpy's per-call cost is most of
@@ -70,7 +69,8 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
     if kernels.ENABLED:
-        _components(q, 4, v, 3)
+        if q.shape[-1:] != (4,) or v.shape[-1:] != (3,):
+            raise _components_error(q, v)
         return kernels.quat_rotate(q, v)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
@@ -118,7 +118,8 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
         t = t.reshape(t.shape + (1,) * (a.ndim - t.ndim))
     if kernels.ENABLED:  # one value per quaternion: t without its components' axis
         b = np.asarray(b, dtype=float)
-        _components(a, 4, b, 4)
+        if a.shape[-1:] != (4,) or b.shape[-1:] != (4,):
+            raise _components_error(a, b)
         if t.ndim and t.shape[-1] != 1:
             raise ValueError(f"slerp: t {t.shape} must broadcast against the quaternions' leading axes {a.shape[:-1]}")
         return kernels.quat_slerp(a, b, t[..., 0])
@@ -257,7 +258,8 @@ def to_rotvec(q: np.ndarray) -> np.ndarray:
     splice calls this on small arrays dozens of times, where scipy's per-call cost dominates)."""
     if kernels.ENABLED:
         q = np.asarray(q, dtype=float)
-        _components(q, 4)
+        if q.shape[-1:] != (4,):
+            raise _components_error(q)
         return kernels.quat_to_rotvec(q, _ROTVEC_LIKE)
     q = canonical(q)
     v = q[..., :3]
@@ -270,7 +272,8 @@ def from_rotvec(v: np.ndarray) -> np.ndarray:
     """Unit quaternions of rotation vectors (..., 3) (as scipy's from_rotvec)."""
     v = np.asarray(v, dtype=float)
     if kernels.ENABLED:
-        _components(v, 3)
+        if v.shape[-1:] != (3,):
+            raise _components_error(v)
         return kernels.quat_from_rotvec(v, IDENTITY)
     angle = np.linalg.norm(v, axis=-1, keepdims=True)
     out = np.empty((*v.shape[:-1], 4))
