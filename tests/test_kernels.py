@@ -53,7 +53,7 @@ def test_splices_call_each_kernel_with_the_one_signature_warm_loads():
 
     kernels.warm()
     dispatchers = {name: getattr(kernels, name) for name in dir(kernels) if name.endswith("_kernel")}
-    assert len(dispatchers) == 5
+    assert len(dispatchers) == 6
     splicer = Splicer(build_builtin_database())
     for body in (
         {"locomotion": "walk", "left": {"action": "reach", "target": [0.6, 1.35, 2.0]}, "right": {"action": "drink"}},
@@ -217,3 +217,25 @@ def test_the_kernel_paths_refuse_shapes_numpy_would_refuse():
         with pytest.raises(ValueError):
             call()
     assert quat.make_continuous(np.zeros((0, 3, 4))).shape == (0, 3, 4)
+
+
+def test_bvh_decimal_kernel_equals_the_numpy_fast_path(cmu_dir, numpy_path):
+    """The motion tables of the CMU takes, and bodies either path must decline (loadtxt reads or
+    refuses those): the same values bit for bit, or the same refusal."""
+    from motionsplice.core.bvh import _parse_motion_fast
+
+    bodies = []
+    for path in sorted(cmu_dir.glob("*.bvh")):
+        data = path.read_bytes()
+        body = data[data.index(b"\n", data.index(b"Frame Time")) + 1 :]
+        frames, width = body.count(b"\n"), len(body.split(b"\n", 1)[0].split())
+        bodies.append((body, frames, width))
+        assert _parse_motion_fast(body, frames, width) is not None, path.name  # read, not declined
+    declined = (b"1 2\n3 4 5\n", b"1 2\r3 4\n", b"1\r 2\n3 4\n", b"1-2 3\n4 5\n", b"1e3 3\n4 5\n", b"1..2 3\n4 5\n")
+    bodies += [(bad, 2, 2) for bad in (*declined, b"- 3\n4 5\n")]
+    bodies.append((b"\n-0.0 .5\r\n\n 5. +3\t\r\n-.25 007", 3, 2))  # no newline at the end
+    for body, frames, width in bodies:
+        got, want = _parse_motion_fast(body, frames, width), numpy_path(_parse_motion_fast, body, frames, width)
+        assert (got is None) == (want is None), body[:40]
+        if got is not None:
+            assert got.tobytes() == want.tobytes()

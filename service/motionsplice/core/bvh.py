@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from motionsplice.core import quat
+from motionsplice.core import kernels, quat
 from motionsplice.core.clip import Clip
 from motionsplice.core.skeleton import Skeleton
 from motionsplice.errors import BVHError, MotionspliceError
@@ -316,7 +316,14 @@ def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | Non
     accepts here: `frames` lines of `width` tokens, blank lines anywhere, "\r" only in "\r\n".
     """
     n = frames * width
-    if n == 0 or len(body) >= 1 << 31 or body.translate(None, _DECIMAL_BYTES):
+    if n == 0 or len(body) >= 1 << 31:
+        return None
+    if kernels.ENABLED:  # the same reading, byte by byte, in one compiled pass
+        values, ok = kernels.parse_decimals_kernel(
+            np.frombuffer(body, dtype=np.uint8), frames, width, _FAST_MAX_PLACES, _POW10
+        )
+        return values.reshape(frames, width) if ok else None
+    if body.translate(None, _DECIMAL_BYTES):
         return None
     if b"\r" in body and body.count(b"\r") != body.count(b"\r\n"):
         return None  # loadtxt refuses a lone carriage return

@@ -4,10 +4,10 @@ A splice is a few thousand numpy calls on small arrays: forward kinematics over 
 eight joints is eight levels of thirty elementwise calls, and numpy's cost per call, not the
 arithmetic, is the time (175 us for a 4-frame chain; the kernel takes 3 us). The kernels here
 compute what `kinematics.forward_kinematics`, `kinematics.two_bone_ik`, `quat.weighted_average`,
-`quat.mul`, `rotate`, `slerp`, `from_rotvec`, `to_rotvec`, `make_continuous` and
-`inertialization.inertialize_rotations` compute, with the same formulas, in one call each; those
-functions call them (their inputs as the numpy paths take them, checked there: a kernel takes
-its arrays' sizes on trust).
+`quat.mul`, `rotate`, `slerp`, `from_rotvec`, `to_rotvec`, `make_continuous`,
+`inertialization.inertialize_rotations` and `bvh._parse_motion_fast` compute, with the same
+formulas, in one call each; those functions call them (their inputs as the numpy paths take
+them, checked there: a kernel takes its arrays' sizes on trust).
 
 numba is an optional extra (`pip install 'motionsplice[fast]'`): without it, or with
 MOTIONSPLICE_KERNELS=numpy in the environment, `ENABLED` is False and the callers keep their
@@ -487,6 +487,71 @@ def _make_continuous(q):  # pragma: no cover - compiled
     return out
 
 
+def _parse_decimals(body, frames, width, max_places, powers):  # pragma: no cover - compiled
+    """A BVH motion table of plain decimals, as `bvh._parse_motion_fast` reads it: (frames *
+    width,) values and whether the body was one (else the caller asks numpy.loadtxt). Each
+    value is its digits as one exact integer divided by 10**(digits after the point): exact
+    doubles and IEEE division, so bit for bit what strtod gives. The layout: `width` tokens a
+    line, blank lines anywhere, "\r" only in "\r\n"; a token is an optional sign, digits and at
+    most one point, at most max_places digits and point."""
+    count = frames * width
+    out = np.empty(count)
+    size = body.shape[0]
+    k = 0  # tokens read
+    on_line = 0  # tokens on the current line
+    i = 0
+    while i < size:
+        c = body[i]
+        if c == 32 or c == 9:
+            i += 1
+            continue
+        if c == 13:
+            if i + 1 >= size or body[i + 1] != 10:
+                return out, False
+            i += 1
+            continue
+        if c == 10:
+            if on_line != 0 and on_line != width:
+                return out, False
+            on_line = 0
+            i += 1
+            continue
+        negative = c == 45
+        if c == 45 or c == 43:
+            i += 1
+        digits = 0
+        places = 0
+        after = -1  # digits after the point, once there is one
+        value = 0
+        while i < size:
+            c = body[i]
+            if 48 <= c <= 57:
+                value = value * 10 + (c - 48)
+                digits += 1
+                places += 1
+                if after >= 0:
+                    after += 1
+            elif c == 46:
+                if after >= 0:
+                    return out, False
+                after = 0
+                places += 1
+            elif c == 32 or c == 9 or c == 10 or c == 13:
+                break
+            else:  # a sign inside a token, an exponent, any other byte: loadtxt's business
+                return out, False
+            if places > max_places:
+                return out, False
+            i += 1
+        if digits == 0 or k >= count or on_line >= width:
+            return out, False
+        number = value / powers[max(after, 0)]
+        out[k] = -number if negative else number
+        k += 1
+        on_line += 1
+    return out, k == count and (on_line == 0 or on_line == width)
+
+
 forward_kinematics_kernel = _compiled(_forward_kinematics)
 weighted_average_kernel = _compiled(_weighted_average)
 if ENABLED:  # the helpers the kernels call, compiled (the kernels compile at their first call)
@@ -496,6 +561,7 @@ if ENABLED:  # the helpers the kernels call, compiled (the kernels compile at th
 two_bone_ik_kernel = _compiled(_two_bone_ik)
 inertialize_kernel = _compiled(_inertialize)
 make_continuous_kernel = _compiled(_make_continuous)
+parse_decimals_kernel = _compiled(_parse_decimals)
 
 
 def warm() -> None:
@@ -510,3 +576,4 @@ def warm() -> None:
     two_bone_ik_kernel(*limb, limb[2], limb[2], True, limb[2], 0.0)
     inertialize_kernel(rot, rot, 60.0, np.ones(2), True, 1e-12)
     make_continuous_kernel(rot)
+    parse_decimals_kernel(np.frombuffer(b"1 -2.5\n", dtype=np.uint8), 1, 2, 15, 10.0 ** np.arange(17))
