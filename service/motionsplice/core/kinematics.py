@@ -293,7 +293,7 @@ def two_bone_ik(
 
         hint = _DEFAULT_BEND_AXIS if bend_axis_hint is None else rows(bend_axis_hint, shared=True)
         points = [rows(v) for v in (root, mid, end, target)]
-        pole_rows = hint if pole is None else rows(pole, shared=True)
+        pole_rows = hint if pole is None else rows(pole, shared=True)  # any rows where unused
         d_root, d_mid = kernels.two_bone_ik_kernel(*points, pole_rows, pole is not None, hint, float(min_inner_rad))
         return d_root.reshape(*shape[:-1], 4), d_mid.reshape(*shape[:-1], 4)
     upper = np.linalg.norm(mid - root, axis=-1)
