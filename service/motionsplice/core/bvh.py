@@ -309,7 +309,8 @@ def _parse_motion_fast(body: bytes, frames: int, width: int) -> np.ndarray | Non
     """The motion table of a body of plain decimals, or None to say "ask numpy.loadtxt"
     (anything else, or any doubt about the layout; the careful path then names the line).
 
-    Vectorised over the bytes: each token's digits are summed as one exact integer M (at
+    With numba one compiled pass over the bytes (`kernels.parse_decimals_kernel`); else
+    vectorised over them. Either way each token's digits are taken as one exact integer M (at
     most 15 digits) that is divided by 10**q (q digits after the point). Both are exact
     doubles and IEEE division rounds correctly, so the value is the correctly rounded
     decimal: bit for bit what strtod (and loadtxt) give. The layout must be what loadtxt
