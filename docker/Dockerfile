@@ -20,7 +20,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     MOTIONSPLICE_VIEWER_DIR=/opt/motionsplice/viewer \
     NUMBA_CACHE_DIR=/opt/motionsplice/numba-cache \
     # numba keys its cache by the CPU it compiled for: generic code loads on any x86-64 host
-    # (no slower here: walk_both 12.3-12.9 against 12.1-14.0 ms host-tuned, side by side)
+    # (no slower here: walk_both 12.3-12.9 against 12.1-14.0 ms host-tuned, an ad hoc side-by-side run)
     NUMBA_CPU_NAME=generic \
     PROMETHEUS_MULTIPROC_DIR=/tmp/motionsplice-metrics
 COPY --from=build /install /usr/local

@@ -102,26 +102,52 @@ def _elementwise(layout: str, signature: str = "void(float64[:], float64[:], flo
     )
 
 
+# -- scalar helpers, compiled first: the elementwise kernels below compile as they are defined,
+#    and every kernel calls these rather than writing the products out again
+@_compiled
+def _mul(ax, ay, az, aw, bx, by, bz, bw):  # pragma: no cover - compiled
+    """The Hamilton product a * b, as `quat.mul`, of two quaternions' components."""
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+@_compiled
+def _from_rotvec(x, y, z):  # pragma: no cover - compiled
+    angle = np.sqrt(x * x + y * y + z * z)
+    scale = 0.5 if angle == 0.0 else np.sin(0.5 * angle) / angle
+    return x * scale, y * scale, z * scale, np.cos(0.5 * angle)
+
+
+@_compiled
+def _rotate(qx, qy, qz, qw, vx, vy, vz):  # pragma: no cover - compiled
+    tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
+    return vx + qw * tx + (qy * tz - qz * ty), vy + qw * ty + (qz * tx - qx * tz), vz + qw * tz + (qx * ty - qy * tx)
+
+
+@_compiled
+def _to_rotvec(x, y, z, w):  # pragma: no cover - compiled
+    """The rotation vector of a quaternion's components, angle in [0, pi], as `quat.to_rotvec`."""
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    sin_half = np.sqrt(x * x + y * y + z * z)
+    scale = 2.0 * np.arctan2(sin_half, w) / sin_half if sin_half > 0.0 else 0.0
+    return x * scale, y * scale, z * scale
+
+
 @_elementwise("(n),(n)->(n)")
 def quat_mul(a, b, out):  # pragma: no cover - compiled
     """Hamilton product a * b of (..., 4) quaternions, as `quat.mul` (2-9x faster a call)."""
-    ax, ay, az, aw = a[0], a[1], a[2], a[3]
-    bx, by, bz, bw = b[0], b[1], b[2], b[3]
-    out[0] = aw * bx + ax * bw + ay * bz - az * by
-    out[1] = aw * by - ax * bz + ay * bw + az * bx
-    out[2] = aw * bz + ax * by - ay * bx + az * bw
-    out[3] = aw * bw - ax * bx - ay * by - az * bz
+    out[0], out[1], out[2], out[3] = _mul(a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3])
 
 
 @_elementwise("(n),(m)->(m)")
 def quat_rotate(q, v, out):  # pragma: no cover - compiled
     """Vectors (..., 3) rotated by unit quaternions (..., 4), as `quat.rotate`."""
-    x, y, z, w = q[0], q[1], q[2], q[3]
-    vx, vy, vz = v[0], v[1], v[2]
-    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
-    out[0] = vx + w * tx + (y * tz - z * ty)
-    out[1] = vy + w * ty + (z * tx - x * tz)
-    out[2] = vz + w * tz + (x * ty - y * tx)
+    out[0], out[1], out[2] = _rotate(q[0], q[1], q[2], q[3], v[0], v[1], v[2])
 
 
 def _forward_kinematics(parents, root_pos, local_rot, offsets):  # pragma: no cover - compiled
@@ -242,20 +268,13 @@ def _weighted_average(q, w, heaviest, sin_tolerance, squarings, converged):  # p
 @_elementwise("(n),(m)->(m)")
 def quat_from_rotvec(v, like, out):  # pragma: no cover - compiled
     """Unit quaternions (..., 4) of rotation vectors (..., 3), as `quat.from_rotvec`."""
-    angle = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    half = 0.5 * angle
-    scale = 0.5 if angle == 0.0 else np.sin(half) / angle  # sin(angle/2)/angle, its limit at 0
-    out[0], out[1], out[2], out[3] = v[0] * scale, v[1] * scale, v[2] * scale, np.cos(half)
+    out[0], out[1], out[2], out[3] = _from_rotvec(v[0], v[1], v[2])
 
 
 @_elementwise("(n),(m)->(m)")
 def quat_to_rotvec(q, like, out):  # pragma: no cover - compiled
     """Rotation vectors (..., 3) of quaternions (..., 4), angle in [0, pi], as `quat.to_rotvec`."""
-    sign = -1.0 if q[3] < 0 else 1.0
-    x, y, z, w = sign * q[0], sign * q[1], sign * q[2], sign * q[3]
-    sin_half = np.sqrt(x * x + y * y + z * z)
-    scale = 2.0 * np.arctan2(sin_half, w) / sin_half if sin_half > 0.0 else 0.0
-    out[0], out[1], out[2] = x * scale, y * scale, z * scale
+    out[0], out[1], out[2] = _to_rotvec(q[0], q[1], q[2], q[3])
 
 
 @_elementwise("(n),(n),()->(n)", "void(float64[:], float64[:], float64, float64[:])")
@@ -275,27 +294,6 @@ def quat_slerp(a, b, t, out):  # pragma: no cover - compiled
     x, y, z, w = wa * a[0] + wb * b[0], wa * a[1] + wb * b[1], wa * a[2] + wb * b[2], wa * a[3] + wb * b[3]
     norm = np.sqrt(x * x + y * y + z * z + w * w)
     out[0], out[1], out[2], out[3] = x / norm, y / norm, z / norm, w / norm
-
-
-def _mul(ax, ay, az, aw, bx, by, bz, bw):  # pragma: no cover - compiled
-    """The Hamilton product a * b, as `quat.mul`, of two quaternions' components."""
-    return (
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    )
-
-
-def _from_rotvec(x, y, z):  # pragma: no cover - compiled
-    angle = np.sqrt(x * x + y * y + z * z)
-    scale = 0.5 if angle == 0.0 else np.sin(0.5 * angle) / angle
-    return x * scale, y * scale, z * scale, np.cos(0.5 * angle)
-
-
-def _rotate(qx, qy, qz, qw, vx, vy, vz):  # pragma: no cover - compiled
-    tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
-    return vx + qw * tx + (qy * tz - qz * ty), vy + qw * ty + (qz * tx - qx * tz), vz + qw * tz + (qx * ty - qy * tx)
 
 
 def _rotation_between(ax, ay, az, bx, by, bz):  # pragma: no cover - compiled
@@ -381,11 +379,7 @@ def _two_bone_ik(root, mid, end, target, pole, use_pole, hint, min_inner_rad):  
 def _log_relative(q, anchor):  # pragma: no cover - compiled
     """rotvec(q * anchor^-1) of two (4,) quaternions, as `quat.to_rotvec(quat.mul(q, conj(anchor)))`."""
     x, y, z, w = _mul(q[0], q[1], q[2], q[3], -anchor[0], -anchor[1], -anchor[2], anchor[3])
-    if w < 0:
-        x, y, z, w = -x, -y, -z, -w
-    sin_half = np.sqrt(x * x + y * y + z * z)
-    scale = 2.0 * np.arctan2(sin_half, w) / sin_half if sin_half > 0.0 else 0.0
-    return x * scale, y * scale, z * scale
+    return _to_rotvec(x, y, z, w)
 
 
 def _inertialize(prev, new, fps, durations, match_acceleration, eps):  # pragma: no cover - compiled
@@ -554,10 +548,8 @@ def _parse_decimals(body, frames, width, max_places, powers):  # pragma: no cove
 
 forward_kinematics_kernel = _compiled(_forward_kinematics)
 weighted_average_kernel = _compiled(_weighted_average)
-if ENABLED:  # the helpers the kernels call, compiled (the kernels compile at their first call)
-    _mul, _from_rotvec, _rotate, _rotation_between, _log_relative = (
-        _compiled(f) for f in (_mul, _from_rotvec, _rotate, _rotation_between, _log_relative)
-    )
+if ENABLED:  # the helpers defined after the elementwise kernels (the others compile at their first call)
+    _rotation_between, _log_relative = (_compiled(f) for f in (_rotation_between, _log_relative))
 two_bone_ik_kernel = _compiled(_two_bone_ik)
 inertialize_kernel = _compiled(_inertialize)
 make_continuous_kernel = _compiled(_make_continuous)
